@@ -1,0 +1,547 @@
+//! The five per-joint controllers of the thesis (Tables 5.1, 6.1), all with feedforward
+//! reference compensation `u_ff = P̂⁻¹ q_r` and a ±10 mA output stage:
+//!
+//! | kind        | law (plant input convention: the plant sees `v + d`)                   |
+//! |-------------|------------------------------------------------------------------------|
+//! | `p`         | `u = u_ff + K_p e` (Fig 4.3)                                            |
+//! | `pi`        | `+ u_i`, conditionally-frozen integrator of eq (4.5)                    |
+//! | `p-dob`     | `− d̂`, observer fed the applied command (Fig 4.7, eq 4.9/4.10)         |
+//! | `p-ilc`     | `− u_j`, the ILC prediction learned from the previous pass (Fig 2.17)   |
+//! | `p-dob-ilc` | `− u_j − d̂`, the observer fed the applied command *plus* `u_j`, so it    |
+//! |             | sees only the prediction error `d − u_j` (Fig 5.2)                      |
+//!
+//! Section 5.4.2 shows two wrong ways to add a DOB to an ILC: an observer that sees the
+//! ILC input as part of the disturbance (it compensates the disturbance twice, Fig
+//! 5.11a) and an ILC that carries the reference (the observer then cancels the
+//! feedforward, Fig 5.11b). Here the observer is always told about `u_ff` and, in
+//! P-DOB-ILC, about `u_j`; the ILC never carries `u_ff` (see `ilc`).
+//!
+//! [`ArmController::step`] is the control tick: it allocates nothing, reads no clock and
+//! never outputs NaN. A non-finite, out-of-range or implausibly jumping measurement, or
+//! a bad period, latches a fault and commands neutral (0 mA: spools centred) until
+//! [`ArmController::clear_fault`].
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+use crate::dob::{Dob, DobLaw, LinearDobGains, RobustDobGains};
+use crate::error::{ParamError, finite, non_negative, positive};
+use crate::joint::{Joint, JointModel};
+use crate::trajectory::JointReference;
+use crate::{CONTROL_PERIOD_S, VALVE_LIMIT_MA};
+
+/// The controllers compared in the thesis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum ControllerKind {
+    #[serde(rename = "p")]
+    P,
+    #[serde(rename = "pi")]
+    Pi,
+    #[serde(rename = "p-dob")]
+    PDob,
+    #[serde(rename = "p-ilc")]
+    PIlc,
+    #[serde(rename = "p-dob-ilc")]
+    PDobIlc,
+}
+
+impl ControllerKind {
+    pub const ALL: [ControllerKind; 5] = [
+        ControllerKind::P,
+        ControllerKind::Pi,
+        ControllerKind::PDob,
+        ControllerKind::PIlc,
+        ControllerKind::PDobIlc,
+    ];
+
+    /// The name used on the command line, in JSON and in the database.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ControllerKind::P => "p",
+            ControllerKind::Pi => "pi",
+            ControllerKind::PDob => "p-dob",
+            ControllerKind::PIlc => "p-ilc",
+            ControllerKind::PDobIlc => "p-dob-ilc",
+        }
+    }
+
+    pub fn uses_dob(self) -> bool {
+        matches!(self, ControllerKind::PDob | ControllerKind::PDobIlc)
+    }
+
+    pub fn uses_ilc(self) -> bool {
+        matches!(self, ControllerKind::PIlc | ControllerKind::PDobIlc)
+    }
+
+    pub fn uses_integral(self) -> bool {
+        matches!(self, ControllerKind::Pi)
+    }
+}
+
+impl fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// An unknown controller name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown controller {0:?}: expected one of p, pi, p-dob, p-ilc, p-dob-ilc")]
+pub struct UnknownController(pub String);
+
+impl FromStr for ControllerKind {
+    type Err = UnknownController;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        ControllerKind::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| UnknownController(s.to_owned()))
+    }
+}
+
+/// Which observer law the DOB controllers run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum DobKind {
+    /// Eq (4.9).
+    Linear,
+    /// Eq (4.10), what the thesis ran on the machine.
+    #[default]
+    Robust,
+}
+
+/// Feedback gains of one joint.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct JointGains {
+    /// Proportional gain K_p, mA/rad (Table 4.1).
+    pub kp_ma_per_rad: f64,
+    /// Integral gain K_i of the PI controller, mA/(rad·s).
+    pub ki_ma_per_rad_s: f64,
+    /// Anti-windup threshold u_thres of eq (4.5), mA.
+    pub integral_threshold_ma: f64,
+}
+
+impl JointGains {
+    /// Table 4.1's K_p. The thesis tuned K_i by hand in the field and does not report
+    /// it (section 6.2); ours is K_i = 2·K_p /s (integral time 0.5 s, about the DOB's
+    /// settling time), with the anti-windup threshold at the valve limit.
+    pub fn thesis(joint: Joint) -> Self {
+        let kp = match joint {
+            Joint::Boom => 157.0,
+            Joint::Stick => 631.0,
+            Joint::Bucket => 986.0,
+        };
+        Self {
+            kp_ma_per_rad: kp,
+            ki_ma_per_rad_s: 2.0 * kp,
+            integral_threshold_ma: VALVE_LIMIT_MA,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        non_negative("kp_ma_per_rad", self.kp_ma_per_rad)?;
+        non_negative("ki_ma_per_rad_s", self.ki_ma_per_rad_s)?;
+        positive("integral_threshold_ma", self.integral_threshold_ma)?;
+        Ok(())
+    }
+}
+
+/// Everything that parameterises the arm controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ControllerConfig {
+    pub kind: ControllerKind,
+    /// The model P̂ (eq 3.1) used by the feedforward, the observer and the ILC.
+    pub models: [JointModel; 3],
+    pub gains: [JointGains; 3],
+    /// Observer law per joint (used only by p-dob and p-dob-ilc).
+    pub dob: [DobLaw; 3],
+    /// Output saturation, mA.
+    pub limit_ma: f64,
+    /// Plausible measured joint range per joint, rad (outside it: fault).
+    pub position_limits_rad: [[f64; 2]; 3],
+    /// Largest plausible change of a measurement between two ticks, rad (an encoder
+    /// glitch or a wrong frame beyond it: fault).
+    pub max_step_rad: f64,
+}
+
+impl ControllerConfig {
+    /// The thesis's parameters: Tables 3.1, 4.1, 4.2.
+    pub fn thesis(kind: ControllerKind, dob: DobKind) -> Self {
+        let law = |j: Joint| match dob {
+            DobKind::Linear => DobLaw::Linear(LinearDobGains::thesis(j)),
+            DobKind::Robust => DobLaw::Robust(RobustDobGains::thesis(j)),
+        };
+        Self {
+            kind,
+            models: Joint::ALL.map(JointModel::thesis),
+            gains: Joint::ALL.map(JointGains::thesis),
+            dob: Joint::ALL.map(law),
+            limit_ma: VALVE_LIMIT_MA,
+            // Generous envelopes around the PC05-7's joint travel in our DH frame.
+            position_limits_rad: [
+                [-90f64.to_radians(), 90f64.to_radians()],
+                [-175f64.to_radians(), 0.0],
+                [150f64.to_radians(), 400f64.to_radians()],
+            ],
+            // 0.25 rad in 10 ms is 25 rad/s, several times the fastest joint.
+            max_step_rad: 0.25,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        for m in &self.models {
+            JointModel::new(m.kv_rad_per_s_per_ma, m.tau_s)?;
+        }
+        for g in &self.gains {
+            g.validate()?;
+        }
+        for d in &self.dob {
+            d.validate()?;
+        }
+        positive("limit_ma", self.limit_ma)?;
+        positive("max_step_rad", self.max_step_rad)?;
+        for [lo, hi] in self.position_limits_rad {
+            finite("position_limits_rad", lo)?;
+            finite("position_limits_rad", hi)?;
+            if lo >= hi {
+                return Err(ParamError::OutOfRange {
+                    name: "position_limits_rad (min must be below max)",
+                    value: lo,
+                    min: f64::NEG_INFINITY,
+                    max: hi,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why the controller stopped commanding motion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "fault")]
+pub enum Fault {
+    /// A joint measurement was NaN or infinite.
+    NonFiniteMeasurement { joint: Joint },
+    /// A joint measurement was outside its plausible range.
+    MeasurementOutOfRange { joint: Joint, value_rad: f64 },
+    /// A joint measurement jumped more than `max_step_rad` in one tick.
+    MeasurementJump { joint: Joint, step_rad: f64 },
+    /// The measured period was not a positive finite number.
+    BadPeriod { period_s: f64 },
+}
+
+impl fmt::Display for Fault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Fault::NonFiniteMeasurement { joint } => {
+                write!(f, "{} measurement is not a number", joint.name())
+            }
+            Fault::MeasurementOutOfRange { joint, value_rad } => write!(
+                f,
+                "{} measurement {value_rad:.4} rad is out of range",
+                joint.name()
+            ),
+            Fault::MeasurementJump { joint, step_rad } => write!(
+                f,
+                "{} measurement jumped {step_rad:.4} rad in one tick",
+                joint.name()
+            ),
+            Fault::BadPeriod { period_s } => write!(f, "control period {period_s} s is invalid"),
+        }
+    }
+}
+
+/// Prepared, off-thread, before a pass starts: the reference with its feedforward and
+/// the ILC prediction `u_j` for this pass (all zeros for the first pass of a cut).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PassPlan {
+    pub reference: JointReference,
+    /// ILC prediction per joint, mA (length of the reference).
+    pub ilc_ma: [Vec<f64>; 3],
+}
+
+impl PassPlan {
+    /// A plan without ILC prediction.
+    pub fn without_prediction(reference: JointReference) -> Self {
+        let n = reference.len();
+        Self {
+            reference,
+            ilc_ma: [vec![0.0; n], vec![0.0; n], vec![0.0; n]],
+        }
+    }
+
+    pub fn with_prediction(
+        reference: JointReference,
+        ilc_ma: [Vec<f64>; 3],
+    ) -> Result<Self, ParamError> {
+        for u in &ilc_ma {
+            if u.len() != reference.len() {
+                return Err(ParamError::LengthMismatch {
+                    name: "ilc_ma",
+                    expected: reference.len(),
+                    got: u.len(),
+                });
+            }
+            if let Some(&bad) = u.iter().find(|v| !v.is_finite()) {
+                return Err(ParamError::NotFinite {
+                    name: "ilc_ma",
+                    value: bad,
+                });
+            }
+        }
+        Ok(Self { reference, ilc_ma })
+    }
+
+    pub fn len(&self) -> usize {
+        self.reference.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.reference.is_empty()
+    }
+}
+
+/// One joint's signals at one tick (the telemetry of the thesis's figures).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct JointSample {
+    pub reference_rad: f64,
+    pub measured_rad: f64,
+    pub feedforward_ma: f64,
+    pub feedback_ma: f64,
+    pub integral_ma: f64,
+    /// Observer estimate d̂ subtracted from the command, mA.
+    pub dob_ma: f64,
+    /// ILC prediction u_j subtracted from the command, mA.
+    pub ilc_ma: f64,
+    /// Command before saturation, mA.
+    pub demand_ma: f64,
+    /// Command sent to the valve (saturated), mA.
+    pub valve_ma: f64,
+    pub saturated: bool,
+}
+
+/// What the controller is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "state")]
+pub enum TickStatus {
+    /// No pass loaded: valves neutral.
+    Idle,
+    /// Tracking sample `sample` of the loaded pass.
+    Running { sample: usize },
+    /// The pass has ended with this tick's command; valves neutral from now on.
+    Finished,
+    /// Latched fault: valves neutral.
+    Faulted(Fault),
+}
+
+/// The output of one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmCommand {
+    /// Valve commands boom, stick, bucket, mA, always finite and within the limit.
+    pub valve_ma: [f64; 3],
+    pub status: TickStatus,
+    pub joints: [JointSample; 3],
+}
+
+impl ArmCommand {
+    fn neutral(status: TickStatus, measured_rad: [f64; 3]) -> Self {
+        let joints = measured_rad.map(|m| JointSample {
+            measured_rad: m,
+            ..JointSample::default()
+        });
+        Self {
+            valve_ma: [0.0; 3],
+            status,
+            joints,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct JointState {
+    integral_ma: f64,
+    dob: Dob,
+}
+
+/// The three joint controllers and the pass they are executing.
+#[derive(Debug)]
+pub struct ArmController {
+    config: ControllerConfig,
+    joints: [JointState; 3],
+    plan: Option<PassPlan>,
+    sample: usize,
+    last_measured_rad: Option<[f64; 3]>,
+    fault: Option<Fault>,
+}
+
+impl ArmController {
+    pub fn new(config: ControllerConfig) -> Result<Self, ParamError> {
+        config.validate()?;
+        let mut joints = [JointState {
+            integral_ma: 0.0,
+            dob: Dob::new(config.models[0], config.dob[0])?,
+        }; 3];
+        for j in 0..3 {
+            joints[j].dob = Dob::new(config.models[j], config.dob[j])?;
+        }
+        Ok(Self {
+            config,
+            joints,
+            plan: None,
+            sample: 0,
+            last_measured_rad: None,
+            fault: None,
+        })
+    }
+
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+
+    pub fn fault(&self) -> Option<Fault> {
+        self.fault
+    }
+
+    /// Clear a latched fault; the controller comes back idle (it never resumes a pass).
+    /// Returns the plan that was loaded, for the caller to drop off the control thread.
+    pub fn clear_fault(&mut self) -> Option<PassPlan> {
+        self.fault = None;
+        self.last_measured_rad = None;
+        self.plan.take()
+    }
+
+    pub fn is_running(&self) -> bool {
+        self.fault.is_none()
+            && self
+                .plan
+                .as_ref()
+                .is_some_and(|p| self.sample < p.len())
+    }
+
+    /// Load a prepared pass, starting at its first sample; observer and integrator are
+    /// reset at the measured posture. No allocation: the previous plan (if any) is
+    /// handed back so that it is dropped off the control thread.
+    pub fn load(&mut self, plan: PassPlan, measured_rad: [f64; 3]) -> Option<PassPlan> {
+        for (j, state) in self.joints.iter_mut().enumerate() {
+            state.integral_ma = 0.0;
+            state.dob.reset(measured_rad[j]);
+        }
+        self.sample = 0;
+        self.last_measured_rad = None;
+        self.plan.replace(plan)
+    }
+
+    /// Stop the pass now (abort, e-stop): valves neutral from the next tick. Returns the
+    /// plan for the caller to drop off the control thread.
+    pub fn unload(&mut self) -> Option<PassPlan> {
+        self.sample = 0;
+        self.plan.take()
+    }
+
+    fn check(&self, measured_rad: &[f64; 3], period_s: f64) -> Option<Fault> {
+        if !(period_s.is_finite() && period_s > 0.0) {
+            return Some(Fault::BadPeriod { period_s });
+        }
+        for joint in Joint::ALL {
+            let j = joint.index();
+            let q = measured_rad[j];
+            if !q.is_finite() {
+                return Some(Fault::NonFiniteMeasurement { joint });
+            }
+            let [lo, hi] = self.config.position_limits_rad[j];
+            if q < lo || q > hi {
+                return Some(Fault::MeasurementOutOfRange {
+                    joint,
+                    value_rad: q,
+                });
+            }
+            if let Some(last) = self.last_measured_rad {
+                let step_rad = (q - last[j]).abs();
+                if step_rad > self.config.max_step_rad {
+                    return Some(Fault::MeasurementJump { joint, step_rad });
+                }
+            }
+        }
+        None
+    }
+
+    /// The control tick: measured joint angles (rad) and the measured period since the
+    /// previous tick (s) in, valve commands out. Allocation-free.
+    pub fn step(&mut self, measured_rad: [f64; 3], period_s: f64) -> ArmCommand {
+        if let Some(f) = self.fault {
+            return ArmCommand::neutral(TickStatus::Faulted(f), measured_rad);
+        }
+        if let Some(f) = self.check(&measured_rad, period_s) {
+            self.fault = Some(f);
+            return ArmCommand::neutral(TickStatus::Faulted(f), measured_rad);
+        }
+        self.last_measured_rad = Some(measured_rad);
+        let Some(plan) = self.plan.as_ref() else {
+            return ArmCommand::neutral(TickStatus::Idle, measured_rad);
+        };
+        let k = self.sample;
+        if k >= plan.len() {
+            return ArmCommand::neutral(TickStatus::Finished, measured_rad);
+        }
+        // Integrators use the measured period, bounded so that a stalled loop cannot
+        // kick the states (the watchdogs outside handle the stall itself).
+        let dt = period_s.min(5.0 * CONTROL_PERIOD_S);
+        let kind = self.config.kind;
+        let limit = self.config.limit_ma;
+        let mut out = ArmCommand::neutral(TickStatus::Running { sample: k }, measured_rad);
+        for j in 0..3 {
+            let gains = &self.config.gains[j];
+            let state = &mut self.joints[j];
+            let q = measured_rad[j];
+            let q_r = plan.reference.q_rad[j][k];
+            let u_ff = plan.reference.feedforward_ma[j][k];
+            let u_ilc = if kind.uses_ilc() { plan.ilc_ma[j][k] } else { 0.0 };
+            let d_hat = if kind.uses_dob() {
+                state.dob.estimate_ma()
+            } else {
+                0.0
+            };
+            let e = q_r - q;
+            let u_p = gains.kp_ma_per_rad * e;
+            if kind.uses_integral() {
+                // Eq (4.5): freeze when the command is at the threshold and integrating
+                // would push it further the same way.
+                let total = u_ff + u_p + state.integral_ma;
+                let frozen =
+                    total.abs() >= gains.integral_threshold_ma && e * state.integral_ma >= 0.0;
+                if !frozen {
+                    state.integral_ma += gains.ki_ma_per_rad_s * e * dt;
+                }
+            }
+            let u_i = if kind.uses_integral() {
+                state.integral_ma
+            } else {
+                0.0
+            };
+            let demand = u_ff + u_p + u_i - u_ilc - d_hat;
+            let valve = demand.clamp(-limit, limit);
+            if kind.uses_dob() {
+                // Fig 5.2: the observer is told the command that reached the valve plus the
+                // ILC prediction, so what it estimates is the prediction error d − u_j.
+                state.dob.step(valve + u_ilc, q, dt);
+            }
+            out.valve_ma[j] = valve;
+            out.joints[j] = JointSample {
+                reference_rad: q_r,
+                measured_rad: q,
+                feedforward_ma: u_ff,
+                feedback_ma: u_p,
+                integral_ma: u_i,
+                dob_ma: d_hat,
+                ilc_ma: u_ilc,
+                demand_ma: demand,
+                valve_ma: valve,
+                saturated: demand.abs() > limit,
+            };
+        }
+        self.sample += 1;
+        out
+    }
+}
