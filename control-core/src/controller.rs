@@ -413,11 +413,7 @@ impl ArmController {
     }
 
     pub fn is_running(&self) -> bool {
-        self.fault.is_none()
-            && self
-                .plan
-                .as_ref()
-                .is_some_and(|p| self.sample < p.len())
+        self.fault.is_none() && self.plan.as_ref().is_some_and(|p| self.sample < p.len())
     }
 
     /// Load a prepared pass, starting at its first sample; observer and integrator are
@@ -497,7 +493,11 @@ impl ArmController {
             let q = measured_rad[j];
             let q_r = plan.reference.q_rad[j][k];
             let u_ff = plan.reference.feedforward_ma[j][k];
-            let u_ilc = if kind.uses_ilc() { plan.ilc_ma[j][k] } else { 0.0 };
+            let u_ilc = if kind.uses_ilc() {
+                plan.ilc_ma[j][k]
+            } else {
+                0.0
+            };
             let d_hat = if kind.uses_dob() {
                 state.dob.estimate_ma()
             } else {

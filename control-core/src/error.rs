@@ -38,7 +38,9 @@ pub enum ParamError {
         got: usize,
     },
     /// The arm cannot reach a point of the requested path.
-    #[error("point ({x_m:.3}, {y_m:.3}) m with bucket angle {theta_rad:.3} rad is out of the arm's reach")]
+    #[error(
+        "point ({x_m:.3}, {y_m:.3}) m with bucket angle {theta_rad:.3} rad is out of the arm's reach"
+    )]
     Unreachable { x_m: f64, y_m: f64, theta_rad: f64 },
     /// A least-squares problem has no unique solution (e.g. no excitation).
     #[error("{0}")]

@@ -82,7 +82,11 @@ pub struct Ilc {
 }
 
 impl Ilc {
-    pub fn new(models: [JointModel; 3], q_filter: QFilter, period_s: f64) -> Result<Self, ParamError> {
+    pub fn new(
+        models: [JointModel; 3],
+        q_filter: QFilter,
+        period_s: f64,
+    ) -> Result<Self, ParamError> {
         positive("period_s", period_s)?;
         for m in &models {
             JointModel::new(m.kv_rad_per_s_per_ma, m.tau_s)?;

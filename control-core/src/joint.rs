@@ -166,14 +166,18 @@ pub fn identify(
         .chain(velocity_rad_per_s)
         .any(|v| !v.is_finite())
     {
-        return Err(ParamError::Degenerate("recorded pass contains NaN or infinite samples"));
+        return Err(ParamError::Degenerate(
+            "recorded pass contains NaN or infinite samples",
+        ));
     }
     // Simulated unit-gain response for a given τ; the model output is kv * unit.
-    let unit = |tau_s: f64| JointModel {
-        kv_rad_per_s_per_ma: 1.0,
-        tau_s,
-    }
-    .simulate_velocity(command_ma, period_s, velocity_rad_per_s[0]);
+    let unit = |tau_s: f64| {
+        JointModel {
+            kv_rad_per_s_per_ma: 1.0,
+            tau_s,
+        }
+        .simulate_velocity(command_ma, period_s, velocity_rad_per_s[0])
+    };
     let fit = |tau_s: f64| -> Option<(f64, f64)> {
         let g = unit(tau_s);
         // With w0 ≠ 0 the response is not exactly linear in kv, but the initial velocity
@@ -237,7 +241,12 @@ pub fn identify(
 /// `u[k] = (τ (q[k+1] − 2q[k] + q[k−1])/T² + (q[k+1] − q[k−1])/(2T)) / K_v`.
 /// Outside the record the joint is taken to be at rest (q[−1] = q[0], q[N] = q[N−1]):
 /// a pass starts and ends still. This is the exact inverse of [`DiscreteJointPlant`].
-pub fn inverse_history(model: &JointModel, position_rad: &[f64], period_s: f64, out_ma: &mut [f64]) {
+pub fn inverse_history(
+    model: &JointModel,
+    position_rad: &[f64],
+    period_s: f64,
+    out_ma: &mut [f64],
+) {
     let n = position_rad.len();
     debug_assert_eq!(out_ma.len(), n);
     let t = period_s;

@@ -98,14 +98,14 @@ impl ArmGeometry {
         let wx = pose.x_m - self.bucket_m * pose.theta_rad.cos();
         let wy = pose.y_m - self.bucket_m * pose.theta_rad.sin();
         let r2 = wx * wx + wy * wy;
-        let c2 = (r2 - self.boom_m.powi(2) - self.stick_m.powi(2))
-            / (2.0 * self.boom_m * self.stick_m);
+        let c2 =
+            (r2 - self.boom_m.powi(2) - self.stick_m.powi(2)) / (2.0 * self.boom_m * self.stick_m);
         if !(-1.0..=1.0).contains(&c2) {
             return Err(unreachable());
         }
         let q2 = -(1.0 - c2 * c2).sqrt().atan2(c2);
-        let q1 = wy.atan2(wx)
-            - (self.stick_m * q2.sin()).atan2(self.boom_m + self.stick_m * q2.cos());
+        let q1 =
+            wy.atan2(wx) - (self.stick_m * q2.sin()).atan2(self.boom_m + self.stick_m * q2.cos());
         let q3 = pose.theta_rad - q1 - q2;
         Ok([q1, q2, q3])
     }

@@ -131,7 +131,10 @@ impl CutSpec {
         let p2 = [p1[0] - run, bottom_y];
         let p3 = [p1[0] - self.length_m, bottom_y];
         let rise = self.depth_m + self.lift_clearance_m;
-        let p4 = [p3[0] - rise / self.lift_angle_rad.tan(), self.surface_y_m + self.lift_clearance_m];
+        let p4 = [
+            p3[0] - rise / self.lift_angle_rad.tan(),
+            self.surface_y_m + self.lift_clearance_m,
+        ];
         [p1, p2, p3, p4]
     }
 
@@ -194,7 +197,9 @@ impl JointReference {
         let mut feedforward_ma = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
         for j in 0..3 {
             inverse_history(&models[j], &q_rad[j], period_s, &mut feedforward_ma[j]);
-            let peak = feedforward_ma[j].iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+            let peak = feedforward_ma[j]
+                .iter()
+                .fold(0.0_f64, |m, v| m.max(v.abs()));
             if peak > VALVE_LIMIT_MA {
                 return Err(ParamError::OutOfRange {
                     name: "feedforward_ma (the motion is too fast for the valves)",

@@ -12,7 +12,8 @@ use control_core::trajectory::JointReference;
 use control_core::{Joint, JointModel, ParamError};
 
 fn hold_reference(n: usize) -> JointReference {
-    JointReference::from_positions([vec![0.0; n], vec![-1.0; n], vec![4.7; n]], &models(), T).unwrap()
+    JointReference::from_positions([vec![0.0; n], vec![-1.0; n], vec![4.7; n]], &models(), T)
+        .unwrap()
 }
 
 fn boom_integral(ctrl: &mut ArmController, boom_rad: f64) -> f64 {
@@ -25,7 +26,10 @@ fn boom_integral(ctrl: &mut ArmController, boom_rad: f64) -> f64 {
 #[test]
 fn eq_4_5_anti_windup_freezes_and_releases() {
     let mut ctrl = controller(ControllerKind::Pi, DobKind::Robust);
-    ctrl.load(PassPlan::without_prediction(hold_reference(1000)), [0.0, -1.0, 4.7]);
+    ctrl.load(
+        PassPlan::without_prediction(hold_reference(1000)),
+        [0.0, -1.0, 4.7],
+    );
     // Error 0.1 rad: u_p = 15.7 mA ≥ 10, u_i = 0 → y_e·u_i = 0 ≥ 0 → frozen.
     for _ in 0..20 {
         assert_eq!(boom_integral(&mut ctrl, -0.1), 0.0);
@@ -35,7 +39,10 @@ fn eq_4_5_anti_windup_freezes_and_releases() {
     let mut frozen_at = None;
     for tick in 0..2000 {
         let u_i = boom_integral(&mut ctrl, -0.01);
-        assert!(u_i >= last, "integral must not decrease with a positive error");
+        assert!(
+            u_i >= last,
+            "integral must not decrease with a positive error"
+        );
         if u_i == last && tick > 0 {
             frozen_at = Some(u_i);
             break;
@@ -44,7 +51,10 @@ fn eq_4_5_anti_windup_freezes_and_releases() {
     }
     let frozen = frozen_at.expect("the integrator must freeze at the threshold");
     let u_p = 157.0 * 0.01;
-    assert!(frozen + u_p >= 10.0 && frozen + u_p < 10.2, "froze at u_i = {frozen} (u_p {u_p})");
+    assert!(
+        frozen + u_p >= 10.0 && frozen + u_p < 10.2,
+        "froze at u_i = {frozen} (u_p {u_p})"
+    );
     // Error reverses: y_e·u_i < 0 → integrates (unwinds) although |u| was at the threshold.
     let before = boom_integral(&mut ctrl, -0.01);
     let after = boom_integral(&mut ctrl, 0.01);
@@ -55,7 +65,10 @@ fn eq_4_5_anti_windup_freezes_and_releases() {
 #[test]
 fn output_saturates_at_the_valve_limit() {
     let mut ctrl = controller(ControllerKind::P, DobKind::Robust);
-    ctrl.load(PassPlan::without_prediction(hold_reference(10)), [0.0, -1.0, 4.7]);
+    ctrl.load(
+        PassPlan::without_prediction(hold_reference(10)),
+        [0.0, -1.0, 4.7],
+    );
     let cmd = ctrl.step([-0.2, -1.0, 4.7], T);
     assert_eq!(cmd.valve_ma[0], 10.0);
     assert!(cmd.joints[0].saturated);
@@ -77,10 +90,18 @@ fn assert_neutral_fault(cmd: control_core::controller::ArmCommand) -> Fault {
 fn nan_measurement_faults_to_neutral_and_latches() {
     for kind in ControllerKind::ALL {
         let mut ctrl = controller(kind, DobKind::Robust);
-        ctrl.load(PassPlan::without_prediction(hold_reference(100)), [0.0, -1.0, 4.7]);
+        ctrl.load(
+            PassPlan::without_prediction(hold_reference(100)),
+            [0.0, -1.0, 4.7],
+        );
         ctrl.step([0.0, -1.0, 4.7], T);
         let f = assert_neutral_fault(ctrl.step([0.0, f64::NAN, 4.7], T));
-        assert_eq!(f, Fault::NonFiniteMeasurement { joint: Joint::Stick });
+        assert_eq!(
+            f,
+            Fault::NonFiniteMeasurement {
+                joint: Joint::Stick
+            }
+        );
         // Good measurements do not clear it.
         assert_neutral_fault(ctrl.step([0.0, -1.0, 4.7], T));
         ctrl.clear_fault();
@@ -93,15 +114,33 @@ fn nan_measurement_faults_to_neutral_and_latches() {
 #[test]
 fn out_of_range_jump_and_bad_period_fault() {
     let mut ctrl = controller(ControllerKind::PDobIlc, DobKind::Robust);
-    ctrl.load(PassPlan::without_prediction(hold_reference(100)), [0.0, -1.0, 4.7]);
+    ctrl.load(
+        PassPlan::without_prediction(hold_reference(100)),
+        [0.0, -1.0, 4.7],
+    );
     let f = assert_neutral_fault(ctrl.step([3.0, -1.0, 4.7], T));
-    assert!(matches!(f, Fault::MeasurementOutOfRange { joint: Joint::Boom, .. }));
+    assert!(matches!(
+        f,
+        Fault::MeasurementOutOfRange {
+            joint: Joint::Boom,
+            ..
+        }
+    ));
 
     let mut ctrl = controller(ControllerKind::P, DobKind::Robust);
-    ctrl.load(PassPlan::without_prediction(hold_reference(100)), [0.0, -1.0, 4.7]);
+    ctrl.load(
+        PassPlan::without_prediction(hold_reference(100)),
+        [0.0, -1.0, 4.7],
+    );
     ctrl.step([0.0, -1.0, 4.7], T);
     let f = assert_neutral_fault(ctrl.step([0.0, -1.0, 5.2], T));
-    assert!(matches!(f, Fault::MeasurementJump { joint: Joint::Bucket, .. }));
+    assert!(matches!(
+        f,
+        Fault::MeasurementJump {
+            joint: Joint::Bucket,
+            ..
+        }
+    ));
 
     let mut ctrl = controller(ControllerKind::P, DobKind::Robust);
     let f = assert_neutral_fault(ctrl.step([0.0, -1.0, 4.7], f64::NAN));
@@ -111,16 +150,31 @@ fn out_of_range_jump_and_bad_period_fault() {
 /// Bad parameters are typed errors, not panics.
 #[test]
 fn invalid_parameters_are_refused() {
-    assert!(matches!(JointModel::new(0.09, 0.0), Err(ParamError::NotPositive { name: "tau_s", .. })));
-    assert!(matches!(JointModel::new(0.09, -0.1), Err(ParamError::NotPositive { .. })));
-    assert!(matches!(JointModel::new(f64::NAN, 0.1), Err(ParamError::NotFinite { .. })));
+    assert!(matches!(
+        JointModel::new(0.09, 0.0),
+        Err(ParamError::NotPositive { name: "tau_s", .. })
+    ));
+    assert!(matches!(
+        JointModel::new(0.09, -0.1),
+        Err(ParamError::NotPositive { .. })
+    ));
+    assert!(matches!(
+        JointModel::new(f64::NAN, 0.1),
+        Err(ParamError::NotFinite { .. })
+    ));
 
     let mut cfg = ControllerConfig::thesis(ControllerKind::P, DobKind::Robust);
     cfg.gains[1].kp_ma_per_rad = -1.0;
-    assert!(matches!(ArmController::new(cfg), Err(ParamError::Negative { .. })));
+    assert!(matches!(
+        ArmController::new(cfg),
+        Err(ParamError::Negative { .. })
+    ));
     let mut cfg = ControllerConfig::thesis(ControllerKind::Pi, DobKind::Robust);
     cfg.gains[0].ki_ma_per_rad_s = f64::NAN;
-    assert!(matches!(ArmController::new(cfg), Err(ParamError::NotFinite { .. })));
+    assert!(matches!(
+        ArmController::new(cfg),
+        Err(ParamError::NotFinite { .. })
+    ));
     let mut cfg = ControllerConfig::thesis(ControllerKind::PDob, DobKind::Linear);
     cfg.models[2].tau_s = 0.0;
     assert!(ArmController::new(cfg).is_err());
@@ -135,7 +189,10 @@ fn invalid_parameters_are_refused() {
         Err(ParamError::LengthMismatch { .. })
     ));
     assert!("p-dbo-ilc".parse::<ControllerKind>().is_err());
-    assert_eq!("p-dob-ilc".parse::<ControllerKind>().unwrap(), ControllerKind::PDobIlc);
+    assert_eq!(
+        "p-dob-ilc".parse::<ControllerKind>().unwrap(),
+        ControllerKind::PDobIlc
+    );
 }
 
 /// Identical inputs give bit-identical outputs (the controller has no hidden state
@@ -144,7 +201,11 @@ fn invalid_parameters_are_refused() {
 fn controller_is_deterministic() {
     let run = || {
         let mut c = controller(ControllerKind::PDobIlc, DobKind::Robust);
-        run_pass(&mut c, PassPlan::without_prediction(cut().joints), &soil_like)
+        run_pass(
+            &mut c,
+            PassPlan::without_prediction(cut().joints),
+            &soil_like,
+        )
     };
     assert_eq!(run(), run());
 }

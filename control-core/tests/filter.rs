@@ -98,10 +98,16 @@ fn filtfilt_and_lfilter_match_scipy() {
         let tol = if order <= 4 { 1e-11 } else { 1e-10 };
         let ff = f.filtfilt(&x).unwrap();
         let e = max_rel_err(&ff, &floats(&c["filtfilt"]));
-        assert!(e < tol, "filtfilt order {order} {fc} Hz on {name}: rel err {e:e}");
+        assert!(
+            e < tol,
+            "filtfilt order {order} {fc} Hz on {name}: rel err {e:e}"
+        );
         let lf = f.lfilter(&x);
         let e = max_rel_err(&lf, &floats(&c["lfilter"]));
-        assert!(e < tol, "lfilter order {order} {fc} Hz on {name}: rel err {e:e}");
+        assert!(
+            e < tol,
+            "lfilter order {order} {fc} Hz on {name}: rel err {e:e}"
+        );
     }
 }
 

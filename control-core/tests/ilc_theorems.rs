@@ -10,11 +10,19 @@ use control_core::controller::{ControllerKind, DobKind, PassPlan};
 use control_core::ilc::{Ilc, QFilter};
 use control_core::joint::DiscreteJointPlant;
 
-fn learn_and_run(kind: ControllerKind, d1: &dyn Fn(usize, usize) -> f64, d2: &dyn Fn(usize, usize) -> f64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+fn learn_and_run(
+    kind: ControllerKind,
+    d1: &dyn Fn(usize, usize) -> f64,
+    d2: &dyn Fn(usize, usize) -> f64,
+) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
     let cut = cut();
     let mut ctrl = controller(kind, DobKind::Robust);
     let mut ilc = Ilc::new(models(), QFilter::Identity, T).unwrap();
-    let first = run_pass(&mut ctrl, PassPlan::without_prediction(cut.joints.clone()), d1);
+    let first = run_pass(
+        &mut ctrl,
+        PassPlan::without_prediction(cut.joints.clone()),
+        d1,
+    );
     ilc.update(&first.measured_rad, &first.valve_ma).unwrap();
     let plan = PassPlan::with_prediction(cut.joints.clone(), ilc.prediction(cut.len())).unwrap();
     let second = run_pass(&mut ctrl, plan, d2);
@@ -38,8 +46,14 @@ fn theorem_5_1_p_ilc_converges_in_one_pass() {
     for j in 0..3 {
         let e1 = joint_rms(&first, j);
         let e2 = joint_rms(&second, j);
-        assert!(e1 > 1e-4, "joint {j}: the disturbance must cause a visible error on pass 1 ({e1})");
-        assert!(e2 < 1e-9, "joint {j}: pass 2 error {e2} rad should vanish (pass 1: {e1})");
+        assert!(
+            e1 > 1e-4,
+            "joint {j}: the disturbance must cause a visible error on pass 1 ({e1})"
+        );
+        assert!(
+            e2 < 1e-9,
+            "joint {j}: pass 2 error {e2} rad should vanish (pass 1: {e1})"
+        );
     }
 }
 
@@ -56,7 +70,10 @@ fn theorem_5_1_p_dob_ilc_converges_in_one_pass() {
         let e1 = joint_rms(&first, j);
         let e2 = joint_rms(&second, j);
         let from_free = rms((0..second.len()).map(|k| second[k][j] - free[k][j]));
-        assert!(e1 > 2.0 * joint_rms(&free, j), "joint {j}: pass 1 must show the disturbance");
+        assert!(
+            e1 > 2.0 * joint_rms(&free, j),
+            "joint {j}: pass 1 must show the disturbance"
+        );
         assert!(
             from_free < 0.01 * e1,
             "joint {j}: pass 2 differs from a disturbance-free pass by {from_free} (pass 1 error {e1}, pass 2 {e2})"
@@ -69,7 +86,8 @@ fn theorem_5_1_p_dob_ilc_converges_in_one_pass() {
 #[test]
 fn eq_2_40_error_follows_the_disturbance_change() {
     let d1 = |j: usize, k: usize| soil_like(j, k);
-    let d2 = |j: usize, k: usize| 1.3 * soil_like(j, k) + 0.4 * ((k as f64) * T * 1.7 + j as f64).sin();
+    let d2 =
+        |j: usize, k: usize| 1.3 * soil_like(j, k) + 0.4 * ((k as f64) * T * 1.7 + j as f64).sin();
     let (_, second) = learn_and_run(ControllerKind::PIlc, &d1, &d2);
     let kp = [157.0, 631.0, 986.0];
     let m = models();
@@ -84,7 +102,13 @@ fn eq_2_40_error_follows_the_disturbance_change() {
         }
         let diff = rms((0..second.len()).map(|k| second[k][j] - predicted[k]));
         let size = rms(predicted.iter().copied());
-        assert!(size > 1e-4, "joint {j}: the disturbance change must matter ({size})");
-        assert!(diff < 1e-9 * size.max(1.0), "joint {j}: error differs from −TΔd by {diff} (size {size})");
+        assert!(
+            size > 1e-4,
+            "joint {j}: the disturbance change must matter ({size})"
+        );
+        assert!(
+            diff < 1e-9 * size.max(1.0),
+            "joint {j}: error differs from −TΔd by {diff} (size {size})"
+        );
     }
 }

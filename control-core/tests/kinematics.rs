@@ -59,7 +59,12 @@ fn jacobian_matches_finite_differences() {
                 (p.theta_rad - m.theta_rad) / (2.0 * h),
             ];
             for r in 0..3 {
-                assert!((jac[r][c] - fd[r]).abs() < 1e-6, "J[{r}][{c}] at {q:?}: {} vs {}", jac[r][c], fd[r]);
+                assert!(
+                    (jac[r][c] - fd[r]).abs() < 1e-6,
+                    "J[{r}][{c}] at {q:?}: {} vs {}",
+                    jac[r][c],
+                    fd[r]
+                );
             }
         }
     }
@@ -68,9 +73,20 @@ fn jacobian_matches_finite_differences() {
 #[test]
 fn unreachable_points_are_typed_errors() {
     let g = ArmGeometry::default();
-    let far = TipPose { x_m: 4.0, y_m: 0.0, theta_rad: 0.0 };
-    assert!(matches!(g.inverse(&far), Err(ParamError::Unreachable { .. })));
-    let nan = TipPose { x_m: f64::NAN, y_m: 0.0, theta_rad: 0.0 };
+    let far = TipPose {
+        x_m: 4.0,
+        y_m: 0.0,
+        theta_rad: 0.0,
+    };
+    assert!(matches!(
+        g.inverse(&far),
+        Err(ParamError::Unreachable { .. })
+    ));
+    let nan = TipPose {
+        x_m: f64::NAN,
+        y_m: 0.0,
+        theta_rad: 0.0,
+    };
     assert!(g.inverse(&nan).is_err());
     assert!(ArmGeometry::new(1.0, -0.5, 0.5).is_err());
 }

@@ -38,7 +38,8 @@ fn a_control_tick_allocates_nothing() {
     for kind in ControllerKind::ALL {
         for dob in [DobKind::Linear, DobKind::Robust] {
             let mut ctrl = controller(kind, dob);
-            let plan = PassPlan::with_prediction(cut.joints.clone(), ilc.prediction(cut.len())).unwrap();
+            let plan =
+                PassPlan::with_prediction(cut.joints.clone(), ilc.prediction(cut.len())).unwrap();
             let mut plants = plants_at(cut.joints.angles(0));
             ctrl.load(plan, plants.map(|p| p.position_rad()));
             let mut measured_rad = Vec::with_capacity(cut.len() + 5);
@@ -56,7 +57,11 @@ fn a_control_tick_allocates_nothing() {
             // A fault path too.
             ctrl.step([f64::NAN; 3], T);
             let after = ALLOCATIONS.load(Ordering::SeqCst);
-            assert_eq!(after - before, 0, "{kind} with {dob:?} DOB allocated in the tick");
+            assert_eq!(
+                after - before,
+                0,
+                "{kind} with {dob:?} DOB allocated in the tick"
+            );
             // Learn for the next controller so the ILC path has a real prediction.
             let n = cut.len();
             let m = std::array::from_fn(|j| measured_rad[..n].iter().map(|q| q[j]).collect());

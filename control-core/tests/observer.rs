@@ -35,12 +35,25 @@ fn step_response(joint: Joint, law: DobLaw, step_ma: f64, seconds: f64) -> Vec<f
 #[test]
 fn fig_4_9_linear_dob_recovers_a_step() {
     for joint in Joint::ALL {
-        let est = step_response(joint, DobLaw::Linear(LinearDobGains::thesis(joint)), 2.0, 4.0);
+        let est = step_response(
+            joint,
+            DobLaw::Linear(LinearDobGains::thesis(joint)),
+            2.0,
+            4.0,
+        );
         let settled = &est[(2.5 / T) as usize..];
         for &e in settled {
-            assert!((e - 2.0).abs() < 0.04, "{}: estimate {e} mA after 2.5 s (step 2 mA)", joint.name());
+            assert!(
+                (e - 2.0).abs() < 0.04,
+                "{}: estimate {e} mA after 2.5 s (step 2 mA)",
+                joint.name()
+            );
         }
-        assert!(est.iter().all(|e| e.is_finite() && e.abs() < 10.0), "{}: bounded", joint.name());
+        assert!(
+            est.iter().all(|e| e.is_finite() && e.abs() < 10.0),
+            "{}: bounded",
+            joint.name()
+        );
     }
 }
 
@@ -49,11 +62,29 @@ fn fig_4_9_linear_dob_recovers_a_step() {
 #[test]
 fn fig_4_9_robust_dob_matches_linear() {
     for joint in Joint::ALL {
-        let lin = step_response(joint, DobLaw::Linear(LinearDobGains::thesis(joint)), 3.0, 4.0);
-        let rob = step_response(joint, DobLaw::Robust(RobustDobGains::thesis(joint)), 3.0, 4.0);
+        let lin = step_response(
+            joint,
+            DobLaw::Linear(LinearDobGains::thesis(joint)),
+            3.0,
+            4.0,
+        );
+        let rob = step_response(
+            joint,
+            DobLaw::Robust(RobustDobGains::thesis(joint)),
+            3.0,
+            4.0,
+        );
         let diff = rms(lin.iter().zip(&rob).map(|(a, b)| a - b));
-        assert!(diff < 0.03 * 3.0, "{}: robust differs from linear by {diff} mA RMS", joint.name());
-        assert!((rob.last().unwrap() - 3.0).abs() < 0.06, "{}: robust settles on the step", joint.name());
+        assert!(
+            diff < 0.03 * 3.0,
+            "{}: robust differs from linear by {diff} mA RMS",
+            joint.name()
+        );
+        assert!(
+            (rob.last().unwrap() - 3.0).abs() < 0.06,
+            "{}: robust settles on the step",
+            joint.name()
+        );
     }
 }
 
@@ -81,7 +112,11 @@ fn table_4_2_observer_is_unstable_with_kv_in_degrees() {
         let mut deg = rad;
         deg.kv_rad_per_s_per_ma = rad_to_deg(rad.kv_rad_per_s_per_ma);
         assert!(gains.is_stable(&rad), "{} stable in rad", joint.name());
-        assert!(!gains.is_stable(&deg), "{} unstable in degrees", joint.name());
+        assert!(
+            !gains.is_stable(&deg),
+            "{} unstable in degrees",
+            joint.name()
+        );
     }
 }
 
@@ -98,15 +133,25 @@ fn p_dob_removes_the_standing_error_of_p() {
     let step = |j: usize, k: usize| if k > 50 { [-4.0, -3.0, -2.0][j] } else { 0.0 };
     let mut p = controller(ControllerKind::P, DobKind::Robust);
     let mut pdob = controller(ControllerKind::PDob, DobKind::Robust);
-    let rp = run_pass(&mut p, PassPlan::without_prediction(reference.clone()), &step);
+    let rp = run_pass(
+        &mut p,
+        PassPlan::without_prediction(reference.clone()),
+        &step,
+    );
     let rd = run_pass(&mut pdob, PassPlan::without_prediction(reference), &step);
     for j in 0..3 {
         let kp = [157.0, 631.0, 986.0][j];
         let ep = error_rad(&rp, j)[399];
         let ed = error_rad(&rd, j)[399];
         let standing = -[-4.0, -3.0, -2.0][j] / kp;
-        assert!((ep - standing).abs() < 0.05 * standing.abs(), "joint {j}: P error {ep}, expected {standing}");
-        assert!(ed.abs() < 0.02 * standing.abs(), "joint {j}: P-DOB error {ed} vs P {ep}");
+        assert!(
+            (ep - standing).abs() < 0.05 * standing.abs(),
+            "joint {j}: P error {ep}, expected {standing}"
+        );
+        assert!(
+            ed.abs() < 0.02 * standing.abs(),
+            "joint {j}: P-DOB error {ed} vs P {ep}"
+        );
     }
 }
 
@@ -123,14 +168,24 @@ fn fig_5_2_dob_sees_only_the_prediction_error() {
     let record = run_pass(&mut ctrl, plan, &soil_like);
     // And free motion without prediction: the reference alone must not excite the DOB.
     let mut free = controller(ControllerKind::PDob, DobKind::Robust);
-    let free_rec = run_pass(&mut free, PassPlan::without_prediction(cut.joints.clone()), &|_, _| 0.0);
+    let free_rec = run_pass(
+        &mut free,
+        PassPlan::without_prediction(cut.joints.clone()),
+        &|_, _| 0.0,
+    );
     for j in 0..3 {
         let d_peak = max_abs(&exact[j]);
         let ff_peak = max_abs(&cut.joints.feedforward_ma[j]);
         let dob_peak = max_abs(&record.dob_ma[j]);
         let free_peak = max_abs(&free_rec.dob_ma[j]);
-        assert!(dob_peak < 0.1 * d_peak, "joint {j}: DOB {dob_peak} mA with exact prediction (d {d_peak})");
-        assert!(free_peak < 0.1 * ff_peak, "joint {j}: DOB {free_peak} mA on the reference alone (u_ff {ff_peak})");
+        assert!(
+            dob_peak < 0.1 * d_peak,
+            "joint {j}: DOB {dob_peak} mA with exact prediction (d {d_peak})"
+        );
+        assert!(
+            free_peak < 0.1 * ff_peak,
+            "joint {j}: DOB {free_peak} mA on the reference alone (u_ff {ff_peak})"
+        );
     }
 }
 
@@ -140,7 +195,15 @@ fn p_dob_ilc_without_prediction_is_p_dob() {
     let cut = cut();
     let mut a = controller(ControllerKind::PDobIlc, DobKind::Robust);
     let mut b = controller(ControllerKind::PDob, DobKind::Robust);
-    let ra = run_pass(&mut a, PassPlan::without_prediction(cut.joints.clone()), &soil_like);
-    let rb = run_pass(&mut b, PassPlan::without_prediction(cut.joints.clone()), &soil_like);
+    let ra = run_pass(
+        &mut a,
+        PassPlan::without_prediction(cut.joints.clone()),
+        &soil_like,
+    );
+    let rb = run_pass(
+        &mut b,
+        PassPlan::without_prediction(cut.joints.clone()),
+        &soil_like,
+    );
     assert_eq!(ra, rb);
 }

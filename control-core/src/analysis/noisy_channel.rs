@@ -113,7 +113,12 @@ pub enum Table21Row {
 }
 
 impl Table21Row {
-    pub const ALL: [Table21Row; 4] = [Table21Row::S1, Table21Row::S2, Table21Row::S3, Table21Row::S4];
+    pub const ALL: [Table21Row; 4] = [
+        Table21Row::S1,
+        Table21Row::S2,
+        Table21Row::S3,
+        Table21Row::S4,
+    ];
 
     /// (σ_n², σ_a²) of the row.
     pub fn noise_vars(self) -> (f64, f64) {
@@ -175,10 +180,7 @@ pub struct NoisyChannelResult {
 pub fn noisy_channel(p: &NoisyChannelParams) -> Result<NoisyChannelResult, ParamError> {
     p.validate()?;
     // Eq (2.24): P(s) = 25 / ((s² + 7s + 25)(0.01 s + 1)).
-    let plant = TransferFunction::new(
-        vec![25.0],
-        vec![0.01, 1.0 + 0.07, 7.0 + 0.25, 25.0],
-    )?;
+    let plant = TransferFunction::new(vec![25.0], vec![0.01, 1.0 + 0.07, 7.0 + 0.25, 25.0])?;
     let sys = plant.state_space().zoh(p.sample_period_s)?;
     let n_states = sys.phi.nrows();
     // Plain arrays for the inner loop (3 states).

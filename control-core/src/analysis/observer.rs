@@ -18,10 +18,10 @@ use nalgebra::Matrix3;
 use serde::Serialize;
 
 use super::lti::{FrequencyResponse, TransferFunction, log_grid};
+use crate::CONTROL_PERIOD_S;
 use crate::dob::{DOB_SUBSTEPS, Dob, DobLaw, LinearDobGains};
 use crate::error::ParamError;
 use crate::joint::{Joint, JointModel};
-use crate::CONTROL_PERIOD_S;
 
 /// Proportional gains K_p of Table 4.1, mA/rad.
 pub fn thesis_kp_ma_per_rad(joint: Joint) -> f64 {
@@ -45,11 +45,7 @@ pub fn dob_transfer(model: &JointModel, gains: &LinearDobGains) -> TransferFunct
 pub fn sensitivity_p_transfer(model: &JointModel, kp_ma_per_rad: f64) -> TransferFunction {
     TransferFunction {
         num: vec![model.tau_s, 1.0, 0.0],
-        den: vec![
-            model.tau_s,
-            1.0,
-            kp_ma_per_rad * model.kv_rad_per_s_per_ma,
-        ],
+        den: vec![model.tau_s, 1.0, kp_ma_per_rad * model.kv_rad_per_s_per_ma],
     }
 }
 
@@ -124,8 +120,8 @@ pub fn dob_report(model: &JointModel, gains: &LinearDobGains) -> DobReport {
         CONTROL_PERIOD_S,
         DOB_SUBSTEPS,
     ));
-    let implementation_converges =
-        discrete_spectral_radius < 1.0 && dob_implementation_converges(model, gains, discrete_spectral_radius);
+    let implementation_converges = discrete_spectral_radius < 1.0
+        && dob_implementation_converges(model, gains, discrete_spectral_radius);
     let stable = continuous_stable && implementation_converges;
     let settling_s = if continuous_stable {
         settling_time_s(&tf).unwrap_or(f64::INFINITY)
@@ -185,7 +181,7 @@ fn settling_time_s(tf: &TransferFunction) -> Option<f64> {
         .iter()
         .map(|p| -p.re)
         .fold(f64::INFINITY, f64::min);
-    if !(slowest > 0.0) {
+    if slowest.is_nan() || slowest <= 0.0 {
         return None;
     }
     let duration_s = (20.0 / slowest).clamp(5.0, 600.0);

@@ -81,7 +81,7 @@ pub fn welch(x: &[f64], fs_hz: f64, nperseg: usize) -> Result<Psd, ParamError> {
         }
     }
     // One-sided: double every bin but DC and (for even n) the Nyquist bin.
-    let last_doubled = if n % 2 == 0 { bins - 1 } else { bins };
+    let last_doubled = if n.is_multiple_of(2) { bins - 1 } else { bins };
     let density: Vec<f64> = acc
         .iter()
         .enumerate()

@@ -134,8 +134,10 @@ pub fn sensitivity_integral(
             "sensitivity magnitude must be finite and > 0 at every frequency",
         ));
     }
-    if freq_hz.windows(2).any(|w| !(w[1] > w[0])) {
-        return Err(ParamError::Degenerate("frequencies must be strictly increasing"));
+    if freq_hz.iter().any(|f| !f.is_finite()) || freq_hz.windows(2).any(|w| w[1] <= w[0]) {
+        return Err(ParamError::Degenerate(
+            "frequencies must be strictly increasing",
+        ));
     }
     let to_omega = 2.0 * PI / fs_hz;
     let half: f64 = freq_hz

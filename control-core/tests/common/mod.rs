@@ -3,7 +3,9 @@
 //! stepped in lockstep with simulated time).
 #![allow(dead_code)]
 
-use control_core::controller::{ArmController, ControllerConfig, ControllerKind, DobKind, PassPlan};
+use control_core::controller::{
+    ArmController, ControllerConfig, ControllerKind, DobKind, PassPlan,
+};
 use control_core::joint::DiscreteJointPlant;
 use control_core::kinematics::ArmGeometry;
 use control_core::metrics::PassRecord;

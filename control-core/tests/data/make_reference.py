@@ -16,6 +16,7 @@ import os
 import numpy as np
 import scipy
 import scipy.signal as sg
+from scipy.optimize import brentq
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -113,6 +114,45 @@ def main():
     with open(os.path.join(HERE, "welch_reference.json"), "w") as fh:
         json.dump({"meta": meta, "signals": signals_json, "welch": welch}, fh, indent=None)
         fh.write("\n")
+    with open(os.path.join(HERE, "dob_reference.json"), "w") as fh:
+        json.dump({"meta": meta, "dob": dob_reference()}, fh, indent=1)
+        fh.write("\n")
+
+
+def dob_reference():
+    """G_DOBu of section 4.2.2 with Table 3.1 (K_v deg→rad) and Table 4.2 linear gains:
+    -3 dB cut-off (last downward crossing of 1/sqrt(2), refined with brentq) and the
+    2 % settling time of scipy.signal.step on a 0.1 ms grid."""
+    joints = [
+        ("boom", 5.20, 0.10, 6.0, 300.0, 2000.0),
+        ("stick", 3.95, 0.10, 6.0, 325.0, 1200.0),
+        ("bucket", 9.16, 0.05, 10.0, 300.0, 800.0),
+    ]
+    out = []
+    for name, kv_deg, tau, l1, l2, l3 in joints:
+        kv = kv_deg * np.pi / 180.0
+        num = [kv * l3]
+        den = [tau, l1 * tau + 1.0, l2 * tau + l1, kv * l3]
+
+        def mag(w):
+            return abs(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))
+
+        w = np.logspace(-3, 5, 200001)
+        m = np.abs(np.polyval(num, 1j * w) / np.polyval(den, 1j * w))
+        i = np.where(m >= 1 / np.sqrt(2))[0][-1]
+        wc = brentq(lambda x: mag(x) - 1 / np.sqrt(2), w[i], w[i + 1], xtol=1e-14)
+        t = np.arange(0.0, 20.0, 1e-4)
+        _, y = sg.step((num, den), T=t)
+        last_out = np.where(np.abs(y - 1.0) > 0.02)[0][-1]
+        out.append(
+            {
+                "joint": name,
+                "cutoff_rad_per_s": wc,
+                "settling_s": float(t[last_out]),
+                "settling_grid_s": 1e-4,
+            }
+        )
+    return out
 
 
 if __name__ == "__main__":

@@ -57,7 +57,8 @@ pub fn run(args: AnalyzeArgs) -> anyhow::Result<()> {
             for joint in Joint::ALL {
                 let mut model = JointModel::thesis(joint);
                 if kv_in_degrees {
-                    model.kv_rad_per_s_per_ma = control_core::joint::rad_to_deg(model.kv_rad_per_s_per_ma);
+                    model.kv_rad_per_s_per_ma =
+                        control_core::joint::rad_to_deg(model.kv_rad_per_s_per_ma);
                 }
                 let report = analysis::dob_report(&model, &LinearDobGains::thesis(joint));
                 reports.insert(joint.name(), report);
@@ -65,7 +66,10 @@ pub fn run(args: AnalyzeArgs) -> anyhow::Result<()> {
             if json {
                 return super::print_json(&reports);
             }
-            println!("{:<8} {:>18} {:>11} {:>7}", "joint", "cut-off (rad/s)", "settling (s)", "stable");
+            println!(
+                "{:<8} {:>18} {:>11} {:>7}",
+                "joint", "cut-off (rad/s)", "settling (s)", "stable"
+            );
             for joint in Joint::ALL {
                 let r = &reports[joint.name()];
                 println!(
