@@ -16,6 +16,8 @@ pub mod ilc;
 pub mod joint;
 pub mod kinematics;
 pub mod metrics;
+pub mod sim;
+pub mod tillage;
 pub mod trajectory;
 
 pub use error::ParamError;

@@ -309,7 +309,9 @@ impl CutReference {
             steps(spec.lift_s),
             steps(spec.dump_s),
         );
-        let segments: [([f64; 2], [f64; 2], f64, f64, usize); 4] = [
+        // (from, to, θ from, θ to, samples) per phase.
+        type Segment = ([f64; 2], [f64; 2], f64, f64, usize);
+        let segments: [Segment; 4] = [
             (p1, p2, theta_p1, theta_p2, n_pen),
             (p2, p3, theta_p2, theta_p3, n_drag),
             (p3, p4, theta_p3, theta_p3, n_lift),

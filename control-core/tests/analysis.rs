@@ -431,6 +431,35 @@ fn dob_report_thesis_gains_rad_are_stable_with_plausible_cutoff_and_settling() {
 }
 
 #[test]
+fn dob_report_matches_scipy_reference() {
+    // Independent check of the same numbers: scipy.signal.step on a 0.1 ms grid and a
+    // brentq-refined −3 dB crossing (tests/data/make_reference.py, dob_reference.json).
+    let r: Value = serde_json::from_str(include_str!("data/dob_reference.json")).unwrap();
+    for c in r["dob"].as_array().unwrap() {
+        let joint = match c["joint"].as_str().unwrap() {
+            "boom" => Joint::Boom,
+            "stick" => Joint::Stick,
+            "bucket" => Joint::Bucket,
+            other => panic!("unknown joint {other}"),
+        };
+        let got = dob_report(&JointModel::thesis(joint), &LinearDobGains::thesis(joint));
+        let cutoff = c["cutoff_rad_per_s"].as_f64().unwrap();
+        let settling = c["settling_s"].as_f64().unwrap();
+        assert!(
+            within(got.cutoff_rad_per_s, cutoff, 1e-9),
+            "{joint:?}: cut-off {} vs scipy {cutoff}",
+            got.cutoff_rad_per_s
+        );
+        // Our 1 ms simulation with interpolated band crossing vs scipy's 0.1 ms grid.
+        assert!(
+            (got.settling_s - settling).abs() < 2e-4,
+            "{joint:?}: settling {} vs scipy {settling}",
+            got.settling_s
+        );
+    }
+}
+
+#[test]
 fn dob_cutoff_is_the_last_minus_3db_crossing() {
     for joint in Joint::ALL {
         let (m, g) = (JointModel::thesis(joint), LinearDobGains::thesis(joint));

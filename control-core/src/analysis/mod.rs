@@ -9,7 +9,7 @@
 //! - [`observer`]: frequency response of the linear DOB (G_DOBu, section 4.2.2,
 //!   Fig 4.14) and of the P-controller sensitivity S = 1/(1 + K P), and the DOB report
 //!   (cut-off, settling, stability) behind `excavator analyze dob`.
-//! - [`noisy_channel`]: the remote-preview example of section 2.2.3 (eq 2.24–2.26,
+//! - [`noisy_channel`](mod@noisy_channel): the remote-preview example of section 2.2.3 (eq 2.24–2.26,
 //!   Table 2.1), with the table's conventions spelled out.
 //!
 //! # Conventions (log base and factors)
@@ -22,7 +22,7 @@
 //!   "lower bound" `−2π C_p` (see [`sensitivity::attenuation_vs_bound`]).
 //! - Table 2.1: unsigned and doubled on both sides — attenuation
 //!   `−∫_{−π}^{π} log2(F_e/F_d) dω = −2 ∫ log2|S_de| dω` and bound
-//!   `2π log2(1 + σ_d²/σ_n²) = 2 · 2π C_p` (see [`noisy_channel`]).
+//!   `2π log2(1 + σ_d²/σ_n²) = 2 · 2π C_p` (see [`noisy_channel`](mod@noisy_channel)).
 
 pub mod lti;
 pub mod noisy_channel;

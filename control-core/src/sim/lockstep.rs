@@ -1,0 +1,321 @@
+//! Controller and simulated excavator stepped in lockstep, as fast as the CPU allows:
+//! multi-pass cuts and trenches for the `sim`, `compare` and `identify` tools and for
+//! the validation of SIMULATOR.md. The controller sees only what a real one would (the
+//! 12-bit encoders); metrics are computed from those measurements, as the thesis did.
+//!
+//! A pass is: approach p1 from above (joint-space moves under the P controller), then
+//! the N samples of the cut reference (penetration, drag, lift, dump) under the chosen
+//! controller with the ILC prediction learned so far, then the ILC update (eq 5.1).
+//! A trench (section 6.2.4) repeats cuts until each reaches the RMS target or its pass
+//! limit, tramming back between cuts and resetting the ILC.
+
+use serde::{Deserialize, Serialize};
+
+use crate::controller::{
+    ArmController, ControllerConfig, ControllerKind, DobKind, PassPlan, TickStatus,
+};
+use crate::error::{ParamError, positive};
+use crate::ilc::{Ilc, QFilter};
+use crate::kinematics::TipPose;
+use crate::metrics::{PassMetrics, PassRecord, pass_metrics};
+use crate::sim::soil::SoilSpec;
+use crate::sim::{Excavator, MachineSpec};
+use crate::trajectory::{CutReference, CutSpec, JointReference};
+use crate::{CONTROL_PERIOD_S, VALVE_LIMIT_MA};
+
+/// Everything a lockstep experiment needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Setup {
+    pub controller: ControllerKind,
+    pub dob: DobKind,
+    pub q_filter: QFilter,
+    pub cut: CutSpec,
+    pub soil: SoilSpec,
+    pub machine: MachineSpec,
+    pub seed: u64,
+}
+
+impl Setup {
+    /// The thesis's cut in chapter 6's field.
+    pub fn thesis(controller: ControllerKind, seed: u64) -> Self {
+        Self {
+            controller,
+            dob: DobKind::Robust,
+            q_filter: QFilter::default(),
+            cut: CutSpec::default(),
+            soil: SoilSpec::preset("marulan").expect("preset exists"),
+            machine: MachineSpec::default(),
+            seed,
+        }
+    }
+}
+
+/// One pass's results.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PassOutcome {
+    pub metrics: PassMetrics,
+    /// Bank volume dumped during the pass, m³.
+    pub soil_removed_m3: f64,
+    /// The controller faulted during the pass (the pass was aborted).
+    pub faulted: bool,
+}
+
+/// A cut in progress on the simulated machine.
+#[derive(Debug)]
+pub struct Lockstep {
+    setup: Setup,
+    machine: Excavator,
+    controller: ArmController,
+    transit: ArmController,
+    ilc: Ilc,
+    reference: CutReference,
+    /// The last recorded pass (for identification and plots).
+    last_record: Option<PassRecord>,
+    last_truth_tip: Vec<[f64; 2]>,
+}
+
+/// Height of the approach point above p1, m.
+const APPROACH_HEIGHT_M: f64 = 0.25;
+
+impl Lockstep {
+    pub fn new(setup: Setup) -> Result<Self, ParamError> {
+        let config = ControllerConfig::thesis(setup.controller, setup.dob);
+        let models = config.models;
+        let reference = CutReference::generate(
+            &setup.cut,
+            &setup.machine.geometry,
+            &models,
+            CONTROL_PERIOD_S,
+        )?;
+        let park = reference.joints.angles(reference.len() - 1);
+        let machine = Excavator::new(
+            setup.machine,
+            setup.soil.clone(),
+            park,
+            0.0,
+            setup.cut.surface_y_m,
+            setup.seed,
+        )?;
+        let controller = ArmController::new(config)?;
+        let transit = ArmController::new(ControllerConfig::thesis(ControllerKind::P, setup.dob))?;
+        let ilc = Ilc::new(models, setup.q_filter, CONTROL_PERIOD_S)?;
+        Ok(Self {
+            setup,
+            machine,
+            controller,
+            transit,
+            ilc,
+            reference,
+            last_record: None,
+            last_truth_tip: Vec::new(),
+        })
+    }
+
+    pub fn machine(&self) -> &Excavator {
+        &self.machine
+    }
+
+    pub fn reference(&self) -> &CutReference {
+        &self.reference
+    }
+
+    pub fn last_record(&self) -> Option<&PassRecord> {
+        self.last_record.as_ref()
+    }
+
+    /// World-frame tip path of the last pass (ground truth), m.
+    pub fn last_tip_path(&self) -> &[[f64; 2]] {
+        &self.last_truth_tip
+    }
+
+    pub fn setup(&self) -> &Setup {
+        &self.setup
+    }
+
+    /// Move in joint space to `target` under the P controller (not recorded).
+    fn move_to(&mut self, target: [f64; 3], duration_s: f64) -> Result<(), ParamError> {
+        let from = self.machine.measured_rad();
+        let models = self.controller.config().models;
+        let reference =
+            JointReference::transit(from, target, duration_s, &models, CONTROL_PERIOD_S)?;
+        // Settle for a short time at the end.
+        let n = reference.len();
+        self.transit.clear_fault();
+        self.transit
+            .load(PassPlan::without_prediction(reference), from);
+        for _ in 0..n + 30 {
+            let cmd = self
+                .transit
+                .step(self.machine.measured_rad(), CONTROL_PERIOD_S);
+            let valve = if matches!(cmd.status, TickStatus::Running { .. }) {
+                cmd.valve_ma
+            } else {
+                [0.0; 3]
+            };
+            self.machine.step(valve, CONTROL_PERIOD_S);
+        }
+        self.transit.unload();
+        Ok(())
+    }
+
+    /// Run one pass of the cut: approach, the recorded pass, the ILC update.
+    pub fn run_pass(&mut self) -> Result<PassOutcome, ParamError> {
+        let start = self.reference.joints.angles(0);
+        let p1 = self.reference.tip[0];
+        let above = self.setup.machine.geometry.inverse(&TipPose {
+            y_m: p1.y_m + APPROACH_HEIGHT_M,
+            ..p1
+        })?;
+        self.move_to(above, 2.5)?;
+        self.move_to(start, 1.5)?;
+
+        let n = self.reference.len();
+        let prediction = self.ilc.prediction(n);
+        let plan = PassPlan::with_prediction(self.reference.joints.clone(), prediction)?;
+        let mut record = PassRecord::with_capacity(CONTROL_PERIOD_S, n);
+        let mut tip_path = Vec::with_capacity(n);
+        let dumped_before = self.machine.truth().dumped_m3;
+        self.controller.clear_fault();
+        self.controller.load(plan, self.machine.measured_rad());
+        let mut faulted = false;
+        for _ in 0..n {
+            let cmd = self
+                .controller
+                .step(self.machine.measured_rad(), CONTROL_PERIOD_S);
+            if let TickStatus::Faulted(_) = cmd.status {
+                faulted = true;
+                break;
+            }
+            record.push(&cmd);
+            self.machine.step(cmd.valve_ma, CONTROL_PERIOD_S);
+            tip_path.push(self.machine.truth().tip_world_m);
+        }
+        self.controller.unload();
+        // Let the dump finish before the return.
+        for _ in 0..50 {
+            self.machine.step([0.0; 3], CONTROL_PERIOD_S);
+        }
+        let soil_removed_m3 = self.machine.truth().dumped_m3 - dumped_before;
+        if !faulted && self.setup.controller.uses_ilc() {
+            self.ilc.update(&record.measured_rad, &record.valve_ma)?;
+        }
+        let metrics = pass_metrics(&self.reference, &record, VALVE_LIMIT_MA);
+        self.last_record = Some(record);
+        self.last_truth_tip = tip_path;
+        Ok(PassOutcome {
+            metrics,
+            soil_removed_m3,
+            faulted,
+        })
+    }
+
+    /// Tram by `dx_m` (negative: backwards) to start a new cut; the ILC is reset.
+    pub fn tram(&mut self, dx_m: f64) -> Result<(), ParamError> {
+        // Raise the bucket clear before travelling.
+        let p1 = self.reference.tip[0];
+        let above = self.setup.machine.geometry.inverse(&TipPose {
+            y_m: p1.y_m + APPROACH_HEIGHT_M,
+            ..p1
+        })?;
+        self.move_to(above, 2.0)?;
+        self.machine.tram(dx_m);
+        self.ilc.reset();
+        Ok(())
+    }
+}
+
+/// Outcome of one cut of a trench.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CutOutcome {
+    pub passes: Vec<PassOutcome>,
+    pub final_dxy_rms_m: f64,
+    pub reached_target: bool,
+}
+
+/// Parameters of a trench (section 6.2.4).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrenchSpec {
+    pub length_m: f64,
+    pub tram_m: f64,
+    pub rms_target_m: f64,
+    pub max_passes_per_cut: usize,
+}
+
+impl Default for TrenchSpec {
+    fn default() -> Self {
+        Self {
+            length_m: 3.6,
+            tram_m: 0.9,
+            rms_target_m: 0.05,
+            max_passes_per_cut: 12,
+        }
+    }
+}
+
+impl TrenchSpec {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("length_m", self.length_m)?;
+        positive("tram_m", self.tram_m)?;
+        positive("rms_target_m", self.rms_target_m)?;
+        if self.max_passes_per_cut == 0 {
+            return Err(ParamError::NotPositive {
+                name: "max_passes_per_cut",
+                value: 0.0,
+            });
+        }
+        Ok(())
+    }
+
+    /// Number of cuts to cover the length with cuts of `cut_length_m`, trammed apart.
+    pub fn cuts(&self, cut_length_m: f64) -> usize {
+        if self.length_m <= cut_length_m {
+            1
+        } else {
+            1 + ((self.length_m - cut_length_m) / self.tram_m - 1e-9).ceil() as usize
+        }
+    }
+}
+
+/// Passes on one cut until d_xy RMS < target or the pass limit (the auto-cut rule).
+pub fn auto_cut(
+    sim: &mut Lockstep,
+    target_m: f64,
+    max_passes: usize,
+) -> Result<CutOutcome, ParamError> {
+    let mut passes = Vec::new();
+    let mut reached = false;
+    while passes.len() < max_passes {
+        let outcome = sim.run_pass()?;
+        let done = outcome.metrics.dxy_rms_m < target_m && !outcome.faulted;
+        passes.push(outcome);
+        if done {
+            reached = true;
+            break;
+        }
+    }
+    let final_dxy_rms_m = passes.last().map_or(f64::NAN, |p| p.metrics.dxy_rms_m);
+    Ok(CutOutcome {
+        passes,
+        final_dxy_rms_m,
+        reached_target: reached,
+    })
+}
+
+/// A whole trench: auto cut, tram back, reset ILC, repeat.
+pub fn trench(setup: Setup, spec: &TrenchSpec) -> Result<Vec<CutOutcome>, ParamError> {
+    spec.validate()?;
+    let cuts = spec.cuts(setup.cut.length_m);
+    let mut sim = Lockstep::new(setup)?;
+    let mut out = Vec::with_capacity(cuts);
+    for i in 0..cuts {
+        if i > 0 {
+            sim.tram(-spec.tram_m)?;
+        }
+        out.push(auto_cut(
+            &mut sim,
+            spec.rms_target_m,
+            spec.max_passes_per_cut,
+        )?);
+    }
+    Ok(out)
+}

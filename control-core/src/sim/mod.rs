@@ -1,0 +1,515 @@
+//! The simulated excavator (SIMULATOR.md): a Komatsu PC05-7 arm with gravity and
+//! rigid-body dynamics, cylinders, D633 flow-control valves on one shared
+//! pump/accumulator supply with relief, soil resistance from the fundamental equation
+//! of earthmoving on the cutting depth, a terrain profile carved by the bucket, bucket
+//! fill, pushing when full and dumping, a seeded heterogeneous soil, tramming, 12-bit
+//! encoders and port pressure transducers.
+//!
+//! Pure and deterministic: no IO, no clock, no global state; the same seed and the same
+//! commands give bit-identical outputs. [`Excavator::step`] advances one control period
+//! (10 ms) in fixed sub-steps (1 ms; the stiffest hydraulic mode is about 75 rad/s) with
+//! semi-implicit Euler, and allocates nothing.
+
+pub mod arm;
+pub mod hydraulics;
+pub mod lockstep;
+pub mod soil;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ParamError, non_negative, positive};
+use crate::joint::{Joint, JointModel};
+use crate::kinematics::{ArmGeometry, JointAngles};
+use arm::{ArmInertia, solve3};
+use hydraulics::{CylinderSpec, SupplySpec, ValveSpec, valve_flows};
+use soil::{GRAVITY_M_PER_S2, Ground, SoilSpec};
+
+/// Encoder resolution: 12-bit absolute (Table A.2).
+pub const ENCODER_COUNTS: u16 = 4096;
+pub const ENCODER_RESOLUTION_RAD: f64 = 2.0 * std::f64::consts::PI / ENCODER_COUNTS as f64;
+
+/// The bucket.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BucketSpec {
+    /// Cutting width, m (PC05-7 standard bucket, about 0.4 m).
+    pub width_m: f64,
+    /// Heaped capacity, m³ of loose soil (PC05-7: about 0.022–0.03 m³).
+    pub capacity_m3: f64,
+    /// Angle from the floor segment AB to the joint→tooth line, rad (same geometry as
+    /// the reference's orientation rule, section 3.2.2).
+    pub floor_angle_rad: f64,
+    /// Rake angle of the cutting face when the floor runs along the motion, rad.
+    pub nominal_rake_rad: f64,
+    /// Fraction of the resistance left when pulling straight up out of sheared soil
+    /// (Jarzebowski et al. 1995, section 3.2.2: the soil above the bucket is already
+    /// sheared, so lifting meets much less resistance than cutting).
+    pub lift_resistance_factor: f64,
+    /// Steepest effective rake angle, rad: a badly oriented bucket pushes soil with its
+    /// face or slides on its back, and the wedge model stops applying beyond this.
+    pub max_rake_rad: f64,
+    /// Fraction of the heap pushed ahead of a full bucket that the lift carries out of
+    /// the cut (the rest falls back where the bucket leaves the soil).
+    pub heap_carried_fraction: f64,
+    /// Bucket angle θ beyond which an open bucket out of the soil empties, rad.
+    pub dump_theta_rad: f64,
+    /// Time to empty a full bucket, s.
+    pub dump_time_s: f64,
+}
+
+impl Default for BucketSpec {
+    fn default() -> Self {
+        Self {
+            width_m: 0.40,
+            capacity_m3: 0.03,
+            floor_angle_rad: 40f64.to_radians(),
+            nominal_rake_rad: 40f64.to_radians(),
+            lift_resistance_factor: 0.2,
+            max_rake_rad: 70f64.to_radians(),
+            heap_carried_fraction: 0.5,
+            dump_theta_rad: 4.4,
+            dump_time_s: 0.6,
+        }
+    }
+}
+
+/// Everything that parameterises the machine (not the soil).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MachineSpec {
+    pub geometry: ArmGeometry,
+    pub inertia: ArmInertia,
+    pub cylinders: [CylinderSpec; 3],
+    pub valves: [ValveSpec; 3],
+    pub supply: SupplySpec,
+    pub bucket: BucketSpec,
+    /// Encoder zero per joint: angle = offset + counts · resolution, rad.
+    pub encoder_offset_rad: [f64; 3],
+    /// Standard deviation of the port pressure transducer noise, Pa.
+    pub pressure_noise_pa: f64,
+    /// Travel speed when tramming, m/s (Table A.2: 1.8 km/h).
+    pub travel_speed_m_per_s: f64,
+}
+
+impl Default for MachineSpec {
+    fn default() -> Self {
+        let cylinders = Joint::ALL.map(CylinderSpec::pc05);
+        let supply = SupplySpec::default();
+        // Valves sized at a mid-range supply pressure (the accumulator works between the
+        // 7 MPa pre-charge and the 18.6 MPa relief).
+        let valves = std::array::from_fn(|j| {
+            ValveSpec::sized_for(&JointModel::thesis(Joint::ALL[j]), &cylinders[j], 14e6)
+        });
+        Self {
+            geometry: ArmGeometry::default(),
+            inertia: ArmInertia::default(),
+            cylinders,
+            valves,
+            supply,
+            bucket: BucketSpec::default(),
+            encoder_offset_rad: [-2.0, -3.5, 2.0],
+            pressure_noise_pa: 0.05e6,
+            travel_speed_m_per_s: 0.5,
+        }
+    }
+}
+
+/// What the PLCs measure (Appendix A).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SensorReadings {
+    /// 12-bit absolute encoder counts, boom/stick/bucket.
+    pub encoder_counts: [u16; 3],
+    /// Valve port pressures (A, B) per joint, Pa.
+    pub port_pressure_pa: [[f64; 2]; 3],
+    pub supply_pressure_pa: f64,
+}
+
+/// Ground truth the controller never sees (for metrics, plots, tests).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TruthState {
+    pub time_s: f64,
+    pub joint_rad: [f64; 3],
+    pub joint_rate_rad_per_s: [f64; 3],
+    /// Machine (boom foot) position along the trench, world x, m.
+    pub base_x_m: f64,
+    /// Bucket tip, world frame, m.
+    pub tip_world_m: [f64; 2],
+    /// Soil resistance at the tip, N (world frame).
+    pub soil_force_n: [f64; 2],
+    /// Loose soil in the bucket, m³.
+    pub bucket_fill_m3: f64,
+    /// Bank volume dumped since the start, m³.
+    pub dumped_m3: f64,
+    pub supply_pressure_pa: f64,
+    pub spool: [f64; 3],
+}
+
+/// Deterministic random source for sensor noise.
+#[derive(Debug, Clone)]
+struct Noise {
+    rng: ChaCha8Rng,
+    normal: Normal<f64>,
+}
+
+/// The excavator and its ground.
+#[derive(Debug, Clone)]
+pub struct Excavator {
+    spec: MachineSpec,
+    ground: Ground,
+    time_s: f64,
+    base_x_m: f64,
+    q: JointAngles,
+    qd: [f64; 3],
+    spool: [f64; 3],
+    pressure_pa: [[f64; 2]; 3],
+    supply_pa: f64,
+    /// Loose volume in the bucket, m³.
+    fill_m3: f64,
+    /// Loose soil pushed ahead of a full bucket, m³.
+    heap_m3: f64,
+    /// Loose soil heaped on the bucket after leaving the cut, m³ (dumped with it).
+    carried_m3: f64,
+    dumped_bank_m3: f64,
+    soil_force_n: [f64; 2],
+    noise: Noise,
+}
+
+/// Sub-steps per control period.
+const SUBSTEPS: usize = 10;
+
+impl Excavator {
+    /// A machine at rest at joint angles `q`, boom foot at world x = `base_x_m`, on
+    /// flat ground at `surface_y_m` (relative to the boom foot), with the soil's field
+    /// drawn from `seed`. The supply starts charged to the relief pressure and every
+    /// cylinder's pressures hold the arm still against gravity.
+    pub fn new(
+        spec: MachineSpec,
+        soil: SoilSpec,
+        q: JointAngles,
+        base_x_m: f64,
+        surface_y_m: f64,
+        seed: u64,
+    ) -> Result<Self, ParamError> {
+        positive("bucket width_m", spec.bucket.width_m)?;
+        positive("bucket capacity_m3", spec.bucket.capacity_m3)?;
+        non_negative("pressure_noise_pa", spec.pressure_noise_pa)?;
+        positive("travel_speed_m_per_s", spec.travel_speed_m_per_s)?;
+        for c in &spec.cylinders {
+            positive("cylinder moment_arm_m", c.moment_arm_m)?;
+            positive("cylinder stroke_m", c.stroke_m)?;
+        }
+        let ground = Ground::new(soil, surface_y_m, base_x_m - 12.0, base_x_m + 4.0, seed)?;
+        let normal = Normal::new(0.0, spec.pressure_noise_pa.max(0.0)).map_err(|_| {
+            ParamError::NotFinite {
+                name: "pressure_noise_pa",
+                value: spec.pressure_noise_pa,
+            }
+        })?;
+        let mut machine = Self {
+            spec,
+            ground,
+            time_s: 0.0,
+            base_x_m,
+            q,
+            qd: [0.0; 3],
+            spool: [0.0; 3],
+            pressure_pa: [[0.0; 2]; 3],
+            supply_pa: spec.supply.relief_pa,
+            fill_m3: 0.0,
+            heap_m3: 0.0,
+            carried_m3: 0.0,
+            dumped_bank_m3: 0.0,
+            soil_force_n: [0.0; 2],
+            noise: Noise {
+                rng: ChaCha8Rng::seed_from_u64(seed ^ 0x005e_ed0f_5e45),
+                normal,
+            },
+        };
+        machine.balance_pressures();
+        Ok(machine)
+    }
+
+    /// Chamber pressures that hold the current posture against gravity, with the rod
+    /// side at a moderate preload.
+    fn balance_pressures(&mut self) {
+        let terms =
+            self.spec
+                .inertia
+                .terms(&self.spec.geometry, &self.q, &[0.0; 3], self.payload_kg());
+        for j in 0..3 {
+            let c = &self.spec.cylinders[j];
+            // τ = dir · r · (p_A A − p_B B) must equal the gravity torque.
+            let force = terms.bias_nm[j] / (c.direction * c.moment_arm_m);
+            let preload = 2.0e6;
+            let pa = (force + preload * c.rod_area_m2()) / c.head_area_m2();
+            let (pa, pb) = if pa >= self.spec.supply.tank_pa {
+                (pa, preload)
+            } else {
+                (2.0e6, (2.0e6 * c.head_area_m2() - force) / c.rod_area_m2())
+            };
+            self.pressure_pa[j] = [pa.clamp(1e4, 20e6), pb.clamp(1e4, 20e6)];
+        }
+    }
+
+    pub fn spec(&self) -> &MachineSpec {
+        &self.spec
+    }
+
+    pub fn ground(&self) -> &Ground {
+        &self.ground
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    pub fn joint_rad(&self) -> JointAngles {
+        self.q
+    }
+
+    pub fn base_x_m(&self) -> f64 {
+        self.base_x_m
+    }
+
+    fn payload_kg(&self) -> f64 {
+        (self.fill_m3 + self.carried_m3) / self.ground.spec().swell_factor
+            * self.ground.spec().density_kg_per_m3
+    }
+
+    /// Ground truth for metrics and plots.
+    pub fn truth(&self) -> TruthState {
+        let tip = self.spec.geometry.forward(&self.q);
+        TruthState {
+            time_s: self.time_s,
+            joint_rad: self.q,
+            joint_rate_rad_per_s: self.qd,
+            base_x_m: self.base_x_m,
+            tip_world_m: [self.base_x_m + tip.x_m, tip.y_m],
+            soil_force_n: self.soil_force_n,
+            bucket_fill_m3: self.fill_m3,
+            dumped_m3: self.dumped_bank_m3,
+            supply_pressure_pa: self.supply_pa,
+            spool: self.spool,
+        }
+    }
+
+    /// Encoder counts of a joint angle.
+    pub fn encoder_counts(&self, joint: usize, angle_rad: f64) -> u16 {
+        let counts =
+            ((angle_rad - self.spec.encoder_offset_rad[joint]) / ENCODER_RESOLUTION_RAD).floor();
+        (counts.rem_euclid(ENCODER_COUNTS as f64)) as u16
+    }
+
+    /// The angle the controller reads from encoder counts (the centre of the count).
+    pub fn angle_from_counts(spec: &MachineSpec, joint: usize, counts: u16) -> f64 {
+        spec.encoder_offset_rad[joint] + (counts as f64 + 0.5) * ENCODER_RESOLUTION_RAD
+    }
+
+    /// Sample the sensors (encoders quantised to 12 bits, pressures with transducer noise).
+    pub fn read_sensors(&mut self) -> SensorReadings {
+        let mut port = self.pressure_pa;
+        if self.spec.pressure_noise_pa > 0.0 {
+            for p in port.iter_mut().flatten() {
+                *p += self.noise.normal.sample(&mut self.noise.rng);
+            }
+        }
+        SensorReadings {
+            encoder_counts: std::array::from_fn(|j| self.encoder_counts(j, self.q[j])),
+            port_pressure_pa: port,
+            supply_pressure_pa: self.supply_pa,
+        }
+    }
+
+    /// Joint angles as the controller sees them (through the encoders).
+    pub fn measured_rad(&self) -> [f64; 3] {
+        std::array::from_fn(|j| {
+            Self::angle_from_counts(&self.spec, j, self.encoder_counts(j, self.q[j]))
+        })
+    }
+
+    /// Move the machine along the trench by `dx_m` (negative: backwards). The arm is
+    /// held; the terrain stays where it is in the world. Takes travel time.
+    pub fn tram(&mut self, dx_m: f64) -> f64 {
+        let duration_s = dx_m.abs() / self.spec.travel_speed_m_per_s;
+        self.base_x_m += dx_m;
+        self.time_s += duration_s;
+        self.qd = [0.0; 3];
+        duration_s
+    }
+
+    /// Advance one control period `period_s` with valve commands (mA, clamped to the
+    /// valves' ±10 mA). Non-finite commands are treated as neutral.
+    pub fn step(&mut self, command_ma: [f64; 3], period_s: f64) {
+        let h = period_s / SUBSTEPS as f64;
+        let command = command_ma.map(|u| if u.is_finite() { u } else { 0.0 });
+        for _ in 0..SUBSTEPS {
+            self.substep(&command, h);
+        }
+        self.time_s += period_s;
+    }
+
+    fn substep(&mut self, command_ma: &[f64; 3], h: f64) {
+        let spec = &self.spec;
+        let supply = &spec.supply;
+        // Valves: spool lag, orifice flows, supply draw.
+        let mut draw = 0.0;
+        let mut force_n = [0.0; 3];
+        for j in 0..3 {
+            let valve = &spec.valves[j];
+            let target = (command_ma[j] / valve.full_scale_ma).clamp(-1.0, 1.0);
+            self.spool[j] += h / valve.spool_time_constant_s * (target - self.spool[j]);
+            let c = &spec.cylinders[j];
+            let [pa, pb] = self.pressure_pa[j];
+            // Positive joint command must move the joint positively: the spool direction
+            // maps through the cylinder's mounting.
+            let (qa, qb, qs) = valve_flows(
+                valve,
+                self.spool[j] * c.direction,
+                self.supply_pa,
+                supply.tank_pa,
+                pa,
+                pb,
+            );
+            draw += qs;
+            let x = c.extension_m(self.q[j]);
+            let xd = c.direction * c.moment_arm_m * self.qd[j];
+            let leak = c.leakage_m3_per_s_pa * (pa - pb);
+            let va = c.dead_volume_m3 + c.head_area_m2() * x.clamp(0.0, c.stroke_m);
+            let vb = c.dead_volume_m3 + c.rod_area_m2() * (c.stroke_m - x).clamp(0.0, c.stroke_m);
+            let beta = supply.bulk_modulus_pa;
+            let pa_new = pa + h * beta / va * (qa - c.head_area_m2() * xd - leak);
+            let pb_new = pb + h * beta / vb * (qb + c.rod_area_m2() * xd + leak);
+            // Anti-cavitation checks (tank) and port reliefs bound the chamber pressures.
+            self.pressure_pa[j] = [
+                pa_new.clamp(1e4, supply.port_relief_pa),
+                pb_new.clamp(1e4, supply.port_relief_pa),
+            ];
+            let friction =
+                c.coulomb_friction_n * (xd / 0.005).tanh() + c.viscous_friction_n_s_per_m * xd;
+            let f = self.pressure_pa[j][0] * c.head_area_m2()
+                - self.pressure_pa[j][1] * c.rod_area_m2()
+                - friction;
+            force_n[j] = c.direction * c.moment_arm_m * f;
+        }
+        // Supply node.
+        let net = supply.pump_flow_m3_per_s - supply.relief_flow(self.supply_pa) - draw;
+        self.supply_pa = (self.supply_pa + h * net / supply.compliance_m3_per_pa(self.supply_pa))
+            .clamp(
+                supply.tank_pa,
+                supply.relief_pa + 2.0 * supply.relief_override_pa,
+            );
+
+        // Soil at the bucket tip.
+        let geometry = &spec.geometry;
+        let tip = geometry.forward(&self.q);
+        let tip_world = [self.base_x_m + tip.x_m, tip.y_m];
+        let jac = geometry.jacobian(&self.q);
+        let v = [
+            jac[0][0] * self.qd[0] + jac[0][1] * self.qd[1] + jac[0][2] * self.qd[2],
+            jac[1][0] * self.qd[0] + jac[1][1] * self.qd[1] + jac[1][2] * self.qd[2],
+        ];
+        let speed = v[0].hypot(v[1]);
+        let bucket = &spec.bucket;
+        let full = self.fill_m3 >= bucket.capacity_m3;
+        let soil_density = self.ground.spec().density_kg_per_m3;
+        let mut soil_force = [0.0; 2];
+        if speed > 1e-9 {
+            let motion = v[1].atan2(v[0]);
+            // Mis-orientation (floor not along the motion) pushes soil with the face or
+            // the back of the bucket: a steeper effective rake, more resistance.
+            let floor = tip.theta_rad - bucket.floor_angle_rad;
+            let mis = wrap(floor - motion);
+            let rake = (bucket.nominal_rake_rad + mis.abs()).min(bucket.max_rake_rad);
+            // A full bucket pushes a heap of soil ahead of it: its weight over the bucket's
+            // footprint is a surcharge on the failure wedge (the q term of the FEE).
+            let heap_height_m = (self.heap_m3 / (bucket.width_m * 0.3)).min(0.4);
+            let surcharge_pa = if full {
+                soil_density * GRAVITY_M_PER_S2 * heap_height_m
+            } else {
+                0.0
+            };
+            let heading = [v[0] / speed, v[1] / speed];
+            let resistance = self.ground.resistance_n(
+                tip_world[0],
+                tip_world[1],
+                heading,
+                rake,
+                bucket.width_m,
+                surcharge_pa,
+            );
+            let upward = heading[1].max(0.0);
+            let factor = 1.0 - (1.0 - bucket.lift_resistance_factor) * upward;
+            // Opposes the motion; regularised near standstill (Coulomb-like soil friction).
+            let magnitude = resistance * factor * (speed / 0.01).tanh();
+            soil_force = [-magnitude * v[0] / speed, -magnitude * v[1] / speed];
+        }
+        self.soil_force_n = soil_force;
+
+        // Arm dynamics: M q̈ = τ_cyl + Jᵀ F_soil − (c + g).
+        let payload = self.payload_kg();
+        let terms = spec.inertia.terms(geometry, &self.q, &self.qd, payload);
+        let mut tau = [0.0; 3];
+        for j in 0..3 {
+            tau[j] = force_n[j] + jac[0][j] * soil_force[0] + jac[1][j] * soil_force[1]
+                - terms.bias_nm[j];
+        }
+        let qdd = solve3(&terms.mass, &tau);
+        for j in 0..3 {
+            self.qd[j] += h * qdd[j];
+            let mut q = self.q[j] + h * self.qd[j];
+            // Cylinder end stops.
+            let c = &spec.cylinders[j];
+            let x = c.extension_m(q);
+            if x < 0.0 || x > c.stroke_m {
+                q = c.angle_at(x.clamp(0.0, c.stroke_m));
+                self.qd[j] = 0.0;
+            }
+            self.q[j] = q;
+        }
+
+        // Carving and filling.
+        let new_tip = geometry.forward(&self.q);
+        let new_world = [self.base_x_m + new_tip.x_m, new_tip.y_m];
+        let area = self.ground.carve(tip_world, new_world);
+        if area > 0.0 {
+            let loose = area * bucket.width_m * self.ground.spec().swell_factor;
+            let before = self.fill_m3;
+            self.fill_m3 = (before + loose).min(bucket.capacity_m3);
+            // What does not fit is pushed ahead of the bucket as a heap.
+            self.heap_m3 += before + loose - self.fill_m3;
+        }
+        let clear = new_world[1] > self.ground.height_at(new_world[0]) + 0.05;
+        if clear && self.heap_m3 > 0.0 {
+            // Leaving the soil: part of the heap rides out on the full bucket, the rest
+            // falls back into the cut where the bucket left it (no soil created or lost).
+            let carried = bucket.heap_carried_fraction * self.heap_m3;
+            let spilled = self.heap_m3 - carried;
+            self.ground.deposit(
+                new_world[0],
+                spilled / self.ground.spec().swell_factor / bucket.width_m,
+            );
+            self.carried_m3 += carried;
+            self.heap_m3 = 0.0;
+        }
+        // Dumping: bucket open (θ past the dump angle) and clear of the soil.
+        if self.fill_m3 + self.carried_m3 > 0.0
+            && clear
+            && new_tip.theta_rad > bucket.dump_theta_rad
+        {
+            let rate = bucket.capacity_m3 / bucket.dump_time_s * h;
+            let out = rate.min(self.fill_m3 + self.carried_m3);
+            let from_heap = out.min(self.carried_m3);
+            self.carried_m3 -= from_heap;
+            self.fill_m3 -= out - from_heap;
+            self.dumped_bank_m3 += out / self.ground.spec().swell_factor;
+        }
+    }
+}
+
+/// Wrap an angle to (−π, π].
+#[inline]
+fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    a - t * ((a + std::f64::consts::PI) / t).floor()
+}

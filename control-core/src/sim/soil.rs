@@ -1,0 +1,581 @@
+//! Soil: a terrain height profile along the cut in world coordinates, carved by the
+//! bucket, and a seeded heterogeneous strength field below it; the cutting resistance
+//! from the fundamental equation of earthmoving (FEE, eq 2.2 of the thesis; Reece 1964,
+//! McKyes 1985, the form used by Luengo et al. 1998).
+//!
+//! FEE: `F = w (γ g d² N_γ + c d N_c + c_a d N_a + q d N_q)` for a blade of width `w`
+//! cutting depth `d` at rake angle `α`, soil unit weight `γ g`, cohesion `c`, adhesion
+//! `c_a`, surcharge `q`; the N factors follow from the failure-wedge geometry (McKyes
+//! 1985, eq 4.9–4.12) with the failure angle β chosen to minimise the force (passive
+//! failure). The strength field scales `c` and `c_a`: a softer topsoil over a stiffer
+//! subsoil, a smooth and a rough lognormal component whose correlation lengths along the
+//! cut (x) and with depth (z) set how *reactable* (smooth within a pass) and how
+//! *predictable* (repeating between passes, which are at successive depths) the
+//! disturbance is (section 5.3's terms), scattered rocks, and soil loosened under the
+//! path of earlier passes.
+//!
+//! Sources of the default values (sandy clay loam): unit weight 17–19 kN/m³, friction
+//! angle 25–35°, cohesion 5–15 kPa for a worked topsoil and 20–40 kPa for a compact
+//! subsoil (McKyes 1985 Table 2.1; Das, *Principles of Geotechnical Engineering*, ch. 11–12);
+//! soil–steel friction δ ≈ ½–⅔ φ and adhesion c_a ≈ ½ c (McKyes 1985 ch. 4). Chapter 6's
+//! field at Marulan: topsoil about 40 cm over rocky subsoil (section 6.1).
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ParamError, finite, non_negative, positive};
+
+/// Standard gravity, m/s².
+pub const GRAVITY_M_PER_S2: f64 = 9.81;
+
+/// Parameters of a soil (all SI). Presets: [`SoilSpec::preset`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SoilSpec {
+    pub name: String,
+    /// Bulk density ρ of the bank soil, kg/m³.
+    pub density_kg_per_m3: f64,
+    /// Internal friction angle φ, rad.
+    pub friction_angle_rad: f64,
+    /// Soil–steel friction angle δ, rad.
+    pub tool_friction_angle_rad: f64,
+    /// Cohesion of the topsoil, Pa.
+    pub topsoil_cohesion_pa: f64,
+    /// Cohesion of the subsoil, Pa.
+    pub subsoil_cohesion_pa: f64,
+    /// Depth of the topsoil/subsoil transition below the original surface, m.
+    pub topsoil_depth_m: f64,
+    /// Adhesion as a fraction of cohesion, c_a / c.
+    pub adhesion_ratio: f64,
+    /// Standard deviation of log-cohesion of the smooth component.
+    pub smooth_sigma: f64,
+    /// Correlation lengths of the smooth component along the cut and with depth, m.
+    /// Long along x: reactable; long in z: predictable.
+    pub smooth_length_x_m: f64,
+    pub smooth_length_z_m: f64,
+    /// Standard deviation of log-cohesion of the rough component.
+    pub rough_sigma: f64,
+    /// Correlation lengths of the rough component, m.
+    pub rough_length_x_m: f64,
+    pub rough_length_z_m: f64,
+    /// Rocks per m² of the vertical section.
+    pub rocks_per_m2: f64,
+    /// Largest rock diameter, m (section 6.1: up to 15 cm).
+    pub rock_diameter_max_m: f64,
+    /// Strength multiplier inside a rock.
+    pub rock_strength_factor: f64,
+    /// Depth below a pass's path that the pass loosens, m.
+    pub loosened_depth_m: f64,
+    /// Strength multiplier of loosened soil.
+    pub loosened_factor: f64,
+    /// Swell: loose volume in the bucket per bank volume.
+    pub swell_factor: f64,
+}
+
+/// The named soils.
+pub const SOIL_PRESETS: [&str; 4] = ["marulan", "clay", "rocky", "homogeneous"];
+
+impl SoilSpec {
+    /// `marulan` (chapter 6's field, the default), `clay` (chapter 4's nearly homogeneous
+    /// cohesive soil), `rocky`, and `homogeneous` (no variation at all: a control case).
+    pub fn preset(name: &str) -> Option<Self> {
+        let marulan = SoilSpec {
+            name: "marulan".into(),
+            density_kg_per_m3: 1800.0,
+            friction_angle_rad: 30f64.to_radians(),
+            tool_friction_angle_rad: 18f64.to_radians(),
+            topsoil_cohesion_pa: 10e3,
+            subsoil_cohesion_pa: 28e3,
+            topsoil_depth_m: 0.40,
+            adhesion_ratio: 0.5,
+            smooth_sigma: 0.25,
+            smooth_length_x_m: 0.6,
+            smooth_length_z_m: 0.3,
+            rough_sigma: 0.25,
+            rough_length_x_m: 0.05,
+            rough_length_z_m: 0.05,
+            rocks_per_m2: 2.0,
+            rock_diameter_max_m: 0.15,
+            rock_strength_factor: 4.0,
+            loosened_depth_m: 0.08,
+            loosened_factor: 0.6,
+            swell_factor: 1.25,
+        };
+        match name {
+            "marulan" => Some(marulan),
+            "clay" => Some(SoilSpec {
+                name: "clay".into(),
+                density_kg_per_m3: 1900.0,
+                friction_angle_rad: 22f64.to_radians(),
+                tool_friction_angle_rad: 14f64.to_radians(),
+                topsoil_cohesion_pa: 15e3,
+                subsoil_cohesion_pa: 25e3,
+                topsoil_depth_m: 0.05,
+                smooth_sigma: 0.1,
+                smooth_length_x_m: 1.0,
+                smooth_length_z_m: 0.6,
+                rough_sigma: 0.08,
+                rocks_per_m2: 0.3,
+                rock_diameter_max_m: 0.08,
+                ..marulan
+            }),
+            "rocky" => Some(SoilSpec {
+                name: "rocky".into(),
+                rocks_per_m2: 12.0,
+                rough_sigma: 0.35,
+                ..marulan
+            }),
+            "homogeneous" => Some(SoilSpec {
+                name: "homogeneous".into(),
+                topsoil_cohesion_pa: 20e3,
+                subsoil_cohesion_pa: 20e3,
+                smooth_sigma: 0.0,
+                rough_sigma: 0.0,
+                rocks_per_m2: 0.0,
+                loosened_factor: 1.0,
+                ..marulan
+            }),
+            _ => None,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("density_kg_per_m3", self.density_kg_per_m3)?;
+        positive("friction_angle_rad", self.friction_angle_rad)?;
+        non_negative("tool_friction_angle_rad", self.tool_friction_angle_rad)?;
+        if self.friction_angle_rad >= 60f64.to_radians() {
+            return Err(ParamError::OutOfRange {
+                name: "friction_angle_rad",
+                value: self.friction_angle_rad,
+                min: 0.0,
+                max: 60f64.to_radians(),
+            });
+        }
+        non_negative("topsoil_cohesion_pa", self.topsoil_cohesion_pa)?;
+        non_negative("subsoil_cohesion_pa", self.subsoil_cohesion_pa)?;
+        non_negative("topsoil_depth_m", self.topsoil_depth_m)?;
+        non_negative("adhesion_ratio", self.adhesion_ratio)?;
+        non_negative("smooth_sigma", self.smooth_sigma)?;
+        non_negative("rough_sigma", self.rough_sigma)?;
+        positive("smooth_length_x_m", self.smooth_length_x_m)?;
+        positive("smooth_length_z_m", self.smooth_length_z_m)?;
+        positive("rough_length_x_m", self.rough_length_x_m)?;
+        positive("rough_length_z_m", self.rough_length_z_m)?;
+        non_negative("rocks_per_m2", self.rocks_per_m2)?;
+        non_negative("rock_diameter_max_m", self.rock_diameter_max_m)?;
+        positive("rock_strength_factor", self.rock_strength_factor)?;
+        non_negative("loosened_depth_m", self.loosened_depth_m)?;
+        positive("loosened_factor", self.loosened_factor)?;
+        positive("swell_factor", self.swell_factor)?;
+        finite("density", self.density_kg_per_m3)?;
+        Ok(())
+    }
+}
+
+/// Grid spacing of the strength field and of the terrain, m.
+const FIELD_CELL_M: f64 = 0.02;
+const TERRAIN_CELL_M: f64 = 0.01;
+/// Depth covered by the strength field below the original surface, m.
+const FIELD_DEPTH_M: f64 = 2.0;
+
+/// FEE N factors tabulated over the rake angle.
+#[derive(Debug, Clone, PartialEq)]
+struct FeeTable {
+    alpha_min_rad: f64,
+    step_rad: f64,
+    /// (N_γ, N_c, N_a, N_q) per angle.
+    factors: Vec<[f64; 4]>,
+}
+
+impl FeeTable {
+    /// McKyes (1985) N factors for a flat blade, minimised over the failure angle β.
+    fn new(phi: f64, delta: f64) -> Self {
+        let alpha_min_rad = 10f64.to_radians();
+        let alpha_max_rad = 110f64.to_radians();
+        let step_rad = 1f64.to_radians();
+        let n = ((alpha_max_rad - alpha_min_rad) / step_rad).round() as usize + 1;
+        let factors = (0..n)
+            .map(|i| {
+                let alpha = alpha_min_rad + i as f64 * step_rad;
+                let mut best = [f64::INFINITY; 4];
+                let mut best_total = f64::INFINITY;
+                for k in 1..170 {
+                    let beta = k as f64 * 0.5f64.to_radians();
+                    let den = (alpha + delta).cos() + (alpha + delta).sin() / (beta + phi).tan();
+                    if den <= 1e-6 || beta + phi >= std::f64::consts::PI {
+                        continue;
+                    }
+                    let cot_a = 1.0 / alpha.tan();
+                    let cot_b = 1.0 / beta.tan();
+                    let cot_bp = 1.0 / (beta + phi).tan();
+                    let n_gamma = (cot_a + cot_b) / (2.0 * den);
+                    let n_c = (1.0 + cot_b * cot_bp) / den;
+                    let n_a = (1.0 - cot_a * cot_bp) / den;
+                    let n_q = (cot_a + cot_b) / den;
+                    // Passive failure: the wedge that needs the least force for a
+                    // representative mix of weight and cohesion.
+                    let total = n_gamma + 4.0 * n_c + n_a;
+                    if n_gamma > 0.0 && n_c > 0.0 && total < best_total {
+                        best_total = total;
+                        best = [n_gamma, n_c, n_a.max(0.0), n_q];
+                    }
+                }
+                best
+            })
+            .collect();
+        Self {
+            alpha_min_rad,
+            step_rad,
+            factors,
+        }
+    }
+
+    #[inline]
+    fn lookup(&self, alpha_rad: f64) -> [f64; 4] {
+        let last = self.factors.len() - 1;
+        let pos = ((alpha_rad - self.alpha_min_rad) / self.step_rad).clamp(0.0, last as f64);
+        let i = (pos as usize).min(last.saturating_sub(1));
+        let t = pos - i as f64;
+        let (a, b) = (self.factors[i], self.factors[(i + 1).min(last)]);
+        [
+            a[0] + t * (b[0] - a[0]),
+            a[1] + t * (b[1] - a[1]),
+            a[2] + t * (b[2] - a[2]),
+            a[3] + t * (b[3] - a[3]),
+        ]
+    }
+}
+
+/// The ground along the trench: surface profile (carved), strength field, rocks,
+/// loosening. World frame: x along the trench, y up, the original surface at
+/// `surface_y_m`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ground {
+    spec: SoilSpec,
+    x_min_m: f64,
+    surface_y_m: f64,
+    /// Current surface height per terrain column, m.
+    height_m: Vec<f64>,
+    /// Surface height before any digging, per column, m.
+    original_m: Vec<f64>,
+    /// Lowest y of the loosened soil in each column, m; +∞ where nothing is loosened.
+    loosened_to_m: Vec<f64>,
+    /// Strength multiplier of cohesion per field cell (x-major), including rocks.
+    strength: Vec<f64>,
+    field_nx: usize,
+    field_nz: usize,
+    fee: FeeTable,
+}
+
+/// Unit-variance Gaussian random field on an nx × nz grid with the given correlation
+/// lengths (cells), by separable Gaussian smoothing of white noise.
+fn gaussian_field(
+    rng: &mut ChaCha8Rng,
+    nx: usize,
+    nz: usize,
+    lx_cells: f64,
+    lz_cells: f64,
+) -> Vec<f64> {
+    let normal = Normal::new(0.0, 1.0).expect("unit normal");
+    let mut f: Vec<f64> = (0..nx * nz).map(|_| normal.sample(rng)).collect();
+    let kernel = |sigma: f64| -> Vec<f64> {
+        let sigma = sigma.max(0.3);
+        let half = (3.0 * sigma).ceil() as isize;
+        let k: Vec<f64> = (-half..=half)
+            .map(|i| (-0.5 * (i as f64 / sigma).powi(2)).exp())
+            .collect();
+        let s: f64 = k.iter().sum();
+        k.into_iter().map(|v| v / s).collect()
+    };
+    let convolve = |data: &mut Vec<f64>, along_x: bool, k: &[f64]| {
+        let half = (k.len() / 2) as isize;
+        let mut out = vec![0.0; data.len()];
+        for ix in 0..nx {
+            for iz in 0..nz {
+                let mut acc = 0.0;
+                for (t, w) in k.iter().enumerate() {
+                    let off = t as isize - half;
+                    let (jx, jz) = if along_x {
+                        ((ix as isize + off).clamp(0, nx as isize - 1) as usize, iz)
+                    } else {
+                        (ix, (iz as isize + off).clamp(0, nz as isize - 1) as usize)
+                    };
+                    acc += w * data[jx * nz + jz];
+                }
+                out[ix * nz + iz] = acc;
+            }
+        }
+        *data = out;
+    };
+    convolve(&mut f, true, &kernel(lx_cells));
+    convolve(&mut f, false, &kernel(lz_cells));
+    let n = f.len() as f64;
+    let mean = f.iter().sum::<f64>() / n;
+    let sd = (f.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n)
+        .sqrt()
+        .max(1e-12);
+    f.iter_mut().for_each(|v| *v = (*v - mean) / sd);
+    f
+}
+
+impl Ground {
+    /// Flat ground at `surface_y_m` over world x ∈ [x_min, x_max], with the soil's
+    /// strength field drawn from `seed`.
+    pub fn new(
+        spec: SoilSpec,
+        surface_y_m: f64,
+        x_min_m: f64,
+        x_max_m: f64,
+        seed: u64,
+    ) -> Result<Self, ParamError> {
+        spec.validate()?;
+        finite("surface_y_m", surface_y_m)?;
+        if x_max_m.partial_cmp(&x_min_m) != Some(std::cmp::Ordering::Greater) {
+            return Err(ParamError::OutOfRange {
+                name: "ground extent",
+                value: x_max_m,
+                min: x_min_m,
+                max: f64::INFINITY,
+            });
+        }
+        let columns = ((x_max_m - x_min_m) / TERRAIN_CELL_M).ceil() as usize + 1;
+        let field_nx = ((x_max_m - x_min_m) / FIELD_CELL_M).ceil() as usize + 1;
+        let field_nz = (FIELD_DEPTH_M / FIELD_CELL_M).ceil() as usize + 1;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let smooth = gaussian_field(
+            &mut rng,
+            field_nx,
+            field_nz,
+            spec.smooth_length_x_m / FIELD_CELL_M,
+            spec.smooth_length_z_m / FIELD_CELL_M,
+        );
+        let rough = gaussian_field(
+            &mut rng,
+            field_nx,
+            field_nz,
+            spec.rough_length_x_m / FIELD_CELL_M,
+            spec.rough_length_z_m / FIELD_CELL_M,
+        );
+        // The topsoil/subsoil boundary undulates ±5 cm along the cut.
+        let boundary = gaussian_field(&mut rng, field_nx, 1, 1.0 / FIELD_CELL_M, 1.0);
+        let mut strength = vec![1.0; field_nx * field_nz];
+        for ix in 0..field_nx {
+            let depth_boundary = spec.topsoil_depth_m + 0.05 * boundary[ix];
+            for iz in 0..field_nz {
+                let z = iz as f64 * FIELD_CELL_M;
+                // Smooth (5 cm) transition from topsoil to subsoil cohesion.
+                let s = 1.0 / (1.0 + (-(z - depth_boundary) / 0.025).exp());
+                let layer = spec.topsoil_cohesion_pa
+                    + s * (spec.subsoil_cohesion_pa - spec.topsoil_cohesion_pa);
+                let i = ix * field_nz + iz;
+                let log = spec.smooth_sigma * smooth[i] + spec.rough_sigma * rough[i];
+                strength[i] = layer * log.exp();
+            }
+        }
+        // Rocks: a Poisson number of discs in the section, uniform diameters.
+        let area_m2 = (x_max_m - x_min_m) * FIELD_DEPTH_M;
+        let mean_rocks = spec.rocks_per_m2 * area_m2;
+        let rocks = if mean_rocks > 0.0 {
+            rand_distr::Poisson::new(mean_rocks).map_or(0, |p| p.sample(&mut rng) as usize)
+        } else {
+            0
+        };
+        for _ in 0..rocks {
+            let cx = rng.random_range(x_min_m..x_max_m);
+            let cz = rng.random_range(0.0..FIELD_DEPTH_M);
+            let r = 0.5
+                * rng.random_range(
+                    0.2 * spec.rock_diameter_max_m..=spec.rock_diameter_max_m.max(1e-6),
+                );
+            let (ix0, ix1) = (
+                (((cx - r - x_min_m) / FIELD_CELL_M).floor().max(0.0)) as usize,
+                (((cx + r - x_min_m) / FIELD_CELL_M).ceil() as usize).min(field_nx - 1),
+            );
+            let (iz0, iz1) = (
+                ((cz - r) / FIELD_CELL_M).floor().max(0.0) as usize,
+                (((cz + r) / FIELD_CELL_M).ceil() as usize).min(field_nz - 1),
+            );
+            for ix in ix0..=ix1 {
+                for iz in iz0..=iz1 {
+                    let (x, z) = (x_min_m + ix as f64 * FIELD_CELL_M, iz as f64 * FIELD_CELL_M);
+                    if (x - cx).hypot(z - cz) <= r {
+                        strength[ix * field_nz + iz] *= spec.rock_strength_factor;
+                    }
+                }
+            }
+        }
+        let fee = FeeTable::new(spec.friction_angle_rad, spec.tool_friction_angle_rad);
+        Ok(Self {
+            spec,
+            x_min_m,
+            surface_y_m,
+            height_m: vec![surface_y_m; columns],
+            original_m: vec![surface_y_m; columns],
+            loosened_to_m: vec![f64::INFINITY; columns],
+            strength,
+            field_nx,
+            field_nz,
+            fee,
+        })
+    }
+
+    pub fn spec(&self) -> &SoilSpec {
+        &self.spec
+    }
+
+    pub fn original_surface_y_m(&self) -> f64 {
+        self.surface_y_m
+    }
+
+    #[inline]
+    fn column(&self, x_m: f64) -> Option<usize> {
+        let i = ((x_m - self.x_min_m) / TERRAIN_CELL_M).round();
+        (i >= 0.0 && (i as usize) < self.height_m.len()).then_some(i as usize)
+    }
+
+    /// Surface height at world x, m (the original surface outside the modelled strip).
+    #[inline]
+    pub fn height_at(&self, x_m: f64) -> f64 {
+        self.column(x_m)
+            .map_or(self.surface_y_m, |i| self.height_m[i])
+    }
+
+    /// The terrain profile: (x, height) per column, m.
+    pub fn profile(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        self.height_m
+            .iter()
+            .enumerate()
+            .map(|(i, h)| (self.x_min_m + i as f64 * TERRAIN_CELL_M, *h))
+    }
+
+    /// Cohesion at a point below the original surface, Pa (with rocks and loosening).
+    #[inline]
+    pub fn cohesion_at(&self, x_m: f64, y_m: f64) -> f64 {
+        let z = (self.surface_y_m - y_m).max(0.0);
+        let ix = (((x_m - self.x_min_m) / FIELD_CELL_M).round().max(0.0) as usize)
+            .min(self.field_nx - 1);
+        let iz = ((z / FIELD_CELL_M).round() as usize).min(self.field_nz - 1);
+        let mut c = self.strength[ix * self.field_nz + iz];
+        if let Some(col) = self.column(x_m)
+            && y_m >= self.loosened_to_m[col]
+        {
+            c *= self.spec.loosened_factor;
+        }
+        c
+    }
+
+    /// Highest surface above the tip over world x ∈ [a, b], m (0 if none is above).
+    #[inline]
+    fn soil_above_m(&self, a_m: f64, b_m: f64, y_m: f64) -> f64 {
+        let (lo, hi) = (a_m.min(b_m) - TERRAIN_CELL_M, a_m.max(b_m) + TERRAIN_CELL_M);
+        let (Some(a), Some(b)) = (self.column(lo), self.column(hi)) else {
+            return (self.surface_y_m - y_m).max(0.0);
+        };
+        let top = self.height_m[a..=b]
+            .iter()
+            .fold(f64::NEG_INFINITY, |m, h| m.max(*h));
+        (top - y_m).max(0.0)
+    }
+
+    /// Effective cutting depth at the tip moving along the unit direction `heading`, m.
+    /// Moving along x the edge cuts the layer ahead of it (the surface within its reach
+    /// in the direction of travel, above the tip; behind it the surface has just been
+    /// cut down to the tip); moving down it penetrates the soil around it; moving up it
+    /// only slices what is ahead horizontally. The two parts are weighted by the motion's
+    /// components, so a steep lift along a wall meets a thin layer, not the whole wall.
+    #[inline]
+    pub fn cutting_depth_m(&self, x_m: f64, y_m: f64, heading: [f64; 2]) -> f64 {
+        const REACH_M: f64 = 0.10;
+        let (ux, uy) = (heading[0].clamp(-1.0, 1.0), heading[1].clamp(-1.0, 1.0));
+        let ahead = self.soil_above_m(x_m, x_m + REACH_M * ux.signum(), y_m);
+        let around = if uy < 0.0 {
+            self.soil_above_m(x_m - 0.5 * REACH_M, x_m + 0.5 * REACH_M, y_m)
+        } else {
+            0.0
+        };
+        ux.abs() * ahead + (-uy).max(0.0) * around
+    }
+
+    /// Cutting resistance (N) on a tool of width `width_m` whose tip is at (x, y),
+    /// at rake angle `rake_rad`, with surcharge `surcharge_pa` (soil heaped ahead of a
+    /// full bucket). Zero above the surface.
+    #[inline]
+    pub fn resistance_n(
+        &self,
+        x_m: f64,
+        y_m: f64,
+        heading: [f64; 2],
+        rake_rad: f64,
+        width_m: f64,
+        surcharge_pa: f64,
+    ) -> f64 {
+        let depth_m = self.cutting_depth_m(x_m, y_m, heading);
+        if depth_m <= 0.0 {
+            return 0.0;
+        }
+        let [n_g, n_c, n_a, n_q] = self.fee.lookup(rake_rad);
+        let c = self.cohesion_at(x_m, y_m);
+        let gamma = self.spec.density_kg_per_m3 * GRAVITY_M_PER_S2;
+        width_m
+            * (gamma * depth_m * depth_m * n_g
+                + c * depth_m * n_c
+                + self.spec.adhesion_ratio * c * depth_m * n_a
+                + surcharge_pa * depth_m * n_q)
+    }
+
+    /// The tip moved from `from` to `to` (world x, y): lower the surface where the tip
+    /// passed below it, loosen the soil under the path, and return the bank area
+    /// removed, m² (per unit width).
+    pub fn carve(&mut self, from: [f64; 2], to: [f64; 2]) -> f64 {
+        let (Some(a), Some(b)) = (self.column(from[0]), self.column(to[0])) else {
+            return 0.0;
+        };
+        let (lo, hi) = (a.min(b), a.max(b));
+        let mut removed = 0.0;
+        for i in lo..=hi {
+            let x = self.x_min_m + i as f64 * TERRAIN_CELL_M;
+            // Tip height along the segment at this column (the end point if vertical).
+            let y = if (to[0] - from[0]).abs() < 1e-12 {
+                to[1].min(from[1])
+            } else {
+                let t = ((x - from[0]) / (to[0] - from[0])).clamp(0.0, 1.0);
+                from[1] + t * (to[1] - from[1])
+            };
+            if y < self.height_m[i] {
+                removed += (self.height_m[i] - y) * TERRAIN_CELL_M;
+                self.height_m[i] = y;
+                self.loosened_to_m[i] = self.loosened_to_m[i].min(y - self.spec.loosened_depth_m);
+            }
+        }
+        removed
+    }
+
+    /// Spill `area_m2` (bank area per unit width) of loosened soil around world x, spread
+    /// over ±5 cm: soil pushed ahead of a full bucket falls back into the cut.
+    pub fn deposit(&mut self, x_m: f64, area_m2: f64) {
+        let Some(centre) = self.column(x_m) else {
+            return;
+        };
+        let half = 5usize;
+        let lo = centre.saturating_sub(half);
+        let hi = (centre + half).min(self.height_m.len() - 1);
+        let rise = area_m2 / ((hi - lo + 1) as f64 * TERRAIN_CELL_M);
+        for i in lo..=hi {
+            let old = self.height_m[i];
+            self.height_m[i] = old + rise;
+            self.loosened_to_m[i] = self.loosened_to_m[i].min(old - self.spec.loosened_depth_m);
+        }
+    }
+
+    /// Bank volume removed so far, m³, for a bucket of `width_m`.
+    pub fn excavated_m3(&self, width_m: f64) -> f64 {
+        self.height_m
+            .iter()
+            .zip(&self.original_m)
+            .map(|(h, o)| (o - h).max(0.0) * TERRAIN_CELL_M)
+            .sum::<f64>()
+            * width_m
+    }
+}

@@ -1,0 +1,1224 @@
+//! The 1D tillage benchmark of thesis section 5.3 (Fig 5.7, Table 5.1, Fig 5.8,
+//! Table 5.2): a tool dragged 3 m through a "stiction field", one pass per depth row,
+//! under the five controllers PD, PID, PD-DOB, PD-ILC and PD-DOB-ILC.
+//!
+//! # Scenario (Fig 5.7 a)
+//! One pass (iteration) moves the tool from 0 to 3 m in x; the next pass is one row
+//! deeper (the tool is locked at depth `y = pass index`). The horizontal disturbance is
+//! the stiction field of eq (5.18), `d = −sgn(ẋ)·d_stiction(x, y)`; at rest the tool
+//! sticks while the applied force is below `d_stiction` (Karnopp's stiction model, so
+//! `sgn(0)` is well defined: the field holds the tool instead of chattering).
+//!
+//! # Fields
+//! White noise N(0, 1) on a grid of 1 cm cells × one row per pass, drawn once per seed
+//! from a [`ChaCha8Rng`] (the thesis convolves "a two-dimensional matrix" of normal
+//! values: every field of a sweep filters the same matrix, so neighbouring cells of the
+//! Fig 5.8 grid differ by their kernel only), convolved with a separable 2D Gaussian of
+//! widths σ_x (m, along the pass) and σ_y (passes, across passes), truncated at 3σ.
+//! Small widths: noise; large σ_x: smooth within a pass (high *reactability*); large σ_y:
+//! smooth between passes (high *predictability*). The filtered field is normalised to
+//! zero mean and unit standard deviation over the cells the passes visit, `z`, and
+//! `d_stiction = scale · max(0, 1 + variation · z)`.
+//!
+//! **Calibration.** `stiction_scale_n` is the one free calibration: the thesis gives no
+//! force magnitude, only the PD result of 7.2–8.3 cm RMS (Fig 5.8 f). Since the PD error
+//! is dominated by the mean stiction over the stiffness K_p, `scale ≈ 0.078 m · 2567 N/m`;
+//! 200 N puts the PD error inside the thesis's range. `variation` (relative standard
+//! deviation of the field, 1/3: the ±3σ grey-scale range of Fig 5.7 spans 0 … 2·scale)
+//! is a normalisation choice, not tuned to any controller; it sets the width of the PD
+//! range, which it reproduces (about 1.1 cm here against 1.1 cm in the thesis).
+//!
+//! # Plant (Fig 5.7 a)
+//! A tool of mass m = 50 kg pulled by a hydraulic actuator through a series spring (the
+//! actuator compliance) of stiffness `k = m·(25 rad/s)²` = 31 250 N/m: with the rod held,
+//! spring and tool ring at 25 rad/s. The rod is flow-controlled (a velocity source, as
+//! the excavator's servo-valves are): `ẋ_rod = ẋ_ref + ω_f (F_demand − F_spring)/k`, a
+//! force loop on the measured spring force with gain ω_f. With `F = k (x_rod − x)`:
+//!
+//! ```text
+//!   m ẍ = F + d,    Ḟ = k ẋ_ref − k ẋ + ω_f (F_demand − F)
+//! ```
+//!
+//! The controllers' outputs are forces (N), so the thesis's gains K_p = 2567 N/m and
+//! K_d = 70 N·s/m apply as printed, and the static stiffness against a constant force
+//! is exactly K_p. The compliance is what bounds the gains (section 5.3): the PD closed
+//! loop `m s³ + m ω_f s² + (k + ω_f K_d) s + ω_f K_p` needs `K_p < k + ω_f K_d`, and the
+//! integral gain of the PID is bounded the same way (Routh on the quartic). ω_f is a
+//! design value of the actuator (25 rad/s: the force loop as fast as the compliance
+//! mode, which it damps to ζ = 0.5).
+//!
+//! Under Assumption 4.1 (ideal feedforward reference compensation) the reference is
+//! followed exactly in the absence of disturbance, so the simulation integrates only the
+//! *deviations* from the reference (δx, δv, δF), which only the disturbance drives: no
+//! controller ever sees a reference error. The stiction is evaluated at the true
+//! position and velocity `x_ref + δx`, `ẋ_ref + δv`.
+//!
+//! # Controllers (Table 5.1)
+//! All output a force demand deviation (N), at 100 Hz, held between ticks:
+//! - **PD**: `K_p e + K_d ė` (e = −δx, ė = −δv).
+//! - **PID**: PD plus `K_i ∫e` with the conditionally frozen integrator of eq (4.5).
+//! - **PD-DOB**: PD minus a disturbance observer's estimate. The observer (the analogue
+//!   of eq 4.6/4.9 for this plant) is a Luenberger current estimator of the free-motion
+//!   model *including the spring and the force loop*, state [δx, δv, δF, d], measuring
+//!   position, fed the force demand; all four error poles at `−dob_pole_rad_per_s`.
+//! - **PD-ILC**: PD minus the plant-inversion ILC prediction (eq 5.1 analogue).
+//! - **PD-DOB-ILC**: Fig 5.2 wiring: the DOB is fed the demand *plus* the ILC prediction
+//!   (what the feedback side alone asked for), so it estimates only the prediction error
+//!   `d − u_j` and never fights the prediction.
+//!
+//! The ILC update uses the ideal estimate of Assumption 5.1: the disturbance history of
+//! pass j is recovered exactly (the period mean of the force the field exerted) and
+//! referred to the plant input through the inverse of the actuator's force loop,
+//! `u_{j+1} = Q[(1 + s/ω_f) d_j]` (the transfer from demand to tool is that from tool
+//! force times `ω_f/(s + ω_f)`), with an optional zero-phase Butterworth Q-filter. It is
+//! reset to zero for every new field.
+//!
+//! # Metric
+//! The RMS tracking error of a controller on a field is the RMS of the x error over the
+//! passes 2 … N, i.e. every pass that runs with a prediction learned from the previous
+//! one (with N = 1, pass 1). Pass 1 of PD-ILC *is* PD and pass 1 of PD-DOB-ILC is
+//! PD-DOB; including it would cap PD-ILC's best case at √(1/N) of the PD error, while
+//! the thesis reports PD-ILC's best case better than PD-DOB's (Fig 5.8 f).
+//!
+//! Pure and IO-free; no threads (the CLI parallelises over fields).
+
+use nalgebra::{Matrix3, Matrix4, Matrix5, RowVector4, Vector3, Vector4};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ParamError, finite, non_negative, positive};
+use crate::filter::Butterworth;
+
+/// Tool mass of section 5.3, kg.
+pub const TOOL_MASS_KG: f64 = 50.0;
+/// Natural frequency of the actuator compliance with the tool mass (section 5.3), rad/s.
+pub const COMPLIANCE_RAD_PER_S: f64 = 25.0;
+/// Proportional gain of the basic PD controller (section 5.3), N/m.
+pub const THESIS_KP_N_PER_M: f64 = 2567.0;
+/// Derivative gain of the basic PD controller (section 5.3), N·s/m.
+pub const THESIS_KD_N_S_PER_M: f64 = 70.0;
+/// Number of disturbance fields of the thesis's sweep (section 5.3).
+pub const THESIS_FIELD_COUNT: usize = 4112;
+/// Iterations (passes) per field in the thesis (section 5.3).
+pub const THESIS_ITERATIONS: usize = 10;
+
+/// Below this speed the tool counts as at rest for the stiction model, m/s.
+const REST_SPEED_M_PER_S: f64 = 1e-6;
+
+/// The controllers of Table 5.1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TillageController {
+    Pd,
+    Pid,
+    PdDob,
+    PdIlc,
+    PdDobIlc,
+}
+
+impl TillageController {
+    /// All five, in the order of Table 5.1 and Fig 5.8 (a)–(e).
+    pub const ALL: [TillageController; 5] = [
+        TillageController::Pd,
+        TillageController::Pid,
+        TillageController::PdDob,
+        TillageController::PdIlc,
+        TillageController::PdDobIlc,
+    ];
+
+    /// The name used in the CLI's JSON (`"pd"`, `"pid"`, `"pd-dob"`, `"pd-ilc"`,
+    /// `"pd-dob-ilc"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            TillageController::Pd => "pd",
+            TillageController::Pid => "pid",
+            TillageController::PdDob => "pd-dob",
+            TillageController::PdIlc => "pd-ilc",
+            TillageController::PdDobIlc => "pd-dob-ilc",
+        }
+    }
+
+    /// The label of Table 5.1 ("PD-DOB-ILC", …).
+    pub fn label(self) -> &'static str {
+        match self {
+            TillageController::Pd => "PD",
+            TillageController::Pid => "PID",
+            TillageController::PdDob => "PD-DOB",
+            TillageController::PdIlc => "PD-ILC",
+            TillageController::PdDobIlc => "PD-DOB-ILC",
+        }
+    }
+
+    /// Index into [`TillageController::ALL`] (and into [`FieldResult::rms_m`]).
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    pub fn uses_dob(self) -> bool {
+        matches!(self, TillageController::PdDob | TillageController::PdDobIlc)
+    }
+
+    pub fn uses_ilc(self) -> bool {
+        matches!(self, TillageController::PdIlc | TillageController::PdDobIlc)
+    }
+}
+
+/// Every parameter of the benchmark. [`TillageConfig::thesis`] is section 5.3 plus the
+/// documented choices of this module.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TillageConfig {
+    /// Tool mass, kg.
+    pub tool_mass_kg: f64,
+    /// Natural frequency of the series spring with the tool mass, rad/s (k = m ω²).
+    pub compliance_rad_per_s: f64,
+    /// Gain of the actuator's force loop ω_f, rad/s.
+    pub force_loop_rad_per_s: f64,
+    /// K_p, N/m.
+    pub kp_n_per_m: f64,
+    /// K_d, N·s/m.
+    pub kd_n_s_per_m: f64,
+    /// K_i of the PID, N/(m·s).
+    pub ki_n_per_m_s: f64,
+    /// u_tres of the conditionally frozen integrator, eq (4.5), N.
+    pub anti_windup_threshold_n: f64,
+    /// The four observer error poles sit at −this, rad/s.
+    pub dob_pole_rad_per_s: f64,
+    /// Cut-off of the 2nd-order zero-phase Butterworth Q-filter of the ILC, Hz; `None`
+    /// for Q = 1 (Assumption 5.1).
+    pub q_filter_cutoff_hz: Option<f64>,
+    /// Stiction scale (mean d_stiction), N: the one free calibration.
+    pub stiction_scale_n: f64,
+    /// Relative standard deviation of d_stiction (1/3: ±3σ spans 0 … 2·scale).
+    pub stiction_variation: f64,
+    /// Length of a pass, m.
+    pub pass_length_m: f64,
+    /// Duration of a pass, s.
+    pub pass_duration_s: f64,
+    /// Duration of the raised-cosine acceleration (and deceleration) of the reference, s.
+    pub ramp_s: f64,
+    /// Control period, s.
+    pub period_s: f64,
+    /// Plant integration sub-steps per control period.
+    pub substeps: usize,
+    /// Field cell size along x, m.
+    pub cell_m: f64,
+    /// Passes (iterations) per field.
+    pub iterations: usize,
+}
+
+impl TillageConfig {
+    /// Section 5.3: 50 kg, 25 rad/s compliance, K_p = 2567, K_d = 70, 10 iterations of a
+    /// 3 m pass, with the choices documented on the module (10 s pass with 1 s ramps,
+    /// 100 Hz, stiction scale 200 N, K_i, DOB poles, ω_f).
+    pub fn thesis() -> Self {
+        Self {
+            tool_mass_kg: TOOL_MASS_KG,
+            compliance_rad_per_s: COMPLIANCE_RAD_PER_S,
+            force_loop_rad_per_s: 25.0,
+            kp_n_per_m: THESIS_KP_N_PER_M,
+            kd_n_s_per_m: THESIS_KD_N_S_PER_M,
+            ki_n_per_m_s: 8000.0,
+            anti_windup_threshold_n: 400.0,
+            dob_pole_rad_per_s: 20.0,
+            q_filter_cutoff_hz: None,
+            stiction_scale_n: 200.0,
+            stiction_variation: 1.0 / 3.0,
+            pass_length_m: 3.0,
+            pass_duration_s: 10.0,
+            ramp_s: 1.0,
+            period_s: crate::CONTROL_PERIOD_S,
+            substeps: 5,
+            cell_m: 0.01,
+            iterations: THESIS_ITERATIONS,
+        }
+    }
+
+    /// Spring stiffness k = m ω², N/m.
+    pub fn spring_n_per_m(&self) -> f64 {
+        self.tool_mass_kg * self.compliance_rad_per_s * self.compliance_rad_per_s
+    }
+
+    /// Samples of one pass (both ends included).
+    pub fn samples_per_pass(&self) -> usize {
+        (self.pass_duration_s / self.period_s).round() as usize + 1
+    }
+
+    /// Field cells along x (both ends of the pass included).
+    pub fn cells_per_pass(&self) -> usize {
+        (self.pass_length_m / self.cell_m).round() as usize + 1
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("tool_mass_kg", self.tool_mass_kg)?;
+        positive("compliance_rad_per_s", self.compliance_rad_per_s)?;
+        positive("force_loop_rad_per_s", self.force_loop_rad_per_s)?;
+        positive("kp_n_per_m", self.kp_n_per_m)?;
+        non_negative("kd_n_s_per_m", self.kd_n_s_per_m)?;
+        non_negative("ki_n_per_m_s", self.ki_n_per_m_s)?;
+        positive("anti_windup_threshold_n", self.anti_windup_threshold_n)?;
+        positive("dob_pole_rad_per_s", self.dob_pole_rad_per_s)?;
+        non_negative("stiction_scale_n", self.stiction_scale_n)?;
+        non_negative("stiction_variation", self.stiction_variation)?;
+        positive("pass_length_m", self.pass_length_m)?;
+        positive("pass_duration_s", self.pass_duration_s)?;
+        positive("ramp_s", self.ramp_s)?;
+        if self.ramp_s * 2.0 > self.pass_duration_s {
+            return Err(ParamError::OutOfRange {
+                name: "ramp_s",
+                value: self.ramp_s,
+                min: 0.0,
+                max: self.pass_duration_s / 2.0,
+            });
+        }
+        positive("period_s", self.period_s)?;
+        positive("cell_m", self.cell_m)?;
+        if self.substeps == 0 {
+            return Err(ParamError::NotPositive {
+                name: "substeps",
+                value: 0.0,
+            });
+        }
+        if self.iterations == 0 {
+            return Err(ParamError::NotPositive {
+                name: "iterations",
+                value: 0.0,
+            });
+        }
+        if self.cells_per_pass() < 2 {
+            return Err(ParamError::TooShort {
+                name: "cells_per_pass",
+                len: self.cells_per_pass(),
+                min: 2,
+            });
+        }
+        if let Some(cutoff_hz) = self.q_filter_cutoff_hz {
+            Butterworth::lowpass(2, cutoff_hz, 1.0 / self.period_s)?;
+        }
+        Ok(())
+    }
+}
+
+impl Default for TillageConfig {
+    fn default() -> Self {
+        Self::thesis()
+    }
+}
+
+/// Widths of the 2D Gaussian kernel that makes a field.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct KernelWidths {
+    /// Along the pass (reactability), m.
+    pub sigma_x_m: f64,
+    /// Across passes (predictability), passes.
+    pub sigma_y_passes: f64,
+}
+
+impl KernelWidths {
+    pub fn validate(&self) -> Result<(), ParamError> {
+        positive("sigma_x_m", self.sigma_x_m)?;
+        positive("sigma_y_passes", self.sigma_y_passes)?;
+        Ok(())
+    }
+}
+
+/// The sweep of kernel widths (the axes of Fig 5.8), fields indexed predictability-major:
+/// `index = iy · nx + ix`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldGrid {
+    sigma_x_m: Vec<f64>,
+    sigma_y_passes: Vec<f64>,
+}
+
+impl FieldGrid {
+    /// Reactability widths of the thesis sweep: 257, log-spaced over 1 cm … 1 m.
+    pub const THESIS_NX: usize = 257;
+    /// Predictability widths of the thesis sweep: 16, log-spaced over 0.25 … 32 passes.
+    pub const THESIS_NY: usize = 16;
+
+    /// The sweep matching the thesis's count: 257 σ_x × 16 σ_y = 4,112 fields
+    /// (4112 = 2⁴ · 257, so a full grid needs one axis of 257: the finer axis is along
+    /// the pass, from one field cell (1 cm, noise at the control rate) to a third of the
+    /// pass (1 m); across passes from 0.25 (independent passes) to 32 (passes nearly
+    /// identical over 10 iterations), both geometrically spaced).
+    pub fn thesis() -> Self {
+        Self {
+            sigma_x_m: geometric(0.01, 1.0, Self::THESIS_NX),
+            sigma_y_passes: geometric(0.25, 32.0, Self::THESIS_NY),
+        }
+    }
+
+    /// A custom grid; both axes non-empty, every width finite and > 0.
+    pub fn new(sigma_x_m: Vec<f64>, sigma_y_passes: Vec<f64>) -> Result<Self, ParamError> {
+        crate::error::min_len("sigma_x_m", sigma_x_m.len(), 1)?;
+        crate::error::min_len("sigma_y_passes", sigma_y_passes.len(), 1)?;
+        for &s in &sigma_x_m {
+            positive("sigma_x_m", s)?;
+        }
+        for &s in &sigma_y_passes {
+            positive("sigma_y_passes", s)?;
+        }
+        Ok(Self {
+            sigma_x_m,
+            sigma_y_passes,
+        })
+    }
+
+    pub fn sigma_x_m(&self) -> &[f64] {
+        &self.sigma_x_m
+    }
+
+    pub fn sigma_y_passes(&self) -> &[f64] {
+        &self.sigma_y_passes
+    }
+
+    pub fn len(&self) -> usize {
+        self.sigma_x_m.len() * self.sigma_y_passes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// (ix, iy) of a field index.
+    pub fn cell(&self, index: usize) -> (usize, usize) {
+        let nx = self.sigma_x_m.len();
+        (index % nx, index / nx)
+    }
+
+    /// Kernel widths of field `index`, or `OutOfRange`.
+    pub fn widths(&self, index: usize) -> Result<KernelWidths, ParamError> {
+        if index >= self.len() {
+            return Err(ParamError::OutOfRange {
+                name: "field index",
+                value: index as f64,
+                min: 0.0,
+                max: self.len() as f64 - 1.0,
+            });
+        }
+        let (ix, iy) = self.cell(index);
+        Ok(KernelWidths {
+            sigma_x_m: self.sigma_x_m[ix],
+            sigma_y_passes: self.sigma_y_passes[iy],
+        })
+    }
+
+    /// The largest widths of both axes (they size the noise sheet).
+    pub fn max_widths(&self) -> KernelWidths {
+        KernelWidths {
+            sigma_x_m: self.sigma_x_m.iter().copied().fold(0.0, f64::max),
+            sigma_y_passes: self.sigma_y_passes.iter().copied().fold(0.0, f64::max),
+        }
+    }
+
+    /// `n` field indices evenly spread over the grid (first and last included), sorted
+    /// and distinct. Errors: `n` = 0 or more than the grid holds.
+    pub fn evenly_spread(&self, n: usize) -> Result<Vec<usize>, ParamError> {
+        let len = self.len();
+        if n == 0 || n > len {
+            return Err(ParamError::OutOfRange {
+                name: "fields",
+                value: n as f64,
+                min: 1.0,
+                max: len as f64,
+            });
+        }
+        if n == 1 {
+            return Ok(vec![0]);
+        }
+        // i·(len−1)/(n−1) rounded: strictly increasing because the step is ≥ 1.
+        Ok((0..n)
+            .map(|i| ((i as f64) * (len - 1) as f64 / (n - 1) as f64).round() as usize)
+            .collect())
+    }
+}
+
+/// `n` geometrically spaced values from `lo` to `hi` (both included).
+fn geometric(lo: f64, hi: f64, n: usize) -> Vec<f64> {
+    if n == 1 {
+        return vec![lo];
+    }
+    let ratio = (hi / lo).ln() / (n - 1) as f64;
+    (0..n).map(|i| lo * (ratio * i as f64).exp()).collect()
+}
+
+/// The white-noise matrix every field of a sweep filters: N(0, 1), one row per pass and
+/// one column per field cell, padded on all sides by 3σ of the widest kernels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoiseSheet {
+    rows: usize,
+    cols: usize,
+    pad_rows: usize,
+    pad_cols: usize,
+    values: Vec<f64>,
+}
+
+impl NoiseSheet {
+    /// Draws the sheet for `config.iterations` passes of `config.cells_per_pass()` cells,
+    /// padded for kernels up to `max_widths`, from `ChaCha8Rng::seed_from_u64(seed)`.
+    pub fn generate(
+        seed: u64,
+        config: &TillageConfig,
+        max_widths: KernelWidths,
+    ) -> Result<Self, ParamError> {
+        config.validate()?;
+        max_widths.validate()?;
+        let pad_rows = half_width(max_widths.sigma_y_passes);
+        let pad_cols = half_width(max_widths.sigma_x_m / config.cell_m);
+        let rows = config.iterations + 2 * pad_rows;
+        let cols = config.cells_per_pass() + 2 * pad_cols;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let normal = Normal::new(0.0, 1.0).map_err(|_| ParamError::Degenerate("unit normal"))?;
+        let values = (0..rows * cols).map(|_| normal.sample(&mut rng)).collect();
+        Ok(Self {
+            rows,
+            cols,
+            pad_rows,
+            pad_cols,
+            values,
+        })
+    }
+}
+
+/// Half width (cells) of a Gaussian kernel of width `sigma_cells`, truncated at 3σ.
+fn half_width(sigma_cells: f64) -> usize {
+    (3.0 * sigma_cells).ceil() as usize
+}
+
+/// Normalised sampled Gaussian of width `sigma_cells`, `2·half + 1` taps.
+fn gaussian_kernel(sigma_cells: f64) -> Vec<f64> {
+    let half = half_width(sigma_cells) as isize;
+    let taps: Vec<f64> = (-half..=half)
+        .map(|i| (-0.5 * (i as f64 / sigma_cells).powi(2)).exp())
+        .collect();
+    let sum: f64 = taps.iter().sum();
+    taps.into_iter().map(|w| w / sum).collect()
+}
+
+/// A stiction field: `d_stiction` (N, ≥ 0) per pass row and 1 cm cell along x.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StictionField {
+    rows: usize,
+    cols: usize,
+    cell_m: f64,
+    values_n: Vec<f64>,
+}
+
+impl StictionField {
+    /// Filters the noise sheet with the Gaussian of `widths` (separable, truncated at 3σ)
+    /// and normalises it as documented on the module.
+    ///
+    /// Errors: widths not finite/positive, wider than the sheet was padded for, or a
+    /// config that does not match the sheet.
+    pub fn generate(
+        noise: &NoiseSheet,
+        widths: KernelWidths,
+        config: &TillageConfig,
+    ) -> Result<Self, ParamError> {
+        widths.validate()?;
+        let rows = config.iterations;
+        let cols = config.cells_per_pass();
+        if noise.rows != rows + 2 * noise.pad_rows || noise.cols != cols + 2 * noise.pad_cols {
+            return Err(ParamError::LengthMismatch {
+                name: "noise sheet (config differs from the one it was drawn for)",
+                expected: (rows + 2 * noise.pad_rows) * (cols + 2 * noise.pad_cols),
+                got: noise.values.len(),
+            });
+        }
+        let sigma_x_cells = widths.sigma_x_m / config.cell_m;
+        let (hx, hy) = (half_width(sigma_x_cells), half_width(widths.sigma_y_passes));
+        if hy > noise.pad_rows {
+            return Err(ParamError::OutOfRange {
+                name: "sigma_y_passes",
+                value: widths.sigma_y_passes,
+                min: 0.0,
+                max: noise.pad_rows as f64 / 3.0,
+            });
+        }
+        if hx > noise.pad_cols {
+            return Err(ParamError::OutOfRange {
+                name: "sigma_x_m",
+                value: widths.sigma_x_m,
+                min: 0.0,
+                max: noise.pad_cols as f64 / 3.0 * config.cell_m,
+            });
+        }
+        let ky = gaussian_kernel(widths.sigma_y_passes);
+        let kx = gaussian_kernel(sigma_x_cells);
+        // Across passes first, only on the columns the x kernel will read.
+        let wide = cols + 2 * hx;
+        let col0 = noise.pad_cols - hx;
+        let mut across = vec![0.0; rows * wide];
+        for r in 0..rows {
+            let out = &mut across[r * wide..(r + 1) * wide];
+            for (t, &w) in ky.iter().enumerate() {
+                let src_row = r + noise.pad_rows + t - hy;
+                let src = &noise.values[src_row * noise.cols + col0..][..wide];
+                for (o, &s) in out.iter_mut().zip(src) {
+                    *o += w * s;
+                }
+            }
+        }
+        let mut z = vec![0.0; rows * cols];
+        for r in 0..rows {
+            let src = &across[r * wide..(r + 1) * wide];
+            for (c, o) in z[r * cols..(r + 1) * cols].iter_mut().enumerate() {
+                *o = kx
+                    .iter()
+                    .zip(&src[c..c + kx.len()])
+                    .map(|(w, s)| w * s)
+                    .sum();
+            }
+        }
+        let n = z.len() as f64;
+        let mean = z.iter().sum::<f64>() / n;
+        let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let inv_std = if std > 0.0 { 1.0 / std } else { 0.0 };
+        let values_n = z
+            .into_iter()
+            .map(|v| {
+                let zn = (v - mean) * inv_std;
+                config.stiction_scale_n * (1.0 + config.stiction_variation * zn).max(0.0)
+            })
+            .collect();
+        Ok(Self {
+            rows,
+            cols,
+            cell_m: config.cell_m,
+            values_n,
+        })
+    }
+
+    /// A field of constant stiction `magnitude_n` (for tests and calibration).
+    pub fn uniform(magnitude_n: f64, config: &TillageConfig) -> Result<Self, ParamError> {
+        non_negative("magnitude_n", magnitude_n)?;
+        config.validate()?;
+        let (rows, cols) = (config.iterations, config.cells_per_pass());
+        Ok(Self {
+            rows,
+            cols,
+            cell_m: config.cell_m,
+            values_n: vec![magnitude_n; rows * cols],
+        })
+    }
+
+    /// Passes (rows).
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Cells per pass (columns).
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// The cells of pass `row`, N.
+    pub fn row_n(&self, row: usize) -> &[f64] {
+        let row = row.min(self.rows - 1);
+        &self.values_n[row * self.cols..(row + 1) * self.cols]
+    }
+
+    /// d_stiction at pass `row` and position `x_m` (linear between cells, clamped to the
+    /// pass), N.
+    pub fn magnitude_n(&self, row: usize, x_m: f64) -> f64 {
+        interpolate(self.row_n(row), x_m / self.cell_m)
+    }
+
+    /// Mean Pearson correlation between the cells of adjacent passes: rises with σ_y
+    /// (predictability). 1 for a field with fewer than two passes or without variation.
+    pub fn adjacent_pass_correlation(&self) -> f64 {
+        if self.rows < 2 {
+            return 1.0;
+        }
+        let mut sum = 0.0;
+        for r in 0..self.rows - 1 {
+            sum += correlation(self.row_n(r), self.row_n(r + 1));
+        }
+        sum / (self.rows - 1) as f64
+    }
+
+    /// Mean Pearson correlation between cells `lag_cells` apart along a pass: rises with
+    /// σ_x (reactability).
+    pub fn along_pass_correlation(&self, lag_cells: usize) -> f64 {
+        if lag_cells >= self.cols {
+            return 0.0;
+        }
+        let mut sum = 0.0;
+        for r in 0..self.rows {
+            let row = self.row_n(r);
+            sum += correlation(&row[..self.cols - lag_cells], &row[lag_cells..]);
+        }
+        sum / self.rows as f64
+    }
+}
+
+fn interpolate(row: &[f64], pos_cells: f64) -> f64 {
+    let last = row.len() - 1;
+    if pos_cells.is_nan() || pos_cells <= 0.0 {
+        return row[0];
+    }
+    if pos_cells >= last as f64 {
+        return row[last];
+    }
+    let i = pos_cells as usize;
+    let f = pos_cells - i as f64;
+    row[i] + f * (row[i + 1] - row[i])
+}
+
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len()) as f64;
+    let ma = a.iter().sum::<f64>() / n;
+    let mb = b.iter().sum::<f64>() / n;
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma).powi(2);
+        sbb += (y - mb).powi(2);
+    }
+    if saa <= 0.0 || sbb <= 0.0 {
+        return 1.0;
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+/// The reference pass: 0 → `pass_length_m` in `pass_duration_s`, raised-cosine
+/// acceleration over `ramp_s` at both ends, constant speed between.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TillageReference {
+    pub position_m: Vec<f64>,
+    pub velocity_m_per_s: Vec<f64>,
+    pub acceleration_m_per_s2: Vec<f64>,
+}
+
+impl TillageReference {
+    pub fn generate(config: &TillageConfig) -> Result<Self, ParamError> {
+        config.validate()?;
+        let n = config.samples_per_pass();
+        let mut r = Self {
+            position_m: Vec::with_capacity(n),
+            velocity_m_per_s: Vec::with_capacity(n),
+            acceleration_m_per_s2: Vec::with_capacity(n),
+        };
+        for k in 0..n {
+            let (x, v, a) = reference_at(config, k as f64 * config.period_s);
+            r.position_m.push(x);
+            r.velocity_m_per_s.push(v);
+            r.acceleration_m_per_s2.push(a);
+        }
+        Ok(r)
+    }
+
+    /// Cruise speed, m/s.
+    pub fn cruise_m_per_s(config: &TillageConfig) -> f64 {
+        config.pass_length_m / (config.pass_duration_s - config.ramp_s)
+    }
+}
+
+/// Position, velocity and acceleration of the reference at time `t_s`.
+fn reference_at(config: &TillageConfig, t_s: f64) -> (f64, f64, f64) {
+    use std::f64::consts::PI;
+    let (big_t, ramp, len) = (config.pass_duration_s, config.ramp_s, config.pass_length_m);
+    let vc = TillageReference::cruise_m_per_s(config);
+    let a_peak = PI * vc / (2.0 * ramp);
+    let ramp_up = |tau: f64| {
+        let w = PI * tau / ramp;
+        (
+            0.5 * vc * (tau - ramp / PI * w.sin()),
+            0.5 * vc * (1.0 - w.cos()),
+            a_peak * w.sin(),
+        )
+    };
+    let t = t_s.clamp(0.0, big_t);
+    if t < ramp {
+        ramp_up(t)
+    } else if t > big_t - ramp {
+        let (x, v, a) = ramp_up(big_t - t);
+        (len - x, v, -a)
+    } else {
+        (0.5 * vc * ramp + vc * (t - ramp), vc, 0.0)
+    }
+}
+
+/// What one pass of one controller recorded, one entry per control tick.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PassTrace {
+    /// Tracking error x_ref − x, m.
+    pub error_m: Vec<f64>,
+    /// Mean disturbance force over each control period (what the field did), N.
+    pub disturbance_n: Vec<f64>,
+    /// Observer estimate used at each tick (0 without DOB), N.
+    pub estimate_n: Vec<f64>,
+    /// ILC prediction applied at each tick (0 without ILC), N.
+    pub prediction_n: Vec<f64>,
+}
+
+impl PassTrace {
+    pub fn rms_m(&self) -> f64 {
+        rms(&self.error_m)
+    }
+}
+
+fn rms(xs: &[f64]) -> f64 {
+    if xs.is_empty() {
+        return 0.0;
+    }
+    (xs.iter().map(|x| x * x).sum::<f64>() / xs.len() as f64).sqrt()
+}
+
+/// One controller over all passes of one field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerRun {
+    pub controller: TillageController,
+    /// RMS error of each pass, m.
+    pub pass_rms_m: Vec<f64>,
+    /// The benchmark's metric: RMS over passes 2 … N (pass 1 if N = 1), m.
+    pub rms_m: f64,
+}
+
+/// All five controllers on one field.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FieldResult {
+    pub widths: KernelWidths,
+    /// RMS error per controller, in the order of [`TillageController::ALL`], m.
+    pub rms_m: [f64; 5],
+}
+
+impl FieldResult {
+    pub fn rms_of(&self, controller: TillageController) -> f64 {
+        self.rms_m[controller.index()]
+    }
+}
+
+/// Minimum, maximum and mean of a controller's RMS error over a set of fields
+/// (Fig 5.8 f).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RmsRange {
+    pub min_rms_m: f64,
+    pub max_rms_m: f64,
+    pub mean_rms_m: f64,
+}
+
+/// The range of each controller over `results` (Fig 5.8 f), in the order of
+/// [`TillageController::ALL`]. Errors: no results.
+pub fn summarize(results: &[FieldResult]) -> Result<[RmsRange; 5], ParamError> {
+    crate::error::min_len("results", results.len(), 1)?;
+    Ok(std::array::from_fn(|c| {
+        let it = results.iter().map(|r| r.rms_m[c]);
+        RmsRange {
+            min_rms_m: it.clone().fold(f64::INFINITY, f64::min),
+            max_rms_m: it.clone().fold(f64::NEG_INFINITY, f64::max),
+            mean_rms_m: it.sum::<f64>() / results.len() as f64,
+        }
+    }))
+}
+
+/// The simulator: plant and observer discretised once, reference precomputed.
+#[derive(Debug, Clone)]
+pub struct Tillage {
+    config: TillageConfig,
+    reference: TillageReference,
+    /// Deviation plant [δx, δv, δF] over one sub-step: z ← Φ z + Γ_u F_demand + Γ_d d.
+    sub_phi: Matrix3<f64>,
+    sub_gamma_u: Vector3<f64>,
+    sub_gamma_d: Vector3<f64>,
+    /// Observer model [δx, δv, δF, d] over one control period.
+    obs_phi: Matrix4<f64>,
+    obs_gamma: Vector4<f64>,
+    /// Current-estimator gain.
+    obs_gain: Vector4<f64>,
+    q_filter: Option<Butterworth>,
+}
+
+/// The observer's running state.
+#[derive(Debug, Clone, Copy)]
+struct Observer {
+    predicted: Vector4<f64>,
+}
+
+impl Tillage {
+    /// Validates the config, discretises plant (per sub-step) and observer model (per
+    /// control period) exactly (matrix exponential), places the observer poles
+    /// (Ackermann) and checks the PD and PID closed loops are stable.
+    pub fn new(config: TillageConfig) -> Result<Self, ParamError> {
+        config.validate()?;
+        let reference = TillageReference::generate(&config)?;
+        let (m, k, wf) = (
+            config.tool_mass_kg,
+            config.spring_n_per_m(),
+            config.force_loop_rad_per_s,
+        );
+        // ż = A z + B_u F_demand + B_d d, z = [δx, δv, δF] (see module doc).
+        let a = Matrix3::new(0.0, 1.0, 0.0, 0.0, 0.0, 1.0 / m, 0.0, -k, -wf);
+        let b_u = Vector3::new(0.0, 0.0, wf);
+        let b_d = Vector3::new(0.0, 1.0 / m, 0.0);
+        let zoh = |h: f64| {
+            let mut aug = Matrix5::<f64>::zeros();
+            aug.fixed_view_mut::<3, 3>(0, 0).copy_from(&(a * h));
+            aug.fixed_view_mut::<3, 1>(0, 3).copy_from(&(b_u * h));
+            aug.fixed_view_mut::<3, 1>(0, 4).copy_from(&(b_d * h));
+            let e = aug.exp();
+            (
+                e.fixed_view::<3, 3>(0, 0).into_owned(),
+                e.fixed_view::<3, 1>(0, 3).into_owned(),
+                e.fixed_view::<3, 1>(0, 4).into_owned(),
+            )
+        };
+        let (sub_phi, sub_gamma_u, sub_gamma_d) = zoh(config.period_s / config.substeps as f64);
+        let (phi, gamma_u, gamma_d) = zoh(config.period_s);
+        let mut obs_phi = Matrix4::<f64>::identity();
+        obs_phi.fixed_view_mut::<3, 3>(0, 0).copy_from(&phi);
+        obs_phi.fixed_view_mut::<3, 1>(0, 3).copy_from(&gamma_d);
+        let obs_gamma = Vector4::new(gamma_u[0], gamma_u[1], gamma_u[2], 0.0);
+        let pole_z = (-config.dob_pole_rad_per_s * config.period_s).exp();
+        let obs_gain = current_estimator_gain(&obs_phi, pole_z)?;
+        check_closed_loops(&config)?;
+        let q_filter = match config.q_filter_cutoff_hz {
+            Some(cutoff_hz) => Some(Butterworth::lowpass(2, cutoff_hz, 1.0 / config.period_s)?),
+            None => None,
+        };
+        Ok(Self {
+            config,
+            reference,
+            sub_phi,
+            sub_gamma_u,
+            sub_gamma_d,
+            obs_phi,
+            obs_gamma,
+            obs_gain,
+            q_filter,
+        })
+    }
+
+    pub fn config(&self) -> &TillageConfig {
+        &self.config
+    }
+
+    pub fn reference(&self) -> &TillageReference {
+        &self.reference
+    }
+
+    /// Runs `controller` over all passes of `field` (ILC reset at the start), pass j on
+    /// row j. Errors: a field with fewer rows than `config.iterations`.
+    pub fn run(
+        &self,
+        field: &StictionField,
+        controller: TillageController,
+    ) -> Result<ControllerRun, ParamError> {
+        self.check_field(field)?;
+        let n = self.config.samples_per_pass();
+        let mut prediction = vec![0.0; n];
+        let mut pass_rms_m = Vec::with_capacity(self.config.iterations);
+        let mut sum_sq = 0.0;
+        let mut count = 0usize;
+        for pass in 0..self.config.iterations {
+            let row = field.row_n(pass);
+            let trace = self.simulate_pass(controller, &prediction, |x_m, v_m_per_s, applied_n| {
+                let magnitude_n = interpolate(row, x_m / field.cell_m);
+                stiction(magnitude_n, v_m_per_s, applied_n)
+            });
+            pass_rms_m.push(trace.rms_m());
+            if pass >= 1 || self.config.iterations == 1 {
+                sum_sq += trace.error_m.iter().map(|e| e * e).sum::<f64>();
+                count += trace.error_m.len();
+            }
+            if controller.uses_ilc() {
+                prediction = self.ilc_update(&trace.disturbance_n)?;
+            }
+        }
+        Ok(ControllerRun {
+            controller,
+            pass_rms_m,
+            rms_m: (sum_sq / count.max(1) as f64).sqrt(),
+        })
+    }
+
+    /// All five controllers on `field`.
+    pub fn run_field(
+        &self,
+        field: &StictionField,
+        widths: KernelWidths,
+    ) -> Result<FieldResult, ParamError> {
+        let mut rms_m = [0.0; 5];
+        for c in TillageController::ALL {
+            rms_m[c.index()] = self.run(field, c)?.rms_m;
+        }
+        Ok(FieldResult { widths, rms_m })
+    }
+
+    /// One pass of `controller` (no ILC prediction) under an external force
+    /// `force_n(t_s)` on the tool instead of the stiction field, e.g. a step; the tool
+    /// follows the reference pass. Used to show the observer recovers a step force.
+    pub fn run_external_force(
+        &self,
+        controller: TillageController,
+        force_n: impl Fn(f64) -> f64,
+    ) -> PassTrace {
+        let zeros = vec![0.0; self.config.samples_per_pass()];
+        let h = self.config.period_s / self.config.substeps as f64;
+        let mut sub = 0usize;
+        self.simulate_pass(controller, &zeros, |_, _, _| {
+            let f = force_n(sub as f64 * h);
+            sub += 1;
+            (f, false)
+        })
+    }
+
+    fn check_field(&self, field: &StictionField) -> Result<(), ParamError> {
+        if field.rows < self.config.iterations {
+            return Err(ParamError::TooShort {
+                name: "field rows (passes)",
+                len: field.rows,
+                min: self.config.iterations,
+            });
+        }
+        Ok(())
+    }
+
+    /// eq (5.1) under Assumption 5.1: the next prediction is the recovered disturbance of
+    /// this pass referred to the force demand, `(1 + s/ω_f) d_j`, then Q-filtered.
+    fn ilc_update(&self, disturbance_n: &[f64]) -> Result<Vec<f64>, ParamError> {
+        let n = disturbance_n.len();
+        let lead_s = 1.0 / self.config.force_loop_rad_per_s;
+        let t = self.config.period_s;
+        let raw: Vec<f64> = (0..n)
+            .map(|k| {
+                let derivative = if n < 2 {
+                    0.0
+                } else if k == 0 {
+                    (disturbance_n[1] - disturbance_n[0]) / t
+                } else if k == n - 1 {
+                    (disturbance_n[n - 1] - disturbance_n[n - 2]) / t
+                } else {
+                    (disturbance_n[k + 1] - disturbance_n[k - 1]) / (2.0 * t)
+                };
+                disturbance_n[k] + lead_s * derivative
+            })
+            .collect();
+        match &self.q_filter {
+            Some(q) => q.filtfilt(&raw),
+            None => Ok(raw),
+        }
+    }
+
+    /// The core loop. `disturbance(x_m, v_m_per_s, applied_n)` returns the force on the
+    /// tool for its true position/velocity and the other forces acting on it, and
+    /// whether that force holds the tool at rest; called once per plant sub-step.
+    fn simulate_pass(
+        &self,
+        controller: TillageController,
+        prediction_n: &[f64],
+        mut disturbance: impl FnMut(f64, f64, f64) -> (f64, bool),
+    ) -> PassTrace {
+        let c = &self.config;
+        let n = c.samples_per_pass();
+        let m = c.tool_mass_kg;
+        let substeps = c.substeps;
+        let mut trace = PassTrace {
+            error_m: Vec::with_capacity(n),
+            disturbance_n: Vec::with_capacity(n),
+            estimate_n: Vec::with_capacity(n),
+            prediction_n: Vec::with_capacity(n),
+        };
+        let mut z = Vector3::<f64>::zeros(); // [δx, δv, δF]
+        let mut integral_m_s = 0.0;
+        let mut observer = Observer {
+            predicted: Vector4::zeros(),
+        };
+        let ref_x = &self.reference.position_m;
+        let ref_v = &self.reference.velocity_m_per_s;
+        let ref_a = &self.reference.acceleration_m_per_s2;
+        for k in 0..n {
+            // Measure, estimate, command (all deviations from the reference).
+            let error_m = -z[0];
+            let error_rate_m_per_s = -z[1];
+            let mut demand_n = c.kp_n_per_m * error_m + c.kd_n_s_per_m * error_rate_m_per_s;
+            if controller == TillageController::Pid {
+                // eq (4.5): freeze the integrator while the command is beyond the
+                // threshold and integrating would push it further.
+                let integral_n = c.ki_n_per_m_s * integral_m_s;
+                let frozen = (demand_n + integral_n).abs() >= c.anti_windup_threshold_n
+                    && error_m * integral_n >= 0.0;
+                if !frozen {
+                    integral_m_s += error_m * c.period_s;
+                }
+                demand_n += c.ki_n_per_m_s * integral_m_s;
+            }
+            let predicted_n = if controller.uses_ilc() {
+                prediction_n.get(k).copied().unwrap_or(0.0)
+            } else {
+                0.0
+            };
+            let estimate_n = if controller.uses_dob() {
+                let corrected = observer.predicted + self.obs_gain * (z[0] - observer.predicted[0]);
+                observer.predicted = corrected;
+                corrected[3]
+            } else {
+                0.0
+            };
+            demand_n -= predicted_n + estimate_n;
+            // Fig 5.2: the observer is told the demand plus the prediction, so the part
+            // of the disturbance the prediction removes is not in its estimate.
+            if controller.uses_dob() {
+                observer.predicted =
+                    self.obs_phi * observer.predicted + self.obs_gamma * (demand_n + predicted_n);
+            }
+            trace.error_m.push(error_m);
+            trace.estimate_n.push(estimate_n);
+            trace.prediction_n.push(predicted_n);
+
+            // Plant over one control period, demand held.
+            let mut d_sum_n = 0.0;
+            let (x0, v0, a0) = (ref_x[k], ref_v[k], ref_a[k]);
+            let (dx, dv, da) = if k + 1 < n {
+                (ref_x[k + 1] - x0, ref_v[k + 1] - v0, ref_a[k + 1] - a0)
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+            for s in 0..substeps {
+                let f = s as f64 / substeps as f64;
+                let xr = x0 + f * dx;
+                let vr = v0 + f * dv;
+                let ar = a0 + f * da;
+                let x = xr + z[0];
+                let v = vr + z[1];
+                // Everything on the tool except the field: the spring force.
+                let applied_n = m * ar + z[2];
+                let (d_n, stuck) = disturbance(x, v, applied_n);
+                let before = z;
+                z = self.sub_phi * z + self.sub_gamma_u * demand_n + self.sub_gamma_d * d_n;
+                let f_next = (s + 1) as f64 / substeps as f64;
+                let xr_next = x0 + f_next * dx;
+                let vr_next = v0 + f_next * dv;
+                let v_next = vr_next + z[1];
+                if stuck || (v.abs() > REST_SPEED_M_PER_S && v_next * v < 0.0) {
+                    // Held by stiction (or came to rest within the sub-step).
+                    let x_rest = if stuck { x } else { before[0] + xr };
+                    z[0] = x_rest - xr_next;
+                    z[1] = -vr_next;
+                }
+                d_sum_n += d_n;
+            }
+            trace.disturbance_n.push(d_sum_n / substeps as f64);
+        }
+        trace
+    }
+}
+
+/// Karnopp stiction, eq (5.18): sliding, `−sgn(v)·magnitude`; at rest, whatever holds
+/// the tool up to `magnitude` (then `true`: the tool is held), beyond it
+/// `−sgn(applied)·magnitude`.
+fn stiction(magnitude_n: f64, v_m_per_s: f64, applied_n: f64) -> (f64, bool) {
+    if v_m_per_s.abs() > REST_SPEED_M_PER_S {
+        (-v_m_per_s.signum() * magnitude_n, false)
+    } else if applied_n.abs() <= magnitude_n {
+        (-applied_n, true)
+    } else {
+        (-applied_n.signum() * magnitude_n, false)
+    }
+}
+
+/// Current-estimator gain placing all four eigenvalues of `(I − L C) Φ` at `pole_z`
+/// (Ackermann's formula on the pair (Φ, CΦ)), C = [1 0 0 0].
+fn current_estimator_gain(phi: &Matrix4<f64>, pole_z: f64) -> Result<Vector4<f64>, ParamError> {
+    let c = RowVector4::new(1.0, 0.0, 0.0, 0.0);
+    let c_phi = c * phi;
+    let mut obs = Matrix4::<f64>::zeros();
+    let mut row = c_phi;
+    for i in 0..4 {
+        obs.set_row(i, &row);
+        row *= phi;
+    }
+    let inv = obs.try_inverse().ok_or(ParamError::Degenerate(
+        "tillage observer model is not observable",
+    ))?;
+    let shifted = phi - Matrix4::identity() * pole_z;
+    let char_poly = shifted * shifted * shifted * shifted;
+    Ok(char_poly * inv * Vector4::new(0.0, 0.0, 0.0, 1.0))
+}
+
+/// Routh–Hurwitz on the PD and PID closed loops of the deviation plant (module doc):
+/// the compliance bounds the gains. Errors name the gain that breaks stability.
+fn check_closed_loops(c: &TillageConfig) -> Result<(), ParamError> {
+    let (m, k, wf) = (c.tool_mass_kg, c.spring_n_per_m(), c.force_loop_rad_per_s);
+    // PD: m s³ + m ω_f s² + (k + ω_f K_d) s + ω_f K_p.
+    let (a3, a2, a1, a0) = (m, m * wf, k + wf * c.kd_n_s_per_m, wf * c.kp_n_per_m);
+    if a2 * a1 <= a3 * a0 {
+        return Err(ParamError::OutOfRange {
+            name: "kp_n_per_m (PD unstable with this compliance)",
+            value: c.kp_n_per_m,
+            min: 0.0,
+            max: a2 * a1 / (a3 * wf),
+        });
+    }
+    // PID: m s⁴ + m ω_f s³ + (k + ω_f K_d) s² + ω_f K_p s + ω_f K_i.
+    let ki_max = (a2 * a1 - a3 * a0) * a0 / (a2 * a2 * wf);
+    if c.ki_n_per_m_s >= ki_max {
+        return Err(ParamError::OutOfRange {
+            name: "ki_n_per_m_s (PID unstable with this compliance)",
+            value: c.ki_n_per_m_s,
+            min: 0.0,
+            max: ki_max,
+        });
+    }
+    finite("ki_max", ki_max)?;
+    Ok(())
+}
+
+/// Largest stable integral gain of the PID for `config` (Routh bound set by the
+/// compliance), N/(m·s).
+pub fn pid_integral_gain_bound(config: &TillageConfig) -> f64 {
+    let (m, k, wf) = (
+        config.tool_mass_kg,
+        config.spring_n_per_m(),
+        config.force_loop_rad_per_s,
+    );
+    let (a3, a2, a1, a0) = (
+        m,
+        m * wf,
+        k + wf * config.kd_n_s_per_m,
+        wf * config.kp_n_per_m,
+    );
+    (a2 * a1 - a3 * a0) * a0 / (a2 * a2 * wf)
+}
+
+/// A sweep: config, grid, the shared noise sheet and the simulator.
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    grid: FieldGrid,
+    noise: NoiseSheet,
+    tillage: Tillage,
+}
+
+impl Sweep {
+    pub fn new(config: TillageConfig, grid: FieldGrid, seed: u64) -> Result<Self, ParamError> {
+        let tillage = Tillage::new(config)?;
+        let noise = NoiseSheet::generate(seed, &config, grid.max_widths())?;
+        Ok(Self {
+            grid,
+            noise,
+            tillage,
+        })
+    }
+
+    pub fn grid(&self) -> &FieldGrid {
+        &self.grid
+    }
+
+    pub fn tillage(&self) -> &Tillage {
+        &self.tillage
+    }
+
+    /// The field of grid index `index`.
+    pub fn field(&self, index: usize) -> Result<StictionField, ParamError> {
+        let widths = self.grid.widths(index)?;
+        StictionField::generate(&self.noise, widths, self.tillage.config())
+    }
+
+    /// All five controllers on the field of grid index `index`.
+    pub fn run_field(&self, index: usize) -> Result<FieldResult, ParamError> {
+        let widths = self.grid.widths(index)?;
+        let field = StictionField::generate(&self.noise, widths, self.tillage.config())?;
+        self.tillage.run_field(&field, widths)
+    }
+}
