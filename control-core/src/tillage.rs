@@ -16,17 +16,42 @@
 //! Fig 5.8 grid differ by their kernel only), convolved with a separable 2D Gaussian of
 //! widths σ_x (m, along the pass) and σ_y (passes, across passes), truncated at 3σ.
 //! Small widths: noise; large σ_x: smooth within a pass (high *reactability*); large σ_y:
-//! smooth between passes (high *predictability*). The filtered field is normalised to
-//! zero mean and unit standard deviation over the cells the passes visit, `z`, and
+//! smooth between passes (high *predictability*). The filtered field `f` is normalised
+//! to `z = (f − mean f) / sd₀`: the mean is taken over the cells the passes visit, so
+//! every field has exactly the same mean stiction, and `sd₀ = (Σ kx² · Σ ky²)^½` is the
+//! standard deviation filtered unit white noise has *in expectation* (dividing by the
+//! sample deviation instead would blow up the little variation a very smooth field shows
+//! inside the 10-pass × 3 m window, and make predictability depend on σ_x). Then
 //! `d_stiction = scale · max(0, 1 + variation · z)`.
 //!
 //! **Calibration.** `stiction_scale_n` is the one free calibration: the thesis gives no
-//! force magnitude, only the PD result of 7.2–8.3 cm RMS (Fig 5.8 f). Since the PD error
-//! is dominated by the mean stiction over the stiffness K_p, `scale ≈ 0.078 m · 2567 N/m`;
-//! 200 N puts the PD error inside the thesis's range. `variation` (relative standard
-//! deviation of the field, 1/3: the ±3σ grey-scale range of Fig 5.7 spans 0 … 2·scale)
-//! is a normalisation choice, not tuned to any controller; it sets the width of the PD
-//! range, which it reproduces (about 1.1 cm here against 1.1 cm in the thesis).
+//! force magnitude, only the PD result of 7.2–8.3 cm RMS (Fig 5.8 f). The PD error is
+//! dominated by the mean stiction over the static stiffness K_p, so
+//! `scale ≈ 0.078 m · 2567 N/m`: 200 N puts the PD error at 7.5–8.0 cm over the full
+//! sweep. `variation` = 1/3 (±3σ of the field spans 0 … 2·scale, the grey-scale range
+//! of Fig 5.7) is a normalisation choice, not tuned to any controller result.
+//!
+//! # Timing and the other choices
+//! The thesis leaves these open; they are fixed here, once, for every controller:
+//! - Pass: 0 → 3 m in 10 s, raised-cosine acceleration over the first and last second,
+//!   1/3 m/s between; 100 Hz control (1001 samples per pass, the same every iteration);
+//!   plant integrated exactly (matrix exponential) over 2 sub-steps per period with
+//!   the stiction re-evaluated at each (1.7 mm of travel, under a tenth of the
+//!   narrowest kernel; the ranges agree with 10 sub-steps to 0.01 cm).
+//! - PID: K_i = 16 000 N/(m·s). Section 5.3 raises K_i for a fast response to a step
+//!   disturbance, bounded by the compliance. Here the Routh bound is 62 500 (see
+//!   [`pid_integral_gain_bound`]); the integral of the absolute error after a 200 N step
+//!   falls steeply up to about 16 000 and reaches its minimum (2.5 % lower) near
+//!   24 000, where the undershoot has grown to 60 % of the peak. Anti-windup threshold
+//!   u_tres of eq (4.5): 400 N, the largest stiction a field reaches at +3σ ("the
+//!   maximum actuator output" the task needs; there is no actuator saturation, the
+//!   thesis implies none for this simulation).
+//! - DOB: all four observer poles at −15 rad/s, which settles a step estimate within 2 %
+//!   in 0.55 s: the thesis's observers settle in about 0.5 s (Fig 4.9, section 4.3).
+//! - ILC: Q = 1 (Assumption 5.1); a 2nd-order zero-phase 3 Hz Butterworth Q-filter
+//!   (section 5.4.2) is available in the config; it moves the per-controller means by
+//!   a few per cent at most.
+//! - Force loop ω_f = 25 rad/s (see Plant).
 //!
 //! # Plant (Fig 5.7 a)
 //! A tool of mass m = 50 kg pulled by a hydraulic actuator through a series spring (the
@@ -45,7 +70,10 @@
 //! loop `m s³ + m ω_f s² + (k + ω_f K_d) s + ω_f K_p` needs `K_p < k + ω_f K_d`, and the
 //! integral gain of the PID is bounded the same way (Routh on the quartic). ω_f is a
 //! design value of the actuator (25 rad/s: the force loop as fast as the compliance
-//! mode, which it damps to ζ = 0.5).
+//! mode, which it damps to ζ = 0.5). Because the rod is fed the *reference* velocity, a
+//! deviation of the tool from it compresses the spring: below ω_f the actuator adds a
+//! damping of k/ω_f = 1250 N·s/m, the velocity-source behaviour of a flow-controlled
+//! cylinder that the thesis's derivative action "emulates".
 //!
 //! Under Assumption 4.1 (ideal feedforward reference compensation) the reference is
 //! followed exactly in the absence of disturbance, so the simulation integrates only the
@@ -219,9 +247,9 @@ impl TillageConfig {
             force_loop_rad_per_s: 25.0,
             kp_n_per_m: THESIS_KP_N_PER_M,
             kd_n_s_per_m: THESIS_KD_N_S_PER_M,
-            ki_n_per_m_s: 8000.0,
+            ki_n_per_m_s: 16_000.0,
             anti_windup_threshold_n: 400.0,
-            dob_pole_rad_per_s: 20.0,
+            dob_pole_rad_per_s: 15.0,
             q_filter_cutoff_hz: None,
             stiction_scale_n: 200.0,
             stiction_variation: 1.0 / 3.0,
@@ -229,7 +257,7 @@ impl TillageConfig {
             pass_duration_s: 10.0,
             ramp_s: 1.0,
             period_s: crate::CONTROL_PERIOD_S,
-            substeps: 5,
+            substeps: 2,
             cell_m: 0.01,
             iterations: THESIS_ITERATIONS,
         }
@@ -332,19 +360,23 @@ pub struct FieldGrid {
 }
 
 impl FieldGrid {
-    /// Reactability widths of the thesis sweep: 257, log-spaced over 1 cm … 1 m.
+    /// Reactability widths of the thesis sweep: 257, log-spaced over 3 cm … 1.5 m.
     pub const THESIS_NX: usize = 257;
     /// Predictability widths of the thesis sweep: 16, log-spaced over 0.25 … 32 passes.
     pub const THESIS_NY: usize = 16;
 
-    /// The sweep matching the thesis's count: 257 σ_x × 16 σ_y = 4,112 fields
-    /// (4112 = 2⁴ · 257, so a full grid needs one axis of 257: the finer axis is along
-    /// the pass, from one field cell (1 cm, noise at the control rate) to a third of the
-    /// pass (1 m); across passes from 0.25 (independent passes) to 32 (passes nearly
-    /// identical over 10 iterations), both geometrically spaced).
+    /// The sweep matching the thesis's count: 257 σ_x × 16 σ_y = 4,112 fields.
+    ///
+    /// 4112 = 2⁴ · 257 with 257 prime, so a full rectangular grid needs one axis of 257
+    /// (or of 514, 1028, …): the finer axis is the one along the pass. σ_x runs from
+    /// 3 cm (90 ms at the 1/3 m/s cruise speed, about the observer's time constant:
+    /// noise the feedback cannot follow; narrower kernels only make noise the tool's
+    /// inertia averages out) to 1.5 m (half the pass: a few slow undulations). σ_y runs
+    /// from 0.25 passes (adjacent passes independent) to 32 passes (the 10 passes nearly
+    /// identical). Both axes are geometrically spaced.
     pub fn thesis() -> Self {
         Self {
-            sigma_x_m: geometric(0.01, 1.0, Self::THESIS_NX),
+            sigma_x_m: geometric(0.03, 1.5, Self::THESIS_NX),
             sigma_y_passes: geometric(0.25, 32.0, Self::THESIS_NY),
         }
     }
@@ -571,10 +603,14 @@ impl StictionField {
                     .sum();
             }
         }
+        // Zero mean over the visited cells (so every field has the same mean stiction);
+        // unit variance in expectation: the filtered unit white noise has variance
+        // Σ kx² · Σ ky². Dividing by the sample deviation instead would inflate whatever
+        // little variation a very smooth field shows inside the 10 × 3 m window.
         let n = z.len() as f64;
         let mean = z.iter().sum::<f64>() / n;
-        let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
-        let inv_std = if std > 0.0 { 1.0 / std } else { 0.0 };
+        let energy = |k: &[f64]| k.iter().map(|w| w * w).sum::<f64>();
+        let inv_std = 1.0 / (energy(&kx) * energy(&ky)).sqrt();
         let values_n = z
             .into_iter()
             .map(|v| {

@@ -56,7 +56,7 @@ impl CylinderSpec {
     /// decreasing in our frame), so digging works on the head side, as on the machine.
     pub fn pc05(joint: Joint) -> Self {
         let (bore, stroke, travel_deg, direction, mid_deg) = match joint {
-            Joint::Boom => (0.055, 0.354, 80.0, 1.0, 18.0),
+            Joint::Boom => (0.055, 0.354, 68.0, 1.0, 10.5),
             Joint::Stick => (0.050, 0.442, 110.0, -1.0, -85.0),
             Joint::Bucket => (0.050, 0.385, 185.0, -1.0, 295.0),
         };

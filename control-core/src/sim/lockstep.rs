@@ -19,15 +19,15 @@ use crate::ilc::{Ilc, QFilter};
 use crate::kinematics::TipPose;
 use crate::metrics::{PassMetrics, PassRecord, pass_metrics};
 use crate::sim::soil::SoilSpec;
-use crate::sim::{Excavator, MachineSpec};
+use crate::sim::{Excavator, MachineSpec, TruthState};
 use crate::trajectory::{CutReference, CutSpec, JointReference};
 use crate::{CONTROL_PERIOD_S, VALVE_LIMIT_MA};
 
 /// Everything a lockstep experiment needs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Setup {
-    pub controller: ControllerKind,
-    pub dob: DobKind,
+    /// The controller of the recorded passes (kind, gains, observer laws).
+    pub controller: ControllerConfig,
     pub q_filter: QFilter,
     pub cut: CutSpec,
     pub soil: SoilSpec,
@@ -39,8 +39,7 @@ impl Setup {
     /// The thesis's cut in chapter 6's field.
     pub fn thesis(controller: ControllerKind, seed: u64) -> Self {
         Self {
-            controller,
-            dob: DobKind::Robust,
+            controller: ControllerConfig::thesis(controller, DobKind::Robust),
             q_filter: QFilter::default(),
             cut: CutSpec::default(),
             soil: SoilSpec::preset("marulan").expect("preset exists"),
@@ -71,7 +70,7 @@ pub struct Lockstep {
     reference: CutReference,
     /// The last recorded pass (for identification and plots).
     last_record: Option<PassRecord>,
-    last_truth_tip: Vec<[f64; 2]>,
+    last_truth: Vec<TruthState>,
 }
 
 /// Height of the approach point above p1, m.
@@ -79,7 +78,17 @@ const APPROACH_HEIGHT_M: f64 = 0.25;
 
 impl Lockstep {
     pub fn new(setup: Setup) -> Result<Self, ParamError> {
-        let config = ControllerConfig::thesis(setup.controller, setup.dob);
+        Self::build(setup, false)
+    }
+
+    /// The same machine and reference with the ground far below the arm: free motion,
+    /// as in the thesis's identification of eq (3.1) (section 3.1.4, Fig 3.4 a).
+    pub fn free_motion(setup: Setup) -> Result<Self, ParamError> {
+        Self::build(setup, true)
+    }
+
+    fn build(setup: Setup, free_motion: bool) -> Result<Self, ParamError> {
+        let config = setup.controller;
         let models = config.models;
         let reference = CutReference::generate(
             &setup.cut,
@@ -88,16 +97,24 @@ impl Lockstep {
             CONTROL_PERIOD_S,
         )?;
         let park = reference.joints.angles(reference.len() - 1);
+        let ground_y_m = if free_motion {
+            setup.cut.surface_y_m - 10.0
+        } else {
+            setup.cut.surface_y_m
+        };
         let machine = Excavator::new(
             setup.machine,
             setup.soil.clone(),
             park,
             0.0,
-            setup.cut.surface_y_m,
+            ground_y_m,
             setup.seed,
         )?;
         let controller = ArmController::new(config)?;
-        let transit = ArmController::new(ControllerConfig::thesis(ControllerKind::P, setup.dob))?;
+        let transit = ArmController::new(ControllerConfig {
+            kind: ControllerKind::P,
+            ..setup.controller
+        })?;
         let ilc = Ilc::new(models, setup.q_filter, CONTROL_PERIOD_S)?;
         Ok(Self {
             setup,
@@ -107,7 +124,7 @@ impl Lockstep {
             ilc,
             reference,
             last_record: None,
-            last_truth_tip: Vec::new(),
+            last_truth: Vec::new(),
         })
     }
 
@@ -123,9 +140,9 @@ impl Lockstep {
         self.last_record.as_ref()
     }
 
-    /// World-frame tip path of the last pass (ground truth), m.
-    pub fn last_tip_path(&self) -> &[[f64; 2]] {
-        &self.last_truth_tip
+    /// Ground truth at every tick of the last pass (tip path, soil force, supply…).
+    pub fn last_truth(&self) -> &[TruthState] {
+        &self.last_truth
     }
 
     pub fn setup(&self) -> &Setup {
@@ -136,6 +153,12 @@ impl Lockstep {
     fn move_to(&mut self, target: [f64; 3], duration_s: f64) -> Result<(), ParamError> {
         let from = self.machine.measured_rad();
         let models = self.controller.config().models;
+        // Slow enough that the minimum-jerk peak speed (1.875 Δq/T) needs at most half
+        // of each valve's range, however far the arm has to go.
+        let duration_s = (0..3).fold(duration_s, |t, j| {
+            let peak_rad_per_s = 0.5 * VALVE_LIMIT_MA * models[j].kv_rad_per_s_per_ma;
+            t.max(1.875 * (target[j] - from[j]).abs() / peak_rad_per_s)
+        });
         let reference =
             JointReference::transit(from, target, duration_s, &models, CONTROL_PERIOD_S)?;
         // Settle for a short time at the end.
@@ -188,7 +211,7 @@ impl Lockstep {
             }
             record.push(&cmd);
             self.machine.step(cmd.valve_ma, CONTROL_PERIOD_S);
-            tip_path.push(self.machine.truth().tip_world_m);
+            tip_path.push(self.machine.truth());
         }
         self.controller.unload();
         // Let the dump finish before the return.
@@ -196,12 +219,12 @@ impl Lockstep {
             self.machine.step([0.0; 3], CONTROL_PERIOD_S);
         }
         let soil_removed_m3 = self.machine.truth().dumped_m3 - dumped_before;
-        if !faulted && self.setup.controller.uses_ilc() {
+        if !faulted && self.setup.controller.kind.uses_ilc() {
             self.ilc.update(&record.measured_rad, &record.valve_ma)?;
         }
         let metrics = pass_metrics(&self.reference, &record, VALVE_LIMIT_MA);
         self.last_record = Some(record);
-        self.last_truth_tip = tip_path;
+        self.last_truth = tip_path;
         Ok(PassOutcome {
             metrics,
             soil_removed_m3,

@@ -25,7 +25,7 @@ use crate::joint::{Joint, JointModel};
 use crate::kinematics::{ArmGeometry, JointAngles};
 use arm::{ArmInertia, solve3};
 use hydraulics::{CylinderSpec, SupplySpec, ValveSpec, valve_flows};
-use soil::{GRAVITY_M_PER_S2, Ground, SoilSpec};
+use soil::{CuttingTool, GRAVITY_M_PER_S2, Ground, SoilSpec};
 
 /// Encoder resolution: 12-bit absolute (Table A.2).
 pub const ENCODER_COUNTS: u16 = 4096;
@@ -47,6 +47,10 @@ pub struct BucketSpec {
     /// (Jarzebowski et al. 1995, section 3.2.2: the soil above the bucket is already
     /// sheared, so lifting meets much less resistance than cutting).
     pub lift_resistance_factor: f64,
+    /// Thickness of the bucket lip, m: the least layer a bucket plunging into soil cuts.
+    pub lip_thickness_m: f64,
+    /// Height of the bucket face, m: the most soil depth it engages at once.
+    pub face_height_m: f64,
     /// Steepest effective rake angle, rad: a badly oriented bucket pushes soil with its
     /// face or slides on its back, and the wedge model stops applying beyond this.
     pub max_rake_rad: f64,
@@ -68,7 +72,9 @@ impl Default for BucketSpec {
             nominal_rake_rad: 40f64.to_radians(),
             lift_resistance_factor: 0.2,
             max_rake_rad: 70f64.to_radians(),
-            heap_carried_fraction: 0.5,
+            face_height_m: 0.30,
+            lip_thickness_m: 0.04,
+            heap_carried_fraction: 0.1,
             dump_theta_rad: 4.4,
             dump_time_s: 0.6,
         }
@@ -97,9 +103,16 @@ impl Default for MachineSpec {
         let cylinders = Joint::ALL.map(CylinderSpec::pc05);
         let supply = SupplySpec::default();
         // Valves sized at a mid-range supply pressure (the accumulator works between the
-        // 7 MPa pre-charge and the 18.6 MPa relief).
+        // 7 MPa pre-charge and the 18.6 MPa relief), then trimmed so that identifying
+        // eq (3.1) from up-and-down steps gives Table 3.1's K_v: the unloaded sizing
+        // ignores gravity, which makes the boom run faster down than up (`excavator
+        // identify` reproduces the check; docs/simulation.md).
+        const FLOW_TRIM: [f64; 3] = [0.79, 0.99, 1.0];
         let valves = std::array::from_fn(|j| {
-            ValveSpec::sized_for(&JointModel::thesis(Joint::ALL[j]), &cylinders[j], 14e6)
+            let mut v =
+                ValveSpec::sized_for(&JointModel::thesis(Joint::ALL[j]), &cylinders[j], 14e6);
+            v.flow_coefficient *= FLOW_TRIM[j];
+            v
         });
         Self {
             geometry: ArmGeometry::default(),
@@ -166,6 +179,8 @@ pub struct Excavator {
     supply_pa: f64,
     /// Loose volume in the bucket, m³.
     fill_m3: f64,
+    /// Thickness of the layer being cut, m (see `substep`).
+    cut_thickness_m: f64,
     /// Loose soil pushed ahead of a full bucket, m³.
     heap_m3: f64,
     /// Loose soil heaped on the bucket after leaving the cut, m³ (dumped with it).
@@ -218,6 +233,7 @@ impl Excavator {
             supply_pa: spec.supply.relief_pa,
             fill_m3: 0.0,
             heap_m3: 0.0,
+            cut_thickness_m: 0.0,
             carried_m3: 0.0,
             dumped_bank_m3: 0.0,
             soil_force_n: [0.0; 2],
@@ -421,23 +437,28 @@ impl Excavator {
             let floor = tip.theta_rad - bucket.floor_angle_rad;
             let mis = wrap(floor - motion);
             let rake = (bucket.nominal_rake_rad + mis.abs()).min(bucket.max_rake_rad);
-            // A full bucket pushes a heap of soil ahead of it: its weight over the bucket's
-            // footprint is a surcharge on the failure wedge (the q term of the FEE).
-            let heap_height_m = (self.heap_m3 / (bucket.width_m * 0.3)).min(0.4);
-            let surcharge_pa = if full {
-                soil_density * GRAVITY_M_PER_S2 * heap_height_m
+            // A full bucket pushes a heap of soil ahead of it (over about 0.3 m of the
+            // cut): the face then fails the layer it cuts plus the heap in front of it, a
+            // blade rather than a bucket, with the heap's weight as surcharge (FEE q term).
+            let heap_height_m = (self.heap_m3 / (bucket.width_m * 0.3)).min(bucket.face_height_m);
+            let (surcharge_pa, layer_m) = if full && self.cut_thickness_m > 0.0 {
+                (
+                    soil_density * GRAVITY_M_PER_S2 * heap_height_m,
+                    self.cut_thickness_m + heap_height_m,
+                )
             } else {
-                0.0
+                (0.0, self.cut_thickness_m)
             };
             let heading = [v[0] / speed, v[1] / speed];
-            let resistance = self.ground.resistance_n(
-                tip_world[0],
-                tip_world[1],
-                heading,
-                rake,
-                bucket.width_m,
+            let tool = CuttingTool {
+                width_m: bucket.width_m,
+                rake_rad: rake,
                 surcharge_pa,
-            );
+                max_depth_m: bucket.face_height_m,
+            };
+            let resistance = self
+                .ground
+                .resistance_n(tip_world[0], tip_world[1], layer_m, &tool);
             let upward = heading[1].max(0.0);
             let factor = 1.0 - (1.0 - bucket.lift_resistance_factor) * upward;
             // Opposes the motion; regularised near standstill (Coulomb-like soil friction).
@@ -472,6 +493,20 @@ impl Excavator {
         let new_tip = geometry.forward(&self.q);
         let new_world = [self.base_x_m + new_tip.x_m, new_tip.y_m];
         let area = self.ground.carve(tip_world, new_world);
+        // The layer the edge is removing: carved area per unit of path (a horizontal drag
+        // at depth d removes d per metre; shaving a wall removes a thin slice), at least
+        // the lip's thickness when plunging down into soil; smoothed over ~20 ms, held
+        // while the bucket stands still, zero once it has left the soil.
+        let step_m = (new_world[0] - tip_world[0]).hypot(new_world[1] - tip_world[1]);
+        if step_m > 1e-9 {
+            let raw = if area > 0.0 {
+                let down = ((tip_world[1] - new_world[1]) / step_m).max(0.0);
+                (area / step_m).max(bucket.lip_thickness_m * down)
+            } else {
+                0.0
+            };
+            self.cut_thickness_m += (h / 0.02).min(1.0) * (raw - self.cut_thickness_m);
+        }
         if area > 0.0 {
             let loose = area * bucket.width_m * self.ground.spec().swell_factor;
             let before = self.fill_m3;

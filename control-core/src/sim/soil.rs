@@ -15,10 +15,13 @@
 //! path of earlier passes.
 //!
 //! Sources of the default values (sandy clay loam): unit weight 17–19 kN/m³, friction
-//! angle 25–35°, cohesion 5–15 kPa for a worked topsoil and 20–40 kPa for a compact
-//! subsoil (McKyes 1985 Table 2.1; Das, *Principles of Geotechnical Engineering*, ch. 11–12);
+//! angle 25–35°, cohesion 5–15 kPa for a worked topsoil and 20–50 kPa for a compact,
+//! dry subsoil (McKyes 1985 Table 2.1; Das, *Principles of Geotechnical Engineering*,
+//! ch. 11–12; hard-setting Australian subsoils sit at the top of that range when dry);
 //! soil–steel friction δ ≈ ½–⅔ φ and adhesion c_a ≈ ½ c (McKyes 1985 ch. 4). Chapter 6's
-//! field at Marulan: topsoil about 40 cm over rocky subsoil (section 6.1).
+//! field at Marulan: topsoil about 40 cm over rocky subsoil (section 6.1). The Marulan
+//! preset takes the dry, upper end (15 / 45 kPa): the thesis reports its machine
+//! saturating in the first passes there (section 6.2.1).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -86,8 +89,8 @@ impl SoilSpec {
             density_kg_per_m3: 1800.0,
             friction_angle_rad: 30f64.to_radians(),
             tool_friction_angle_rad: 18f64.to_radians(),
-            topsoil_cohesion_pa: 10e3,
-            subsoil_cohesion_pa: 28e3,
+            topsoil_cohesion_pa: 15e3,
+            subsoil_cohesion_pa: 45e3,
             topsoil_depth_m: 0.40,
             adhesion_ratio: 0.5,
             smooth_sigma: 0.25,
@@ -172,6 +175,18 @@ impl SoilSpec {
         finite("density", self.density_kg_per_m3)?;
         Ok(())
     }
+}
+
+/// The blade the FEE is applied to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CuttingTool {
+    pub width_m: f64,
+    /// Rake angle α, rad.
+    pub rake_rad: f64,
+    /// Surcharge q on the failure wedge (soil heaped ahead of a full bucket), Pa.
+    pub surcharge_pa: f64,
+    /// Deepest layer the tool engages at once, m.
+    pub max_depth_m: f64,
 }
 
 /// Grid spacing of the strength field and of the terrain, m.
@@ -466,52 +481,21 @@ impl Ground {
         c
     }
 
-    /// Highest surface above the tip over world x ∈ [a, b], m (0 if none is above).
+    /// Cutting resistance (N) on a tool whose tip is at (x, y), cutting a layer
+    /// `depth_m` thick (the FEE's d: the thickness of soil the edge is removing,
+    /// measured across its motion).
     #[inline]
-    fn soil_above_m(&self, a_m: f64, b_m: f64, y_m: f64) -> f64 {
-        let (lo, hi) = (a_m.min(b_m) - TERRAIN_CELL_M, a_m.max(b_m) + TERRAIN_CELL_M);
-        let (Some(a), Some(b)) = (self.column(lo), self.column(hi)) else {
-            return (self.surface_y_m - y_m).max(0.0);
-        };
-        let top = self.height_m[a..=b]
-            .iter()
-            .fold(f64::NEG_INFINITY, |m, h| m.max(*h));
-        (top - y_m).max(0.0)
-    }
-
-    /// Effective cutting depth at the tip moving along the unit direction `heading`, m.
-    /// Moving along x the edge cuts the layer ahead of it (the surface within its reach
-    /// in the direction of travel, above the tip; behind it the surface has just been
-    /// cut down to the tip); moving down it penetrates the soil around it; moving up it
-    /// only slices what is ahead horizontally. The two parts are weighted by the motion's
-    /// components, so a steep lift along a wall meets a thin layer, not the whole wall.
-    #[inline]
-    pub fn cutting_depth_m(&self, x_m: f64, y_m: f64, heading: [f64; 2]) -> f64 {
-        const REACH_M: f64 = 0.10;
-        let (ux, uy) = (heading[0].clamp(-1.0, 1.0), heading[1].clamp(-1.0, 1.0));
-        let ahead = self.soil_above_m(x_m, x_m + REACH_M * ux.signum(), y_m);
-        let around = if uy < 0.0 {
-            self.soil_above_m(x_m - 0.5 * REACH_M, x_m + 0.5 * REACH_M, y_m)
-        } else {
-            0.0
-        };
-        ux.abs() * ahead + (-uy).max(0.0) * around
-    }
-
-    /// Cutting resistance (N) on a tool of width `width_m` whose tip is at (x, y),
-    /// at rake angle `rake_rad`, with surcharge `surcharge_pa` (soil heaped ahead of a
-    /// full bucket). Zero above the surface.
-    #[inline]
-    pub fn resistance_n(
-        &self,
-        x_m: f64,
-        y_m: f64,
-        heading: [f64; 2],
-        rake_rad: f64,
-        width_m: f64,
-        surcharge_pa: f64,
-    ) -> f64 {
-        let depth_m = self.cutting_depth_m(x_m, y_m, heading);
+    pub fn resistance_n(&self, x_m: f64, y_m: f64, depth_m: f64, tool: &CuttingTool) -> f64 {
+        let CuttingTool {
+            width_m,
+            rake_rad,
+            surcharge_pa,
+            max_depth_m,
+        } = *tool;
+        // The bucket engages at most its own height of soil: below a deep surface (the
+        // end wall of a trench) the failure wedge forms over the bucket face, not up to
+        // the surface.
+        let depth_m = depth_m.min(max_depth_m);
         if depth_m <= 0.0 {
             return 0.0;
         }

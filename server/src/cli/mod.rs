@@ -4,6 +4,9 @@
 use clap::{Parser, Subcommand};
 
 mod analyze;
+mod plot;
+mod sim;
+mod tillage;
 
 /// Autonomous trench digging with a hydraulic excavator (P-DOB-ILC).
 #[derive(Debug, Parser)]
@@ -17,16 +20,46 @@ pub struct Cli {
 pub enum Command {
     /// Frequency-domain and information-theoretic analyses of the thesis.
     Analyze(analyze::AnalyzeArgs),
+    /// Dig with a controller on the simulated excavator, in lockstep (one cut, or a
+    /// trench with --trench).
+    Sim(sim::SimArgs),
+    /// The five controllers over a range of soil seeds: the simulated Figure 6.4 and the
+    /// relative improvements of eq (6.1).
+    Compare(sim::CompareArgs),
+    /// Identify the joint model of eq (3.1) from a simulated pass (section 3.1.4).
+    Identify(sim::IdentifyArgs),
+    /// The 1D tillage benchmark of section 5.3 (Table 5.1, Fig 5.8): five controllers
+    /// over a sweep of stiction fields.
+    Tillage(tillage::TillageArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Analyze(args) => analyze::run(args),
+        Command::Tillage(args) => tillage::run(args),
+        Command::Sim(args) => sim::run_sim(args),
+        Command::Compare(args) => sim::run_compare(args),
+        Command::Identify(args) => sim::run_identify(args),
     }
 }
 
 /// Print a value as pretty JSON on stdout.
 pub(crate) fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(value)?);
+    Ok(())
+}
+
+/// Refuse an output path whose directory does not exist, before any work is done.
+pub(crate) fn check_output_path(path: &std::path::Path) -> anyhow::Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+    if let Some(dir) = dir
+        && !dir.is_dir()
+    {
+        anyhow::bail!(
+            "cannot write {}: directory {} does not exist",
+            path.display(),
+            dir.display()
+        );
+    }
     Ok(())
 }
