@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
+pub mod can;
 mod cli;
 
 fn main() -> ExitCode {
