@@ -7,6 +7,7 @@ mod analyze;
 mod plot;
 mod sim;
 mod tillage;
+mod validate;
 
 /// Autonomous trench digging with a hydraulic excavator (P-DOB-ILC).
 #[derive(Debug, Parser)]
@@ -28,6 +29,8 @@ pub enum Command {
     Compare(sim::CompareArgs),
     /// Identify the joint model of eq (3.1) from a simulated pass (section 3.1.4).
     Identify(sim::IdentifyArgs),
+    /// The simulator's validation against the thesis, as Markdown (docs/validation.md).
+    Validate(validate::ValidateArgs),
     /// The 1D tillage benchmark of section 5.3 (Table 5.1, Fig 5.8): five controllers
     /// over a sweep of stiction fields.
     Tillage(tillage::TillageArgs),
@@ -40,6 +43,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sim(args) => sim::run_sim(args),
         Command::Compare(args) => sim::run_compare(args),
         Command::Identify(args) => sim::run_identify(args),
+        Command::Validate(args) => validate::run(args),
     }
 }
 

@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::Args;
 use control_core::controller::{ControllerKind, UnknownController};
+use control_core::filter::Butterworth;
 use control_core::joint::{Joint, derivative, identify, rad_to_deg};
 use control_core::metrics::{PassRecord, relative_improvement};
 use control_core::sim::lockstep::{Lockstep, PassOutcome, Setup, TrenchSpec, trench};
@@ -37,8 +38,13 @@ pub struct SoilArgs {
 }
 
 impl SoilArgs {
+    /// The soil as given on the command line (preset name or file).
+    pub fn soil_name(&self) -> &str {
+        &self.soil
+    }
+
     /// Builds the setup of `controller` on `seed`; every bad value is a clear error.
-    fn setup(&self, controller: ControllerKind, seed: u64) -> anyhow::Result<Setup> {
+    pub fn setup(&self, controller: ControllerKind, seed: u64) -> anyhow::Result<Setup> {
         let mut setup = Setup::thesis(controller, seed);
         setup.soil = load_soil(&self.soil)?;
         if let Some(d) = self.cut_depth_m {
@@ -334,21 +340,21 @@ pub struct ControllerCurves {
 }
 
 #[derive(Debug, Serialize)]
-struct RiJson {
+pub struct RiJson {
     #[serde(rename = "p-ilc_vs_p")]
-    p_ilc_vs_p: f64,
+    pub p_ilc_vs_p: f64,
     #[serde(rename = "p-dob-ilc_vs_p-dob")]
-    p_dob_ilc_vs_p_dob: f64,
+    pub p_dob_ilc_vs_p_dob: f64,
     #[serde(rename = "p-dob-ilc_vs_p-ilc")]
-    p_dob_ilc_vs_p_ilc: f64,
+    pub p_dob_ilc_vs_p_ilc: f64,
 }
 
 #[derive(Debug, Serialize)]
-struct CompareJson {
-    controllers: std::collections::BTreeMap<String, ControllerCurves>,
-    ri: RiJson,
-    seeds: Vec<u64>,
-    wall_time_s: f64,
+pub struct CompareJson {
+    pub controllers: std::collections::BTreeMap<String, ControllerCurves>,
+    pub ri: RiJson,
+    pub seeds: Vec<u64>,
+    pub wall_time_s: f64,
 }
 
 /// Runs `f` over `items` on all cores (bounded: one worker per core), in order.
@@ -386,16 +392,35 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
         super::check_output_path(plot)?;
     }
     let seeds = parse_seeds(&args.seeds)?;
+    let out = compare(&args.soil, &seeds, args.passes)?;
+    if let Some(plot) = &args.plot {
+        super::plot::figure_6_4(plot, &out.controllers, seeds.len())?;
+    }
+    if args.json {
+        return super::print_json(&out);
+    }
+    print_compare(&out, &args.seeds);
+    if let Some(plot) = &args.plot {
+        println!("plot written to {}", plot.display());
+    }
+    Ok(())
+}
+
+/// The five controllers on every seed, `passes` passes each, in parallel.
+pub fn compare(soil: &SoilArgs, seeds: &[u64], passes: usize) -> anyhow::Result<CompareJson> {
+    if passes == 0 || seeds.is_empty() {
+        bail!("compare needs at least one seed and one pass");
+    }
     // Validate once before fanning out.
-    args.soil.setup(ControllerKind::P, seeds[0])?;
+    soil.setup(ControllerKind::P, seeds[0])?;
     let started = Instant::now();
     let jobs: Vec<(ControllerKind, u64)> = ControllerKind::ALL
         .iter()
         .flat_map(|&k| seeds.iter().map(move |&s| (k, s)))
         .collect();
     let results = parallel_map(&jobs, |&(kind, seed)| -> anyhow::Result<Vec<PassOutcome>> {
-        let mut sim = Lockstep::new(args.soil.setup(kind, seed)?)?;
-        (0..args.passes).map(|_| Ok(sim.run_pass()?)).collect()
+        let mut sim = Lockstep::new(soil.setup(kind, seed)?)?;
+        (0..passes).map(|_| Ok(sim.run_pass()?)).collect()
     });
     let mut controllers = std::collections::BTreeMap::new();
     for kind in ControllerKind::ALL {
@@ -406,7 +431,7 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
             .map(|(_, r)| r.as_ref().map_err(|e| anyhow::anyhow!("{e:#}")))
             .collect::<anyhow::Result<_>>()?;
         let mean = |f: &dyn Fn(&PassOutcome) -> f64| -> Vec<f64> {
-            (0..args.passes)
+            (0..passes)
                 .map(|p| runs.iter().map(|r| f(&r[p])).sum::<f64>() / runs.len() as f64)
                 .collect()
         };
@@ -422,28 +447,25 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
     }
     let curve = |k: &str| &controllers[k].mean_dxy_rms_m_by_pass;
     let ri = |a: &str, b: &str| -> anyhow::Result<f64> {
-        if args.passes < 2 {
+        if passes < 2 {
             return Ok(f64::NAN);
         }
         Ok(relative_improvement(curve(a), curve(b))?)
     };
-    let out = CompareJson {
+    Ok(CompareJson {
         ri: RiJson {
             p_ilc_vs_p: ri("p-ilc", "p")?,
             p_dob_ilc_vs_p_dob: ri("p-dob-ilc", "p-dob")?,
             p_dob_ilc_vs_p_ilc: ri("p-dob-ilc", "p-ilc")?,
         },
         controllers,
-        seeds: seeds.clone(),
+        seeds: seeds.to_vec(),
         wall_time_s: started.elapsed().as_secs_f64(),
-    };
-    if let Some(plot) = &args.plot {
-        super::plot::figure_6_4(plot, &out.controllers, seeds.len())?;
-    }
-    if args.json {
-        return super::print_json(&out);
-    }
-    println!("mean d_xy RMS (m) over seeds {} by pass", args.seeds);
+    })
+}
+
+fn print_compare(out: &CompareJson, seeds: &str) {
+    println!("mean d_xy RMS (m) over seeds {seeds} by pass");
     for (name, c) in &out.controllers {
         let row: Vec<String> = c
             .mean_dxy_rms_m_by_pass
@@ -458,10 +480,6 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
         100.0 * out.ri.p_dob_ilc_vs_p_dob,
         100.0 * out.ri.p_dob_ilc_vs_p_ilc
     );
-    if let Some(plot) = &args.plot {
-        println!("plot written to {}", plot.display());
-    }
-    Ok(())
 }
 
 #[derive(Debug, Args)]
@@ -478,17 +496,17 @@ pub struct IdentifyArgs {
 }
 
 #[derive(Debug, Serialize)]
-struct JointId {
-    kv_deg_per_s_per_ma: f64,
-    tau_s: f64,
-    rms_error_deg_per_s: f64,
-    mean_speed_deg_per_s: f64,
+pub struct JointId {
+    pub kv_deg_per_s_per_ma: f64,
+    pub tau_s: f64,
+    pub rms_error_deg_per_s: f64,
+    pub mean_speed_deg_per_s: f64,
     /// Extension: the RMS error on this pass of the model identified in free motion
     /// (the thesis's 4.1 → 18.9 deg/s comparison).
-    free_motion_model_rms_error_deg_per_s: f64,
+    pub free_motion_model_rms_error_deg_per_s: f64,
     /// Extension: Table 3.1's values for this joint.
-    thesis_kv_deg_per_s_per_ma: f64,
-    thesis_tau_s: f64,
+    pub thesis_kv_deg_per_s_per_ma: f64,
+    pub thesis_tau_s: f64,
 }
 
 /// One recorded pass of the P controller (free motion or in soil).
@@ -506,46 +524,7 @@ fn recorded_pass(setup: Setup, free_motion: bool) -> anyhow::Result<PassRecord> 
 
 pub fn run_identify(args: IdentifyArgs) -> anyhow::Result<()> {
     let setup = args.soil.setup(ControllerKind::P, args.seed)?;
-    let free = recorded_pass(setup.clone(), true)?;
-    let record = if args.in_soil {
-        recorded_pass(setup, false)?
-    } else {
-        free.clone()
-    };
-    let mut out = std::collections::BTreeMap::new();
-    for joint in Joint::ALL {
-        let j = joint.index();
-        let velocity = |r: &PassRecord| derivative(&r.measured_rad[j], CONTROL_PERIOD_S);
-        let free_id = identify(&free.valve_ma[j], &velocity(&free), CONTROL_PERIOD_S)?;
-        let id = identify(&record.valve_ma[j], &velocity(&record), CONTROL_PERIOD_S)?;
-        // The free-motion model predicting this pass.
-        let predicted = free_id.model.simulate_velocity(
-            &record.valve_ma[j],
-            CONTROL_PERIOD_S,
-            velocity(&record)[0],
-        );
-        let measured = velocity(&record);
-        let free_rms = (predicted
-            .iter()
-            .zip(&measured)
-            .map(|(p, m)| (p - m).powi(2))
-            .sum::<f64>()
-            / measured.len().max(1) as f64)
-            .sqrt();
-        let thesis = JointModel::thesis(joint);
-        out.insert(
-            joint.name(),
-            JointId {
-                kv_deg_per_s_per_ma: rad_to_deg(id.model.kv_rad_per_s_per_ma),
-                tau_s: id.model.tau_s,
-                rms_error_deg_per_s: rad_to_deg(id.rms_error_rad_per_s),
-                mean_speed_deg_per_s: rad_to_deg(id.mean_speed_rad_per_s),
-                free_motion_model_rms_error_deg_per_s: rad_to_deg(free_rms),
-                thesis_kv_deg_per_s_per_ma: rad_to_deg(thesis.kv_rad_per_s_per_ma),
-                thesis_tau_s: thesis.tau_s,
-            },
-        );
-    }
+    let out = identify_joints(setup, args.in_soil)?;
     if args.json {
         return super::print_json(&out);
     }
@@ -572,4 +551,58 @@ pub fn run_identify(args: IdentifyArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Section 3.1.4: eq (3.1) identified per joint from a P-controlled pass of the cut in
+/// free motion, or in soil (with the free-motion model's error on that pass).
+pub fn identify_joints(
+    setup: Setup,
+    in_soil: bool,
+) -> anyhow::Result<std::collections::BTreeMap<&'static str, JointId>> {
+    let free = recorded_pass(setup.clone(), true)?;
+    let record = if in_soil {
+        recorded_pass(setup, false)?
+    } else {
+        free.clone()
+    };
+    let mut out = std::collections::BTreeMap::new();
+    // Velocity from the 12-bit encoders by central differences; command and velocity
+    // both low-passed by the same zero-phase filter (5 Hz, well above the joints'
+    // bandwidth), which leaves the relation of eq (3.1) intact and removes the
+    // quantisation noise the feedback would otherwise correlate with the command.
+    let lowpass = Butterworth::lowpass(2, 5.0, 1.0 / CONTROL_PERIOD_S)?;
+    let smooth = |x: &[f64]| lowpass.filtfilt(x);
+    for joint in Joint::ALL {
+        let j = joint.index();
+        let velocity = |r: &PassRecord| smooth(&derivative(&r.measured_rad[j], CONTROL_PERIOD_S));
+        let (free_u, free_w) = (smooth(&free.valve_ma[j])?, velocity(&free)?);
+        let (u, measured) = (smooth(&record.valve_ma[j])?, velocity(&record)?);
+        let free_id = identify(&free_u, &free_w, CONTROL_PERIOD_S)?;
+        let id = identify(&u, &measured, CONTROL_PERIOD_S)?;
+        // The free-motion model predicting this pass.
+        let predicted = free_id
+            .model
+            .simulate_velocity(&u, CONTROL_PERIOD_S, measured[0]);
+        let free_rms = (predicted
+            .iter()
+            .zip(&measured)
+            .map(|(p, m)| (p - m).powi(2))
+            .sum::<f64>()
+            / measured.len().max(1) as f64)
+            .sqrt();
+        let thesis = JointModel::thesis(joint);
+        out.insert(
+            joint.name(),
+            JointId {
+                kv_deg_per_s_per_ma: rad_to_deg(id.model.kv_rad_per_s_per_ma),
+                tau_s: id.model.tau_s,
+                rms_error_deg_per_s: rad_to_deg(id.rms_error_rad_per_s),
+                mean_speed_deg_per_s: rad_to_deg(id.mean_speed_rad_per_s),
+                free_motion_model_rms_error_deg_per_s: rad_to_deg(free_rms),
+                thesis_kv_deg_per_s_per_ma: rad_to_deg(thesis.kv_rad_per_s_per_ma),
+                thesis_tau_s: thesis.tau_s,
+            },
+        );
+    }
+    Ok(out)
 }
