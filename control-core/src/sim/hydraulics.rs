@@ -149,6 +149,14 @@ impl ValveSpec {
     pub fn orifice(&self, dp_pa: f64) -> f64 {
         self.flow_coefficient * dp_pa / (dp_pa.abs() + self.laminar_pa).sqrt()
     }
+
+    /// d(orifice)/d(Δp) at full opening, m³/(s·Pa) (≥ 0).
+    #[inline]
+    pub fn orifice_conductance(&self, dp_pa: f64) -> f64 {
+        let a = dp_pa.abs();
+        let s = a + self.laminar_pa;
+        self.flow_coefficient * (0.5 * a + self.laminar_pa) / (s * s.sqrt())
+    }
 }
 
 /// The shared supply.
@@ -214,6 +222,27 @@ impl SupplySpec {
         } else {
             0.0
         }
+    }
+}
+
+/// How fast each chamber's inflow falls as its pressure rises, and how fast the supply
+/// draw rises with the supply pressure, m³/(s·Pa) — for the implicit pressure update.
+#[inline]
+pub fn valve_conductances(
+    valve: &ValveSpec,
+    spool: f64,
+    supply_pa: f64,
+    tank_pa: f64,
+    pa: f64,
+    pb: f64,
+) -> (f64, f64, f64) {
+    let s = spool.abs();
+    if spool >= 0.0 {
+        let ga = s * valve.orifice_conductance(supply_pa - pa);
+        (ga, s * valve.orifice_conductance(pb - tank_pa), ga)
+    } else {
+        let gb = s * valve.orifice_conductance(supply_pa - pb);
+        (s * valve.orifice_conductance(pa - tank_pa), gb, gb)
     }
 }
 

@@ -24,7 +24,7 @@ use crate::error::{ParamError, non_negative, positive};
 use crate::joint::{Joint, JointModel};
 use crate::kinematics::{ArmGeometry, JointAngles};
 use arm::{ArmInertia, solve3};
-use hydraulics::{CylinderSpec, SupplySpec, ValveSpec, valve_flows};
+use hydraulics::{CylinderSpec, SupplySpec, ValveSpec, valve_conductances, valve_flows};
 use soil::{CuttingTool, GRAVITY_M_PER_S2, Ground, SoilSpec};
 
 /// Encoder resolution: 12-bit absolute (Table A.2).
@@ -96,6 +96,8 @@ pub struct MachineSpec {
     pub pressure_noise_pa: f64,
     /// Travel speed when tramming, m/s (Table A.2: 1.8 km/h).
     pub travel_speed_m_per_s: f64,
+    /// Integration sub-steps per control period.
+    pub substeps: usize,
 }
 
 impl Default for MachineSpec {
@@ -124,6 +126,7 @@ impl Default for MachineSpec {
             encoder_offset_rad: [-2.0, -3.5, 2.0],
             pressure_noise_pa: 0.05e6,
             travel_speed_m_per_s: 0.5,
+            substeps: 10,
         }
     }
 }
@@ -154,6 +157,8 @@ pub struct TruthState {
     pub bucket_fill_m3: f64,
     /// Bank volume dumped since the start, m³.
     pub dumped_m3: f64,
+    /// Bank volume pushed over the rim of the cut by a full bucket since the start, m³.
+    pub spilled_m3: f64,
     pub supply_pressure_pa: f64,
     pub spool: [f64; 3],
 }
@@ -179,19 +184,22 @@ pub struct Excavator {
     supply_pa: f64,
     /// Loose volume in the bucket, m³.
     fill_m3: f64,
-    /// Thickness of the layer being cut, m (see `substep`).
+    /// Thickness of the layer being cut, m, and the path-weighted sums it comes from
+    /// (see `substep`).
     cut_thickness_m: f64,
-    /// Loose soil pushed ahead of a full bucket, m³.
+    cut_area_m2: f64,
+    cut_path_m: f64,
+    /// Loose soil pushed ahead of a full bucket, m³, and where it was last pushed.
     heap_m3: f64,
+    heap_x_m: f64,
     /// Loose soil heaped on the bucket after leaving the cut, m³ (dumped with it).
     carried_m3: f64,
     dumped_bank_m3: f64,
+    /// Bank volume spilled over the rim of the cut, m³.
+    spilled_bank_m3: f64,
     soil_force_n: [f64; 2],
     noise: Noise,
 }
-
-/// Sub-steps per control period.
-const SUBSTEPS: usize = 10;
 
 impl Excavator {
     /// A machine at rest at joint angles `q`, boom foot at world x = `base_x_m`, on
@@ -233,9 +241,13 @@ impl Excavator {
             supply_pa: spec.supply.relief_pa,
             fill_m3: 0.0,
             heap_m3: 0.0,
+            heap_x_m: 0.0,
             cut_thickness_m: 0.0,
+            cut_area_m2: 0.0,
+            cut_path_m: 0.0,
             carried_m3: 0.0,
             dumped_bank_m3: 0.0,
+            spilled_bank_m3: 0.0,
             soil_force_n: [0.0; 2],
             noise: Noise {
                 rng: ChaCha8Rng::seed_from_u64(seed ^ 0x005e_ed0f_5e45),
@@ -305,6 +317,7 @@ impl Excavator {
             soil_force_n: self.soil_force_n,
             bucket_fill_m3: self.fill_m3,
             dumped_m3: self.dumped_bank_m3,
+            spilled_m3: self.spilled_bank_m3,
             supply_pressure_pa: self.supply_pa,
             spool: self.spool,
         }
@@ -357,24 +370,35 @@ impl Excavator {
     /// Advance one control period `period_s` with valve commands (mA, clamped to the
     /// valves' ±10 mA). Non-finite commands are treated as neutral.
     pub fn step(&mut self, command_ma: [f64; 3], period_s: f64) {
-        let h = period_s / SUBSTEPS as f64;
+        let substeps = self.spec.substeps.max(1);
+        let h = period_s / substeps as f64;
         let command = command_ma.map(|u| if u.is_finite() { u } else { 0.0 });
-        for _ in 0..SUBSTEPS {
-            self.substep(&command, h);
+        let spool_gain = self
+            .spec
+            .valves
+            .map(|v| 1.0 - (-h / v.spool_time_constant_s).exp());
+        // The supply's compliance (gas power law) changes slowly with pressure: evaluate
+        // it once per control period.
+        let compliance = self.spec.supply.compliance_m3_per_pa(self.supply_pa);
+        for _ in 0..substeps {
+            self.substep(&command, h, &spool_gain, compliance);
         }
         self.time_s += period_s;
     }
 
-    fn substep(&mut self, command_ma: &[f64; 3], h: f64) {
+    fn substep(&mut self, command_ma: &[f64; 3], h: f64, spool_gain: &[f64; 3], compliance: f64) {
         let spec = &self.spec;
         let supply = &spec.supply;
         // Valves: spool lag, orifice flows, supply draw.
         let mut draw = 0.0;
+        let mut draw_conductance = 0.0;
         let mut force_n = [0.0; 3];
+        let mut damping = [0.0; 3];
         for j in 0..3 {
             let valve = &spec.valves[j];
             let target = (command_ma[j] / valve.full_scale_ma).clamp(-1.0, 1.0);
-            self.spool[j] += h / valve.spool_time_constant_s * (target - self.spool[j]);
+            // Exact first-order step (explicit Euler would make the spool's lag depend on h).
+            self.spool[j] += spool_gain[j] * (target - self.spool[j]);
             let c = &spec.cylinders[j];
             let [pa, pb] = self.pressure_pa[j];
             // Positive joint command must move the joint positively: the spool direction
@@ -388,21 +412,43 @@ impl Excavator {
                 pb,
             );
             draw += qs;
+            let (ga, gb, gs) = valve_conductances(
+                valve,
+                self.spool[j] * c.direction,
+                self.supply_pa,
+                supply.tank_pa,
+                pa,
+                pb,
+            );
+            draw_conductance += gs;
             let x = c.extension_m(self.q[j]);
             let xd = c.direction * c.moment_arm_m * self.qd[j];
             let leak = c.leakage_m3_per_s_pa * (pa - pb);
             let va = c.dead_volume_m3 + c.head_area_m2() * x.clamp(0.0, c.stroke_m);
             let vb = c.dead_volume_m3 + c.rod_area_m2() * (c.stroke_m - x).clamp(0.0, c.stroke_m);
             let beta = supply.bulk_modulus_pa;
-            let pa_new = pa + h * beta / va * (qa - c.head_area_m2() * xd - leak);
-            let pb_new = pb + h * beta / vb * (qb + c.rod_area_m2() * xd + leak);
+            // Linearly implicit (Rosenbrock-Euler) pressure update: the chambers are stiff
+            // where the orifice is near its laminar region, and an explicit step would
+            // add step-dependent damping to the arm.
+            let kl = c.leakage_m3_per_s_pa;
+            let pa_new = pa
+                + h * beta / va * (qa - c.head_area_m2() * xd - leak)
+                    / (1.0 + h * beta / va * (ga + kl));
+            let pb_new = pb
+                + h * beta / vb * (qb + c.rod_area_m2() * xd + leak)
+                    / (1.0 + h * beta / vb * (gb + kl));
             // Anti-cavitation checks (tank) and port reliefs bound the chamber pressures.
             self.pressure_pa[j] = [
                 pa_new.clamp(1e4, supply.port_relief_pa),
                 pb_new.clamp(1e4, supply.port_relief_pa),
             ];
-            let friction =
-                c.coulomb_friction_n * (xd / 0.005).tanh() + c.viscous_friction_n_s_per_m * xd;
+            const COULOMB_VELOCITY_M_PER_S: f64 = 0.005;
+            let t = (xd / COULOMB_VELOCITY_M_PER_S).tanh();
+            let friction = c.coulomb_friction_n * t + c.viscous_friction_n_s_per_m * xd;
+            // Joint-space damping −∂τ/∂q̇ of the friction, for the implicit velocity step.
+            let slope_n_s_per_m = c.viscous_friction_n_s_per_m
+                + c.coulomb_friction_n / COULOMB_VELOCITY_M_PER_S * (1.0 - t * t);
+            damping[j] = slope_n_s_per_m * c.moment_arm_m * c.moment_arm_m;
             let f = self.pressure_pa[j][0] * c.head_area_m2()
                 - self.pressure_pa[j][1] * c.rod_area_m2()
                 - friction;
@@ -410,7 +456,13 @@ impl Excavator {
         }
         // Supply node.
         let net = supply.pump_flow_m3_per_s - supply.relief_flow(self.supply_pa) - draw;
-        self.supply_pa = (self.supply_pa + h * net / supply.compliance_m3_per_pa(self.supply_pa))
+        let relief_slope = if self.supply_pa > supply.relief_pa {
+            supply.pump_flow_m3_per_s / supply.relief_override_pa
+        } else {
+            0.0
+        };
+        self.supply_pa = (self.supply_pa
+            + h * net / compliance / (1.0 + h * (draw_conductance + relief_slope) / compliance))
             .clamp(
                 supply.tank_pa,
                 supply.relief_pa + 2.0 * supply.relief_override_pa,
@@ -421,9 +473,30 @@ impl Excavator {
         let tip = geometry.forward(&self.q);
         let tip_world = [self.base_x_m + tip.x_m, tip.y_m];
         let jac = geometry.jacobian(&self.q);
+        // Arm dynamics without the soil: M q̈ = τ_cyl − (c + g), semi-implicit Euler with
+        // the friction and line-loss damping D taken implicitly, (M + h D) Δq̇ = h τ:
+        // that damping is stiff on the light bucket and an explicit step would change
+        // the arm's behaviour with the step size.
+        let payload = self.payload_kg();
+        let mut terms = spec.inertia.terms(geometry, &self.q, &self.qd, payload);
+        let mut tau = [0.0; 3];
+        for j in 0..3 {
+            tau[j] = force_n[j] - terms.bias_nm[j];
+            terms.mass[j][j] += h * damping[j];
+        }
+        let qdd = solve3(&terms.mass, &tau);
+        let mut qd = [0.0; 3];
+        for j in 0..3 {
+            qd[j] = self.qd[j] + h * qdd[j];
+        }
+        // The soil resists like Coulomb friction at the tip, opposite the motion the arm
+        // would make without it, with the FEE force as its limit. It is applied as an
+        // impulse that may stop the tip but never reverse it (implicit Coulomb, as in
+        // rigid-body engines): a stiff regularised law would make the result depend on
+        // the integration step. A stalled bucket sees exactly the force that holds it.
         let v = [
-            jac[0][0] * self.qd[0] + jac[0][1] * self.qd[1] + jac[0][2] * self.qd[2],
-            jac[1][0] * self.qd[0] + jac[1][1] * self.qd[1] + jac[1][2] * self.qd[2],
+            jac[0][0] * qd[0] + jac[0][1] * qd[1] + jac[0][2] * qd[2],
+            jac[1][0] * qd[0] + jac[1][1] * qd[1] + jac[1][2] * qd[2],
         ];
         let speed = v[0].hypot(v[1]);
         let bucket = &spec.bucket;
@@ -431,6 +504,7 @@ impl Excavator {
         let soil_density = self.ground.spec().density_kg_per_m3;
         let mut soil_force = [0.0; 2];
         if speed > 1e-9 {
+            let heading = [v[0] / speed, v[1] / speed];
             let motion = v[1].atan2(v[0]);
             // Mis-orientation (floor not along the motion) pushes soil with the face or
             // the back of the bucket: a steeper effective rake, more resistance.
@@ -438,18 +512,14 @@ impl Excavator {
             let mis = wrap(floor - motion);
             let rake = (bucket.nominal_rake_rad + mis.abs()).min(bucket.max_rake_rad);
             // A full bucket pushes a heap of soil ahead of it (over about 0.3 m of the
-            // cut): the face then fails the layer it cuts plus the heap in front of it, a
-            // blade rather than a bucket, with the heap's weight as surcharge (FEE q term).
+            // cut); its weight loads the failure wedge as a surcharge (FEE q term).
             let heap_height_m = (self.heap_m3 / (bucket.width_m * 0.3)).min(bucket.face_height_m);
-            let (surcharge_pa, layer_m) = if full && self.cut_thickness_m > 0.0 {
-                (
-                    soil_density * GRAVITY_M_PER_S2 * heap_height_m,
-                    self.cut_thickness_m + heap_height_m,
-                )
+            let surcharge_pa = if full {
+                soil_density * GRAVITY_M_PER_S2 * heap_height_m
             } else {
-                (0.0, self.cut_thickness_m)
+                0.0
             };
-            let heading = [v[0] / speed, v[1] / speed];
+            let layer_m = self.cut_thickness_m;
             let tool = CuttingTool {
                 width_m: bucket.width_m,
                 rake_rad: rake,
@@ -460,24 +530,28 @@ impl Excavator {
                 .ground
                 .resistance_n(tip_world[0], tip_world[1], layer_m, &tool);
             let upward = heading[1].max(0.0);
-            let factor = 1.0 - (1.0 - bucket.lift_resistance_factor) * upward;
-            // Opposes the motion; regularised near standstill (Coulomb-like soil friction).
-            let magnitude = resistance * factor * (speed / 0.01).tanh();
-            soil_force = [-magnitude * v[0] / speed, -magnitude * v[1] / speed];
+            let limit_n = resistance * (1.0 - (1.0 - bucket.lift_resistance_factor) * upward);
+            if limit_n > 0.0 {
+                // Joint response to a unit force along the heading: w = M⁻¹ Jᵀ ĥ, and the
+                // tip's effective mass along ĥ is 1 / (ĥᵀ J w).
+                let jt_h = [
+                    jac[0][0] * heading[0] + jac[1][0] * heading[1],
+                    jac[0][1] * heading[0] + jac[1][1] * heading[1],
+                    jac[0][2] * heading[0] + jac[1][2] * heading[1],
+                ];
+                let w = solve3(&terms.mass, &jt_h);
+                let compliance = jt_h[0] * w[0] + jt_h[1] * w[1] + jt_h[2] * w[2];
+                let stop_impulse = speed / compliance.max(1e-12);
+                let impulse = (limit_n * h).min(stop_impulse);
+                for j in 0..3 {
+                    qd[j] -= impulse * w[j];
+                }
+                soil_force = [-impulse / h * heading[0], -impulse / h * heading[1]];
+            }
         }
         self.soil_force_n = soil_force;
-
-        // Arm dynamics: M q̈ = τ_cyl + Jᵀ F_soil − (c + g).
-        let payload = self.payload_kg();
-        let terms = spec.inertia.terms(geometry, &self.q, &self.qd, payload);
-        let mut tau = [0.0; 3];
         for j in 0..3 {
-            tau[j] = force_n[j] + jac[0][j] * soil_force[0] + jac[1][j] * soil_force[1]
-                - terms.bias_nm[j];
-        }
-        let qdd = solve3(&terms.mass, &tau);
-        for j in 0..3 {
-            self.qd[j] += h * qdd[j];
+            self.qd[j] = qd[j];
             let mut q = self.q[j] + h * self.qd[j];
             // Cylinder end stops.
             let c = &spec.cylinders[j];
@@ -495,35 +569,47 @@ impl Excavator {
         let area = self.ground.carve(tip_world, new_world);
         // The layer the edge is removing: carved area per unit of path (a horizontal drag
         // at depth d removes d per metre; shaving a wall removes a thin slice), at least
-        // the lip's thickness when plunging down into soil; smoothed over ~20 ms, held
-        // while the bucket stands still, zero once it has left the soil.
+        // the lip's thickness when plunging down into soil. Both sums are weighted over
+        // the last few centimetres of path (not of time), so the result does not depend
+        // on the integration step or the terrain's 1 cm columns; the thickness is held
+        // while the bucket stands still and decays once it has left the soil.
         let step_m = (new_world[0] - tip_world[0]).hypot(new_world[1] - tip_world[1]);
-        if step_m > 1e-9 {
-            let raw = if area > 0.0 {
-                let down = ((tip_world[1] - new_world[1]) / step_m).max(0.0);
-                (area / step_m).max(bucket.lip_thickness_m * down)
+        if step_m > 1e-12 {
+            const PATH_WINDOW_M: f64 = 0.03;
+            let keep = (-step_m / PATH_WINDOW_M).exp();
+            let down = ((tip_world[1] - new_world[1]) / step_m).max(0.0);
+            let cut = if area > 0.0 {
+                area.max(bucket.lip_thickness_m * down * step_m)
             } else {
                 0.0
             };
-            self.cut_thickness_m += (h / 0.02).min(1.0) * (raw - self.cut_thickness_m);
+            self.cut_area_m2 = self.cut_area_m2 * keep + cut;
+            self.cut_path_m = self.cut_path_m * keep + step_m;
+            self.cut_thickness_m = self.cut_area_m2 / self.cut_path_m;
         }
         if area > 0.0 {
             let loose = area * bucket.width_m * self.ground.spec().swell_factor;
             let before = self.fill_m3;
             self.fill_m3 = (before + loose).min(bucket.capacity_m3);
             // What does not fit is pushed ahead of the bucket as a heap.
-            self.heap_m3 += before + loose - self.fill_m3;
+            let overflow = before + loose - self.fill_m3;
+            if overflow > 0.0 {
+                self.heap_m3 += overflow;
+                self.heap_x_m = new_world[0];
+            }
         }
         let clear = new_world[1] > self.ground.height_at(new_world[0]) + 0.05;
-        if clear && self.heap_m3 > 0.0 {
+        let out_of_cut = clear && new_world[1] > self.ground.original_surface_y_m() + 0.05;
+        if out_of_cut && self.heap_m3 > 0.0 {
             // Leaving the soil: part of the heap rides out on the full bucket, the rest
-            // falls back into the cut where the bucket left it (no soil created or lost).
+            // stays in the cut where it was last pushed (no soil created or lost).
             let carried = bucket.heap_carried_fraction * self.heap_m3;
             let spilled = self.heap_m3 - carried;
-            self.ground.deposit(
-                new_world[0],
+            let outside_m2 = self.ground.deposit(
+                self.heap_x_m,
                 spilled / self.ground.spec().swell_factor / bucket.width_m,
             );
+            self.spilled_bank_m3 += outside_m2 * bucket.width_m;
             self.carried_m3 += carried;
             self.heap_m3 = 0.0;
         }

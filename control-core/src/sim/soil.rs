@@ -536,21 +536,46 @@ impl Ground {
         removed
     }
 
-    /// Spill `area_m2` (bank area per unit width) of loosened soil around world x, spread
-    /// over ±5 cm: soil pushed ahead of a full bucket falls back into the cut.
-    pub fn deposit(&mut self, x_m: f64, area_m2: f64) {
-        let Some(centre) = self.column(x_m) else {
-            return;
+    /// Spill `area_m2` (bank area per unit width) of loosened soil near world x: soil
+    /// pushed ahead of a full bucket falls back into the cut, into its lowest part.
+    /// Returns the area that did not fit below the original surface and spilled over
+    /// the rim of the cut, m² (the planar model keeps no soil above the original ground).
+    pub fn deposit(&mut self, x_m: f64, area_m2: f64) -> f64 {
+        const SPREAD_M: f64 = 0.4;
+        let (Some(lo), Some(hi)) = (self.column(x_m - SPREAD_M), self.column(x_m + SPREAD_M))
+        else {
+            return area_m2.max(0.0);
         };
-        let half = 5usize;
-        let lo = centre.saturating_sub(half);
-        let hi = (centre + half).min(self.height_m.len() - 1);
-        let rise = area_m2 / ((hi - lo + 1) as f64 * TERRAIN_CELL_M);
+        if area_m2 <= 0.0 || !area_m2.is_finite() {
+            return 0.0;
+        }
+        // Loose soil runs down into the lowest ground within reach (the trench bottom):
+        // fill the window up to the level L where the poured area equals `area_m2`.
+        let window = &self.height_m[lo..=hi];
+        let poured =
+            |level: f64| window.iter().map(|h| (level - h).max(0.0)).sum::<f64>() * TERRAIN_CELL_M;
+        let low = window.iter().fold(f64::INFINITY, |m, h| m.min(*h));
+        let mut high = window.iter().fold(f64::NEG_INFINITY, |m, h| m.max(*h))
+            + area_m2 / (window.len() as f64 * TERRAIN_CELL_M);
+        let mut low = low;
+        for _ in 0..60 {
+            let mid = 0.5 * (low + high);
+            if poured(mid) < area_m2 {
+                low = mid;
+            } else {
+                high = mid;
+            }
+        }
+        let level = (0.5 * (low + high)).min(self.surface_y_m);
+        let placed = poured(level);
         for i in lo..=hi {
             let old = self.height_m[i];
-            self.height_m[i] = old + rise;
-            self.loosened_to_m[i] = self.loosened_to_m[i].min(old - self.spec.loosened_depth_m);
+            if level > old {
+                self.height_m[i] = level;
+                self.loosened_to_m[i] = self.loosened_to_m[i].min(old - self.spec.loosened_depth_m);
+            }
         }
+        (area_m2 - placed).max(0.0)
     }
 
     /// Bank volume removed so far, m³, for a bucket of `width_m`.

@@ -1,0 +1,261 @@
+//! The simulated excavator (SIMULATOR.md): determinism, hydraulic sanity (no motion
+//! without flow, stall at supply pressure), soil removed only where the bucket passed,
+//! tramming leaves the terrain in place, and the thesis's qualitative behaviour on a
+//! fixed seed set.
+#![allow(clippy::unwrap_used)]
+
+use control_core::controller::ControllerKind;
+use control_core::sim::hydraulics::{ValveSpec, valve_flows};
+use control_core::sim::lockstep::{Lockstep, Setup};
+use control_core::sim::soil::SoilSpec;
+use control_core::sim::{Excavator, MachineSpec};
+use control_core::{CONTROL_PERIOD_S, Joint, JointModel};
+
+const T: f64 = CONTROL_PERIOD_S;
+
+fn machine(seed: u64) -> Excavator {
+    let q = [0.1, -1.4, 4.9];
+    Excavator::new(
+        MachineSpec::default(),
+        SoilSpec::preset("marulan").unwrap(),
+        q,
+        0.0,
+        -0.55,
+        seed,
+    )
+    .unwrap()
+}
+
+/// Same seed and same commands → bit-identical outputs; another seed → another soil.
+#[test]
+fn simulator_is_deterministic() {
+    let run = |seed: u64| {
+        let mut m = machine(seed);
+        let mut out = Vec::new();
+        for k in 0..300 {
+            let u = [
+                (k as f64 * 0.05).sin() * 4.0,
+                -3.0,
+                (k as f64 * 0.11).cos() * 5.0,
+            ];
+            m.step(u, T);
+            out.push((m.truth(), m.read_sensors()));
+        }
+        out
+    };
+    assert_eq!(run(3), run(3));
+    let a = Lockstep::new(Setup::thesis(ControllerKind::PDobIlc, 5)).unwrap();
+    let b = Lockstep::new(Setup::thesis(ControllerKind::PDobIlc, 5)).unwrap();
+    let (mut a, mut b) = (a, b);
+    for _ in 0..2 {
+        assert_eq!(a.run_pass().unwrap(), b.run_pass().unwrap());
+    }
+    let mut c = Lockstep::new(Setup::thesis(ControllerKind::PDobIlc, 6)).unwrap();
+    c.run_pass().unwrap();
+    assert_ne!(
+        a.machine().ground().profile().collect::<Vec<_>>(),
+        c.machine().ground().profile().collect::<Vec<_>>()
+    );
+}
+
+/// Valves closed: no flow, no motion (the arm holds its posture against gravity).
+#[test]
+fn no_motion_without_flow() {
+    let mut m = machine(1);
+    let start = m.truth().joint_rad;
+    for _ in 0..500 {
+        m.step([0.0; 3], T);
+    }
+    let end = m.truth().joint_rad;
+    for j in 0..3 {
+        assert!(
+            (end[j] - start[j]).abs() < 2e-3,
+            "joint {j} drifted {} rad in 5 s with closed valves",
+            end[j] - start[j]
+        );
+    }
+    // The orifice law itself: no pressure drop, no flow; the flow reverses with the drop.
+    let v = ValveSpec::sized_for(
+        &JointModel::thesis(Joint::Stick),
+        &MachineSpec::default().cylinders[1],
+        14e6,
+    );
+    let (qa, _, qs) = valve_flows(&v, 1.0, 10e6, 0.2e6, 10e6, 1e6);
+    assert_eq!((qa, qs), (0.0, 0.0), "supply = chamber pressure: stall");
+    let (qa_low, ..) = valve_flows(&v, 0.5, 14e6, 0.2e6, 4e6, 1e6);
+    let (qa_high, ..) = valve_flows(&v, 0.5, 14e6, 0.2e6, 12e6, 1e6);
+    assert!(
+        qa_low > qa_high && qa_high > 0.0,
+        "flow falls as the load pressure nears supply"
+    );
+    let (qa_full, ..) = valve_flows(&v, 1.0, 14e6, 0.2e6, 4e6, 1e6);
+    assert!(
+        (qa_full / qa_low - 2.0).abs() < 1e-9,
+        "flow ∝ command at a constant drop"
+    );
+}
+
+/// A joint driven against its end stop stalls: the driving chamber rises to the supply
+/// pressure, never beyond the reliefs, and the joint stays put.
+#[test]
+fn stall_at_supply_pressure() {
+    let mut m = machine(1);
+    // Crowd the stick (negative command) until the cylinder is fully extended.
+    for _ in 0..600 {
+        m.step([0.0, -10.0, 0.0], T);
+    }
+    let q_stop = m.truth().joint_rad[1];
+    for _ in 0..100 {
+        m.step([0.0, -10.0, 0.0], T);
+    }
+    let t = m.truth();
+    assert!(
+        (t.joint_rad[1] - q_stop).abs() < 1e-6,
+        "the stalled joint must not move"
+    );
+    let p = m.read_sensors();
+    let supply = t.supply_pressure_pa;
+    let head = p.port_pressure_pa[1][0].max(p.port_pressure_pa[1][1]);
+    assert!(
+        head > 0.9 * supply - 0.5e6,
+        "driving chamber {head} Pa should reach supply {supply} Pa"
+    );
+    assert!(head <= MachineSpec::default().supply.port_relief_pa + 0.5e6);
+    assert!(
+        supply <= MachineSpec::default().supply.relief_pa + 1.1e6,
+        "relief bounds the supply"
+    );
+}
+
+/// The terrain changes only where the bucket tip went (and where what it pushed
+/// fell back, just beside its path): outside the swept strip nothing moves.
+#[test]
+fn soil_is_removed_only_where_the_bucket_passed() {
+    let mut sim = Lockstep::new(Setup::thesis(ControllerKind::P, 2)).unwrap();
+    let before: Vec<(f64, f64)> = sim.machine().ground().profile().collect();
+    sim.run_pass().unwrap();
+    let after: Vec<(f64, f64)> = sim.machine().ground().profile().collect();
+    let path = sim.last_truth();
+    let (x_min, x_max) = path
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), t| {
+            (a.min(t.tip_world_m[0]), b.max(t.tip_world_m[0]))
+        });
+    let mut changed = 0;
+    for ((x, h0), (_, h1)) in before.iter().zip(&after) {
+        if (h1 - h0).abs() > 1e-12 {
+            changed += 1;
+            assert!(
+                *x >= x_min - 0.1 && *x <= x_max + 0.1,
+                "column at x = {x} changed outside the swept strip [{x_min}, {x_max}]"
+            );
+            if h1 < h0 {
+                // Lowered columns were cut down to where the tip went, no deeper.
+                let lowest_tip = path
+                    .iter()
+                    .filter(|t| (t.tip_world_m[0] - x).abs() < 0.03)
+                    .map(|t| t.tip_world_m[1])
+                    .fold(f64::INFINITY, f64::min);
+                assert!(
+                    *h1 >= lowest_tip - 0.02,
+                    "column at {x} cut to {h1}, below the tip's lowest {lowest_tip}"
+                );
+            }
+        }
+    }
+    assert!(
+        changed > 50,
+        "the pass must have dug ({changed} columns changed)"
+    );
+}
+
+/// Tramming moves the machine, not the ground (SIMULATOR.md, "Machine pose").
+#[test]
+fn tramming_keeps_the_terrain_in_place() {
+    let mut sim = Lockstep::new(Setup::thesis(ControllerKind::P, 3)).unwrap();
+    sim.run_pass().unwrap();
+    let before: Vec<(f64, f64)> = sim.machine().ground().profile().collect();
+    let tip_before = sim.machine().truth().tip_world_m;
+    let base_before = sim.machine().base_x_m();
+    sim.tram(-0.9).unwrap();
+    let after: Vec<(f64, f64)> = sim.machine().ground().profile().collect();
+    assert_eq!(before, after, "the terrain must not move with the machine");
+    assert!((sim.machine().base_x_m() - (base_before - 0.9)).abs() < 1e-12);
+    assert!(
+        sim.machine().truth().tip_world_m[0] < tip_before[0] - 0.5,
+        "the arm travels with the machine"
+    );
+}
+
+/// Chapter 6's qualitative behaviour that the simulator reproduces (docs/validation.md
+/// lists what it does not): without a prediction the ILC controllers are their base
+/// controllers (pass 1, Fig 6.4), the P controller's first pass saturates the boom and
+/// stays shallow while later passes slice deeper (section 3.2.1), every controller
+/// converges, and P-DOB-ILC overshoots the profile less than P-ILC (Fig 6.6).
+#[test]
+fn thesis_qualitative_behaviour_on_fixed_seeds() {
+    let seeds = [1u64, 2, 3];
+    let mut overshoot = std::collections::HashMap::new();
+    for seed in seeds {
+        let mut first = std::collections::HashMap::new();
+        for kind in ControllerKind::ALL {
+            let mut sim = Lockstep::new(Setup::thesis(kind, seed)).unwrap();
+            let passes: Vec<_> = (0..4).map(|_| sim.run_pass().unwrap()).collect();
+            first.insert(kind, passes[0].clone());
+            let d: Vec<f64> = passes.iter().map(|p| p.metrics.dxy_rms_m).collect();
+            assert!(
+                d[3] < 0.5 * d[0],
+                "{kind} seed {seed}: the cut must converge, d_xy {d:?}"
+            );
+            *overshoot.entry(kind).or_insert(0.0) +=
+                passes.iter().map(|p| p.metrics.overshoot_m).sum::<f64>();
+            if kind == ControllerKind::P {
+                assert!(
+                    passes[0].metrics.saturation[0] > 0.2,
+                    "seed {seed}: the first pass saturates the boom"
+                );
+                assert!(
+                    d[0] > 0.15,
+                    "seed {seed}: the first pass stays shallow (d_xy {})",
+                    d[0]
+                );
+            }
+        }
+        assert_eq!(
+            first[&ControllerKind::PIlc],
+            first[&ControllerKind::P],
+            "P-ILC pass 1 is P"
+        );
+        assert_eq!(
+            first[&ControllerKind::PDobIlc],
+            first[&ControllerKind::PDob],
+            "P-DOB-ILC pass 1 is P-DOB"
+        );
+    }
+    assert!(
+        overshoot[&ControllerKind::PDobIlc] < overshoot[&ControllerKind::PIlc],
+        "P-DOB-ILC must overshoot less than P-ILC: {overshoot:?}"
+    );
+}
+
+/// Bad soil parameters are typed errors.
+#[test]
+fn invalid_soil_is_refused() {
+    let mut soil = SoilSpec::preset("marulan").unwrap();
+    soil.density_kg_per_m3 = -1.0;
+    assert!(
+        Excavator::new(
+            MachineSpec::default(),
+            soil,
+            [0.1, -1.4, 4.9],
+            0.0,
+            -0.55,
+            1
+        )
+        .is_err()
+    );
+    let mut soil = SoilSpec::preset("clay").unwrap();
+    soil.friction_angle_rad = f64::NAN;
+    assert!(soil.validate().is_err());
+    assert!(SoilSpec::preset("moon dust").is_none());
+}

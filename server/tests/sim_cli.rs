@@ -1,0 +1,264 @@
+//! The simulation commands as scripts use them: JSON field names (contracts of issue 3)
+//! and clear errors with a non-zero exit on bad input.
+#![allow(clippy::unwrap_used)]
+
+use std::process::Command;
+
+fn excavator(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_excavator"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn sim_json_contract() {
+    let (ok, out, err) = excavator(&[
+        "sim",
+        "--controller",
+        "p-dob-ilc",
+        "--passes",
+        "2",
+        "--seed",
+        "4",
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["controller"], "p-dob-ilc");
+    assert_eq!(v["seed"], 4);
+    let passes = v["passes"].as_array().unwrap();
+    assert_eq!(passes.len(), 2);
+    for (i, p) in passes.iter().enumerate() {
+        assert_eq!(p["pass"], i as u64 + 1);
+        for key in [
+            "dxy_rms_m",
+            "theta_rms_rad",
+            "overshoot_m",
+            "duration_s",
+            "soil_removed_m3",
+        ] {
+            assert!(p[key].as_f64().is_some(), "{key} missing in {p}");
+        }
+        for joint in ["boom", "stick", "bucket"] {
+            let s = p["saturation"][joint].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&s));
+        }
+    }
+    assert!(v["sim_time_s"].as_f64().unwrap() > 28.0);
+    assert!(v["wall_time_s"].as_f64().is_some());
+    // Same seed, same output (determinism through the CLI).
+    let (_, again, _) = excavator(&[
+        "sim",
+        "--controller",
+        "p-dob-ilc",
+        "--passes",
+        "2",
+        "--seed",
+        "4",
+        "--json",
+    ]);
+    let w: serde_json::Value = serde_json::from_str(&again).unwrap();
+    assert_eq!(v["passes"], w["passes"]);
+}
+
+#[test]
+fn trench_json_contract() {
+    let (ok, out, err) = excavator(&[
+        "sim",
+        "--trench",
+        "--length-m",
+        "2.1",
+        "--tram-m",
+        "0.9",
+        "--rms-target-m",
+        "0.05",
+        "--max-passes-per-cut",
+        "3",
+        "--controller",
+        "p-ilc",
+        "--seed",
+        "2",
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let cuts = v["cuts"].as_array().unwrap();
+    assert_eq!(cuts.len(), 2, "1.2 m cut + one 0.9 m tram covers 2.1 m");
+    let mut total = 0;
+    for c in cuts {
+        let n = c["passes"].as_u64().unwrap();
+        assert!((1..=3).contains(&n));
+        total += n;
+        let reached = c["reached_target"].as_bool().unwrap();
+        let last = c["final_dxy_rms_m"].as_f64().unwrap();
+        assert_eq!(
+            reached,
+            last < 0.05,
+            "reached_target must agree with the final RMS"
+        );
+    }
+    assert_eq!(v["total_passes"].as_u64().unwrap(), total);
+}
+
+#[test]
+fn compare_json_contract_and_plot() {
+    let dir = std::env::temp_dir().join(format!("excavator-compare-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let plot = dir.join("fig.svg");
+    let (ok, out, err) = excavator(&[
+        "compare",
+        "--seeds",
+        "1-2",
+        "--passes",
+        "2",
+        "--plot",
+        plot.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for k in ["p", "pi", "p-dob", "p-ilc", "p-dob-ilc"] {
+        assert_eq!(
+            v["controllers"][k]["mean_dxy_rms_m_by_pass"]
+                .as_array()
+                .unwrap()
+                .len(),
+            2
+        );
+        assert_eq!(
+            v["controllers"][k]["mean_theta_rms_rad_by_pass"]
+                .as_array()
+                .unwrap()
+                .len(),
+            2
+        );
+    }
+    for k in ["p-ilc_vs_p", "p-dob-ilc_vs_p-dob", "p-dob-ilc_vs_p-ilc"] {
+        assert!(v["ri"][k].as_f64().is_some(), "{k}");
+    }
+    let svg = std::fs::read_to_string(&plot).unwrap();
+    assert!(svg.contains("<svg") && svg.contains("p-dob-ilc"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn identify_json_contract() {
+    let (ok, out, err) = excavator(&["identify", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for joint in ["boom", "stick", "bucket"] {
+        for key in [
+            "kv_deg_per_s_per_ma",
+            "tau_s",
+            "rms_error_deg_per_s",
+            "mean_speed_deg_per_s",
+        ] {
+            assert!(v[joint][key].as_f64().unwrap() > 0.0, "{joint}.{key}");
+        }
+    }
+    // Section 3.1.4: in soil the free-motion model's error grows several-fold.
+    let (_, soil, _) = excavator(&["identify", "--in-soil", "--json"]);
+    let s: serde_json::Value = serde_json::from_str(&soil).unwrap();
+    let free = v["bucket"]["free_motion_model_rms_error_deg_per_s"]
+        .as_f64()
+        .unwrap();
+    let in_soil = s["bucket"]["free_motion_model_rms_error_deg_per_s"]
+        .as_f64()
+        .unwrap();
+    assert!(in_soil > 3.0 * free, "free {free} vs soil {in_soil}");
+}
+
+#[test]
+fn bad_input_is_a_clear_error() {
+    let cases: [(&[&str], &str); 7] = [
+        (
+            &["sim", "--controller", "pd", "--json"],
+            "unknown controller",
+        ),
+        (
+            &["sim", "--controller", "p", "--cut-depth-m", "-0.2"],
+            "--cut-depth-m",
+        ),
+        (&["sim", "--controller", "p", "--passes", "0"], "--passes"),
+        (
+            &["sim", "--controller", "p", "--soil", "moon-dust"],
+            "unknown soil",
+        ),
+        (&["compare", "--seeds", "5-2"], "empty"),
+        (
+            &["compare", "--seeds", "1-2", "--plot", "/no/such/dir/x.svg"],
+            "does not exist",
+        ),
+        (
+            &["sim", "--controller", "p", "--cut-length-m", "0.3"],
+            "cannot be dug",
+        ),
+    ];
+    for (args, needle) in cases {
+        let (ok, _, err) = excavator(args);
+        assert!(!ok, "{args:?} must fail");
+        assert!(
+            err.contains(needle),
+            "{args:?}: error {err:?} should mention {needle:?}"
+        );
+    }
+}
+
+#[test]
+fn soil_from_a_toml_file() {
+    let dir = std::env::temp_dir().join(format!("excavator-soil-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let good = dir.join("soil.toml");
+    std::fs::write(
+        &good,
+        r#"name = "test loam"
+density_kg_per_m3 = 1700.0
+friction_angle_rad = 0.52
+tool_friction_angle_rad = 0.3
+topsoil_cohesion_pa = 8000.0
+subsoil_cohesion_pa = 20000.0
+topsoil_depth_m = 0.3
+adhesion_ratio = 0.5
+smooth_sigma = 0.2
+smooth_length_x_m = 0.5
+smooth_length_z_m = 0.3
+rough_sigma = 0.2
+rough_length_x_m = 0.05
+rough_length_z_m = 0.05
+rocks_per_m2 = 1.0
+rock_diameter_max_m = 0.1
+rock_strength_factor = 3.0
+loosened_depth_m = 0.05
+loosened_factor = 0.7
+swell_factor = 1.2
+"#,
+    )
+    .unwrap();
+    let (ok, _, err) = excavator(&[
+        "sim",
+        "--controller",
+        "p",
+        "--passes",
+        "1",
+        "--soil",
+        good.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        "name = \"x\"\ndensity_kg_per_m3 = 1700.0\ncolour = \"red\"\n",
+    )
+    .unwrap();
+    let (ok, _, err) = excavator(&["sim", "--controller", "p", "--soil", bad.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(err.contains("parsing soil file"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
