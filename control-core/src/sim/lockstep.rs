@@ -342,3 +342,42 @@ pub fn trench(setup: Setup, spec: &TrenchSpec) -> Result<Vec<CutOutcome>, ParamE
     }
     Ok(out)
 }
+
+/// Open-loop identification of eq (3.1) for one joint from ±3 mA command steps (0.5 s
+/// up, 0.5 s down) in free motion at the start of the cut: the valves' small-signal
+/// gain, the quantity the simulator's valve sizing is calibrated to (docs/simulation.md).
+/// Uses ground-truth joint velocity.
+pub fn step_identification(
+    setup: &Setup,
+    joint: crate::Joint,
+) -> Result<crate::joint::Identification, ParamError> {
+    let reference = CutReference::generate(
+        &setup.cut,
+        &setup.machine.geometry,
+        &setup.controller.models,
+        CONTROL_PERIOD_S,
+    )?;
+    let q0 = reference.joints.angles(0);
+    let mut machine = Excavator::new(
+        setup.machine,
+        setup.soil.clone(),
+        q0,
+        0.0,
+        setup.cut.surface_y_m - 10.0,
+        setup.seed,
+    )?;
+    for _ in 0..50 {
+        machine.step([0.0; 3], CONTROL_PERIOD_S);
+    }
+    let j = joint.index();
+    let mut command = Vec::with_capacity(100);
+    let mut velocity = Vec::with_capacity(100);
+    for k in 0..100 {
+        let mut u = [0.0; 3];
+        u[j] = if k < 50 { 3.0 } else { -3.0 };
+        command.push(u[j]);
+        velocity.push(machine.truth().joint_rate_rad_per_s[j]);
+        machine.step(u, CONTROL_PERIOD_S);
+    }
+    crate::joint::identify(&command, &velocity, CONTROL_PERIOD_S)
+}
