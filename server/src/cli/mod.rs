@@ -23,9 +23,11 @@ pub enum Command {
     Analyze(analyze::AnalyzeArgs),
     /// Dig with a controller on the simulated excavator, in lockstep (one cut, or a
     /// trench with --trench).
+    #[command(allow_negative_numbers = true)]
     Sim(sim::SimArgs),
     /// The five controllers over a range of soil seeds: the simulated Figure 6.4 and the
     /// relative improvements of eq (6.1).
+    #[command(allow_negative_numbers = true)]
     Compare(sim::CompareArgs),
     /// Identify the joint model of eq (3.1) from a simulated pass (section 3.1.4).
     Identify(sim::IdentifyArgs),
