@@ -4,11 +4,7 @@
 //! `cargo bench -p excavator --bench codec`.
 #![allow(clippy::unwrap_used)]
 
-// A bench target is built with cfg(test) but without the test harness, so the
-// modules' unit tests are stripped and their imports look unused.
-#[path = "../src/can/mod.rs"]
-#[allow(unused_imports)]
-mod can;
+use excavator::can;
 
 use can::{
     BoomStickPressures, BucketSwingPressures, ControllerHeartbeat, ControllerState,

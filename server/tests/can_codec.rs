@@ -5,8 +5,7 @@
 //! candump logs that can-utils' `log2long` reads.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../src/can/mod.rs"]
-mod can;
+use excavator::can;
 
 use std::os::unix::net::UnixDatagram;
 use std::path::Path;

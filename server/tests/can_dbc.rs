@@ -5,8 +5,7 @@
 //! bytes; and, when cantools is installed, regenerating the vectors reproduces them.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../src/can/mod.rs"]
-mod can;
+use excavator::can;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

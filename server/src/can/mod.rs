@@ -14,23 +14,15 @@
 //! allocate nothing, lock nothing and read no clock (time is an argument), so the
 //! realtime loop can call them every tick.
 
-// The realtime loop, virtual PLC and CLI that use this module come next; until then
-// the binary does not reach every item (the tests and the benchmark do).
-#![allow(dead_code)]
-
 pub mod candump;
 pub mod codec;
 pub mod monitor;
 pub mod transport;
 
-// Re-exports for the module's users; not every includer (test, bench) uses each.
-#[allow(unused_imports)]
 pub use codec::{
     ArmValveCommand, BoomStickPressures, BucketSwingPressures, ControllerHeartbeat,
     ControllerState, DecodeError, Direction, DriveValveCommand, EncoderFeedback, Message,
     MessageKind, PlcFaults, PlcFeedback, PlcStatus, SafetyLines, ValveCommands,
 };
-#[allow(unused_imports)]
 pub use monitor::{Receiver, ReceiverStats, RxError, RxMonitor, RxStats, TxCounters};
-#[allow(unused_imports)]
 pub use transport::{BusError, BusStats, CanBus, DatagramBus, MemoryBus, SocketCanBus};

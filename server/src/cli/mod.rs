@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 
 mod analyze;
+mod machine;
 mod plot;
 mod sim;
 mod tillage;
@@ -36,6 +37,16 @@ pub enum Command {
     /// The 1D tillage benchmark of section 5.3 (Table 5.1, Fig 5.8): five controllers
     /// over a sweep of stiction fields.
     Tillage(tillage::TillageArgs),
+    /// One pass through the whole realtime path: control loop thread, CAN codec,
+    /// virtual PLC and simulator (or real PLCs with --can).
+    RunPass(machine::RunPassArgs),
+    /// Re-run the controller on the feedback of a candump recording and count the
+    /// commands that differ from the recorded ones.
+    Replay(machine::ReplayArgs),
+    /// Benchmarks of the machine interface (`bench loop`: the loop's lateness).
+    Bench(machine::BenchArgs),
+    /// The CAN protocol (`can info`: messages and bus load from the DBC).
+    Can(machine::CanArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -46,6 +57,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Compare(args) => sim::run_compare(args),
         Command::Identify(args) => sim::run_identify(args),
         Command::Validate(args) => validate::run(args),
+        Command::RunPass(args) => machine::run_pass(args),
+        Command::Replay(args) => machine::replay(args),
+        Command::Bench(args) => machine::bench(args),
+        Command::Can(args) => machine::can(args),
     }
 }
 

@@ -1,0 +1,157 @@
+//! Benchmark of the realtime loop's tick (read → update → write): decoding the PLC's
+//! four feedback frames through the validating receiver, the P-DOB-ILC controller
+//! step, encoding the three command frames and pushing the telemetry sample; and the
+//! controller step alone for comparison. The wake-up lateness of the loop thread on
+//! the real clock is `excavator bench loop` (see the issue note for its figures). Run
+//! with `cargo bench -p excavator --bench loop`.
+#![allow(clippy::unwrap_used)]
+
+use control_core::CONTROL_PERIOD_S;
+use control_core::controller::{
+    ArmController, ControllerConfig, ControllerKind, DobKind, PassPlan,
+};
+use control_core::sim::lockstep::Setup;
+use control_core::sim::{Excavator, MachineSpec};
+use control_core::trajectory::JointReference;
+use divan::{Bencher, black_box};
+use excavator::can::{
+    BoomStickPressures, BucketSwingPressures, CanBus, EncoderFeedback, MemoryBus, PlcFeedback,
+    PlcStatus, TxCounters,
+};
+use excavator::rt::control_loop::LoopConfig;
+use excavator::rt::{ControlLoop, LoopPlan, PlanContext, PlanKind, TickInput, Waypoint, channels};
+
+fn main() {
+    divan::main();
+}
+
+const PERIOD_US: u64 = 10_000;
+/// Long enough that no benchmark run reaches its end.
+const PLAN_S: f64 = 1000.0;
+
+/// A long, slow move between two postures of the cut, as a plan for `kind`.
+fn long_plan(setup: &Setup) -> (PassPlan, [u16; 3]) {
+    let ctx = PlanContext::new(setup.clone()).unwrap();
+    let from = ctx.waypoint(Waypoint::Park);
+    let to = ctx.waypoint(Waypoint::AboveP1);
+    let reference =
+        JointReference::transit(from, to, PLAN_S, &setup.controller.models, CONTROL_PERIOD_S)
+            .unwrap();
+    let m = Excavator::new(setup.machine, setup.soil.clone(), from, 0.0, -5.0, 1).unwrap();
+    let counts = std::array::from_fn(|j| m.encoder_counts(j, from[j]));
+    (PassPlan::without_prediction(reference), counts)
+}
+
+fn feedback(counts: [u16; 3], k: u64) -> PlcFeedback {
+    PlcFeedback {
+        status: PlcStatus {
+            valves_enabled: true,
+            supply_pressure_pa: 15.0e6,
+            ..PlcStatus::default()
+        },
+        encoders: EncoderFeedback {
+            // A little motion, so the controller sees a changing measurement.
+            boom_count: counts[0] + (k % 3) as u16,
+            stick_count: counts[1],
+            bucket_count: counts[2],
+            counter: 0,
+        },
+        boom_stick: BoomStickPressures {
+            boom_a_pa: 8.0e6,
+            boom_b_pa: 2.0e6,
+            stick_a_pa: 5.0e6,
+            stick_b_pa: 3.0e6,
+            counter: 0,
+        },
+        bucket_swing: BucketSwingPressures {
+            bucket_a_pa: 4.0e6,
+            bucket_b_pa: 2.5e6,
+            swing_a_pa: 0.0,
+            swing_b_pa: 0.0,
+            counter: 0,
+        },
+    }
+}
+
+/// One period of the loop running P-DOB-ILC: the PLC's four frames encoded and queued
+/// (stand-in for the bus), the loop's tick, its three frames taken off the bus, and
+/// the telemetry sample read.
+#[divan::bench(sample_count = 100, sample_size = 200)]
+fn tick_p_dob_ilc(bencher: Bencher) {
+    let setup = Setup::thesis(ControllerKind::PDobIlc, 1);
+    let (plan, counts) = long_plan(&setup);
+    let (loop_bus, mut plc_bus) = MemoryBus::pair();
+    let (ends, mut sup) = channels();
+    let control = std::sync::Arc::clone(&ends.control);
+    let mut lp = ControlLoop::new(
+        loop_bus,
+        LoopConfig::default(),
+        setup.controller,
+        MachineSpec::default(),
+        ends,
+    )
+    .unwrap();
+    let mut plc_tx = TxCounters::new();
+    let mut now_us = 0;
+    let mut tick =
+        |lp: &mut ControlLoop<MemoryBus>, plc_bus: &mut MemoryBus, tx: &mut TxCounters| {
+            for f in tx.plc_frames(&feedback(counts, now_us / PERIOD_US)) {
+                plc_bus.send(&f).unwrap();
+            }
+            lp.tick(TickInput {
+                now_us,
+                ..TickInput::default()
+            });
+            now_us += PERIOD_US;
+            while plc_bus.try_recv().unwrap().is_some() {}
+        };
+    // Reset into idle, then the plan.
+    tick(&mut lp, &mut plc_bus, &mut plc_tx);
+    control.reset();
+    tick(&mut lp, &mut plc_bus, &mut plc_tx);
+    sup.plans
+        .try_push(LoopPlan {
+            id: 1,
+            kind: PlanKind::Pass,
+            settle_ticks: 0,
+            plan,
+        })
+        .map_err(|_| ())
+        .unwrap();
+    tick(&mut lp, &mut plc_bus, &mut plc_tx);
+    assert!(matches!(
+        lp.state(),
+        excavator::rt::LoopState::Running { .. }
+    ));
+    bencher.bench_local(|| {
+        tick(&mut lp, &mut plc_bus, &mut plc_tx);
+        // The supervisor's side: read the telemetry.
+        black_box(sup.telemetry.pop())
+    });
+    // The bus never filled, the plan never ended.
+    assert_eq!(lp.bus_stats().tx_full, 0);
+    assert!(matches!(
+        lp.state(),
+        excavator::rt::LoopState::Running { .. }
+    ));
+}
+
+/// The P-DOB-ILC controller step alone (what the tick spends on control).
+#[divan::bench(sample_count = 100, sample_size = 200)]
+fn controller_step_p_dob_ilc(bencher: Bencher) {
+    let setup = Setup::thesis(ControllerKind::PDobIlc, 1);
+    let (plan, _) = long_plan(&setup);
+    let q0 = plan.reference.angles(0);
+    let mut controller = ArmController::new(ControllerConfig::thesis(
+        ControllerKind::PDobIlc,
+        DobKind::Robust,
+    ))
+    .unwrap();
+    controller.load(plan, q0);
+    let mut k = 0u64;
+    bencher.bench_local(|| {
+        k += 1;
+        let q = [q0[0] + 1e-4 * (k % 3) as f64, q0[1], q0[2]];
+        black_box(controller.step(black_box(q), CONTROL_PERIOD_S))
+    });
+}

@@ -1,0 +1,395 @@
+//! Injected clocks for the realtime loop, the virtual PLC and their supervisor.
+//!
+//! Everything that waits for time goes through [`Clock`]: `now_ns` and an absolute
+//! `sleep_until`. Two implementations run the *same* loop code:
+//!
+//! - [`RealClock`]: `CLOCK_MONOTONIC` and `clock_nanosleep(TIMER_ABSTIME)`, the clock of
+//!   the machine.
+//! - [`SimClock`]: simulated time shared by a fixed set of *participants* (one handle
+//!   per thread: loop, PLC, supervisor). Time only advances when every participant is
+//!   asleep, and then straight to the earliest deadline: a discrete-event clock. Work
+//!   done between two sleeps takes no simulated time, so the order of events depends
+//!   only on the deadlines — never on the OS scheduler — and a run is deterministic.
+//!   With a speed factor `X > 0` an advance to simulated time `t` also waits until
+//!   `t / X` of real time has passed since the clock was made (X× real time, best
+//!   effort); `X = 0` runs as fast as the CPU allows (lockstep).
+//!
+//! Architecture invariant: a [`SimClock`] participant must only ever block in
+//! `sleep_until`; a thread that blocks on anything else (a join, a channel) while it
+//! holds a participant stops simulated time for everyone. Drop the handle first.
+//! Participants are made before the threads start ([`Clock::participant`]), so that
+//! no thread can advance time before the others have joined.
+
+use std::fmt;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use nix::sys::time::TimeSpec;
+use nix::time::{ClockId, ClockNanosleepFlags, clock_nanosleep};
+use thiserror::Error;
+
+/// Nanoseconds per second.
+pub const NS_PER_S: u64 = 1_000_000_000;
+/// Nanoseconds per microsecond.
+pub const NS_PER_US: u64 = 1_000;
+
+/// `clock_nanosleep` is retried at most this many times after a signal (EINTR).
+const MAX_SLEEP_RETRIES: usize = 64;
+
+/// A monotonic clock with absolute sleeps. Times are nanoseconds since the clock's
+/// own zero (the moment it was made).
+pub trait Clock: Send + fmt::Debug {
+    /// Now, ns since the clock's zero.
+    fn now_ns(&self) -> u64;
+    /// Sleeps until `deadline_ns` (absolute); returns the time woken, which is never
+    /// before the deadline (a deadline already passed returns at once).
+    fn sleep_until(&mut self, deadline_ns: u64) -> u64;
+    /// Another handle on the same time base, for another thread.
+    fn participant(&self) -> Self
+    where
+        Self: Sized;
+    /// Whether the time is simulated (no realtime scheduling is worth asking for).
+    fn is_simulated(&self) -> bool;
+    /// Unix time of the clock's zero, µs (for log timestamps): the wall clock when a
+    /// [`RealClock`] was made, 0 for simulated time (so that logs are reproducible).
+    fn unix_epoch_us(&self) -> u64;
+}
+
+/// The first time `phase_ns + k · period_ns` (k ≥ 0) strictly after `now_ns`.
+pub fn next_deadline_after(now_ns: u64, period_ns: u64, phase_ns: u64) -> u64 {
+    let period_ns = period_ns.max(1);
+    if now_ns < phase_ns {
+        return phase_ns;
+    }
+    let k = (now_ns - phase_ns) / period_ns + 1;
+    phase_ns + k * period_ns
+}
+
+/// The clock could not be read.
+#[derive(Debug, Error)]
+#[error("cannot read CLOCK_MONOTONIC: {0}")]
+pub struct ClockError(#[from] nix::Error);
+
+fn monotonic_ns() -> Result<u64, ClockError> {
+    let t = nix::time::clock_gettime(ClockId::CLOCK_MONOTONIC)?;
+    Ok(timespec_ns(&t))
+}
+
+fn timespec_ns(t: &TimeSpec) -> u64 {
+    let secs = u64::try_from(t.tv_sec()).unwrap_or(0);
+    let nanos = u64::try_from(t.tv_nsec()).unwrap_or(0);
+    secs.saturating_mul(NS_PER_S).saturating_add(nanos)
+}
+
+fn ns_timespec(ns: u64) -> TimeSpec {
+    let secs = i64::try_from(ns / NS_PER_S).unwrap_or(i64::MAX);
+    // Below 1e9: always fits.
+    let nanos = (ns % NS_PER_S) as i64;
+    TimeSpec::new(secs, nanos)
+}
+
+/// The machine's clock: `CLOCK_MONOTONIC`, absolute sleeps with `clock_nanosleep`.
+#[derive(Clone, Copy, Debug)]
+pub struct RealClock {
+    epoch_ns: u64,
+    unix_epoch_us: u64,
+}
+
+impl RealClock {
+    /// A clock whose zero is now.
+    pub fn new() -> Result<Self, ClockError> {
+        let epoch_ns = monotonic_ns()?;
+        let unix_epoch_us = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_micros()).unwrap_or(u64::MAX));
+        Ok(Self {
+            epoch_ns,
+            unix_epoch_us,
+        })
+    }
+}
+
+impl Clock for RealClock {
+    fn now_ns(&self) -> u64 {
+        // CLOCK_MONOTONIC cannot fail on Linux once it has been read in `new`.
+        monotonic_ns().map_or(0, |t| t.saturating_sub(self.epoch_ns))
+    }
+
+    fn sleep_until(&mut self, deadline_ns: u64) -> u64 {
+        let target = ns_timespec(self.epoch_ns.saturating_add(deadline_ns));
+        for _ in 0..MAX_SLEEP_RETRIES {
+            match clock_nanosleep(
+                ClockId::CLOCK_MONOTONIC,
+                ClockNanosleepFlags::TIMER_ABSTIME,
+                &target,
+            ) {
+                Ok(_) => break,
+                Err(nix::Error::EINTR) => continue,
+                Err(_) => {
+                    // Not expected on Linux; fall back to a relative sleep once.
+                    let now = self.now_ns();
+                    std::thread::sleep(Duration::from_nanos(deadline_ns.saturating_sub(now)));
+                    break;
+                }
+            }
+        }
+        self.now_ns()
+    }
+
+    fn participant(&self) -> Self {
+        *self
+    }
+
+    fn is_simulated(&self) -> bool {
+        false
+    }
+
+    fn unix_epoch_us(&self) -> u64 {
+        self.unix_epoch_us
+    }
+}
+
+#[derive(Debug)]
+struct SimState {
+    now_ns: u64,
+    participants: usize,
+    asleep: usize,
+    /// Deadline of each participant while it sleeps, by participant slot.
+    deadlines: Vec<Option<u64>>,
+}
+
+#[derive(Debug)]
+struct SimShared {
+    state: Mutex<SimState>,
+    wake: Condvar,
+    /// Simulated seconds per real second; 0: as fast as possible.
+    speed: f64,
+    real_start: Instant,
+}
+
+impl SimShared {
+    fn lock(&self) -> MutexGuard<'_, SimState> {
+        // A participant that panicked holds no invariant the others depend on.
+        self.state.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+/// Simulated time shared by participants (module doc). Each handle is one
+/// participant; dropping it leaves the set.
+pub struct SimClock {
+    shared: Arc<SimShared>,
+    slot: usize,
+}
+
+impl fmt::Debug for SimClock {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("SimClock")
+            .field("slot", &self.slot)
+            .field("speed", &self.shared.speed)
+            .field("now_ns", &self.now_ns())
+            .finish()
+    }
+}
+
+/// A speed factor that is not a finite number ≥ 0.
+#[derive(Debug, Error, PartialEq)]
+#[error("simulation speed factor must be a finite number >= 0 (0: as fast as possible), got {0}")]
+pub struct BadSpeed(pub f64);
+
+impl SimClock {
+    /// A simulated clock at time 0 running `speed`× real time (0: as fast as
+    /// possible), and its first participant.
+    pub fn new(speed: f64) -> Result<Self, BadSpeed> {
+        if !(speed.is_finite() && speed >= 0.0) {
+            return Err(BadSpeed(speed));
+        }
+        let shared = Arc::new(SimShared {
+            state: Mutex::new(SimState {
+                now_ns: 0,
+                participants: 1,
+                asleep: 0,
+                deadlines: vec![None],
+            }),
+            wake: Condvar::new(),
+            speed,
+            real_start: Instant::now(),
+        });
+        Ok(Self { shared, slot: 0 })
+    }
+
+    /// The speed factor (0: as fast as possible).
+    pub fn speed(&self) -> f64 {
+        self.shared.speed
+    }
+
+    fn paced_until(&self, sim_ns: u64) -> Option<Instant> {
+        let speed = self.shared.speed;
+        if speed > 0.0 {
+            let real_s = sim_ns as f64 / NS_PER_S as f64 / speed;
+            Some(self.shared.real_start + Duration::from_secs_f64(real_s.min(1e9)))
+        } else {
+            None
+        }
+    }
+}
+
+impl Clock for SimClock {
+    fn now_ns(&self) -> u64 {
+        self.shared.lock().now_ns
+    }
+
+    fn sleep_until(&mut self, deadline_ns: u64) -> u64 {
+        let shared = Arc::clone(&self.shared);
+        let mut st = shared.lock();
+        if deadline_ns <= st.now_ns {
+            return st.now_ns;
+        }
+        st.deadlines[self.slot] = Some(deadline_ns);
+        st.asleep += 1;
+        while st.now_ns < deadline_ns {
+            if st.asleep < st.participants {
+                st = shared.wake.wait(st).unwrap_or_else(PoisonError::into_inner);
+                continue;
+            }
+            // Everyone sleeps: advance to the earliest deadline.
+            let next = st
+                .deadlines
+                .iter()
+                .flatten()
+                .copied()
+                .min()
+                .unwrap_or(deadline_ns);
+            if next <= st.now_ns {
+                // Someone is due and has not woken up yet.
+                st = shared.wake.wait(st).unwrap_or_else(PoisonError::into_inner);
+                continue;
+            }
+            if let Some(at) = self.paced_until(next) {
+                let real_now = Instant::now();
+                if real_now < at {
+                    st = shared
+                        .wake
+                        .wait_timeout(st, at - real_now)
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .0;
+                    continue;
+                }
+            }
+            st.now_ns = next;
+            shared.wake.notify_all();
+        }
+        st.deadlines[self.slot] = None;
+        st.asleep -= 1;
+        st.now_ns
+    }
+
+    fn participant(&self) -> Self {
+        let mut st = self.shared.lock();
+        st.participants += 1;
+        st.deadlines.push(None);
+        let slot = st.deadlines.len() - 1;
+        drop(st);
+        Self {
+            shared: Arc::clone(&self.shared),
+            slot,
+        }
+    }
+
+    fn is_simulated(&self) -> bool {
+        true
+    }
+
+    fn unix_epoch_us(&self) -> u64 {
+        0
+    }
+}
+
+impl Drop for SimClock {
+    fn drop(&mut self) {
+        let mut st = self.shared.lock();
+        st.participants = st.participants.saturating_sub(1);
+        st.deadlines[self.slot] = None;
+        drop(st);
+        // The others may all be asleep now: let one of them advance time.
+        self.shared.wake.notify_all();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+
+    #[test]
+    fn deadlines_are_aligned_to_the_phase() {
+        assert_eq!(next_deadline_after(0, 10, 3), 3);
+        assert_eq!(next_deadline_after(3, 10, 3), 13);
+        assert_eq!(next_deadline_after(12, 10, 3), 13);
+        assert_eq!(next_deadline_after(13, 10, 3), 23);
+    }
+
+    #[test]
+    fn a_lone_participant_jumps_to_its_deadline() {
+        let mut c = SimClock::new(0.0).unwrap();
+        assert_eq!(c.sleep_until(5_000), 5_000);
+        assert_eq!(c.now_ns(), 5_000);
+        // A passed deadline returns at once.
+        assert_eq!(c.sleep_until(10), 5_000);
+    }
+
+    #[test]
+    fn participants_interleave_by_deadline() {
+        let a = SimClock::new(0.0).unwrap();
+        let b = a.participant();
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let run = |mut clock: SimClock, phase: u64, name: &'static str| {
+            let log = Arc::clone(&log);
+            std::thread::spawn(move || {
+                for k in 0..50 {
+                    let t = clock.sleep_until(phase + 10 * k);
+                    log.lock().unwrap().push((t, name));
+                }
+            })
+        };
+        let ta = run(a, 2, "a");
+        let tb = run(b, 7, "b");
+        ta.join().unwrap();
+        tb.join().unwrap();
+        let log = log.lock().unwrap();
+        assert_eq!(log.len(), 100);
+        for (i, (t, name)) in log.iter().enumerate() {
+            let k = (i / 2) as u64;
+            let expected = if i % 2 == 0 {
+                (2 + 10 * k, "a")
+            } else {
+                (7 + 10 * k, "b")
+            };
+            assert_eq!((*t, *name), expected);
+        }
+    }
+
+    #[test]
+    fn paced_time_follows_real_time() {
+        let mut c = SimClock::new(10.0).unwrap();
+        let started = Instant::now();
+        c.sleep_until(200_000_000); // 0.2 s simulated = 20 ms real
+        let real = started.elapsed();
+        assert!(real >= Duration::from_millis(19), "{real:?}");
+    }
+
+    #[test]
+    fn real_clock_sleeps_to_absolute_deadlines() {
+        let mut c = RealClock::new().unwrap();
+        let deadline = c.now_ns() + 2_000_000;
+        let woke = c.sleep_until(deadline);
+        assert!(woke >= deadline);
+        assert!(c.unix_epoch_us() > 1_600_000_000_000_000);
+    }
+
+    #[test]
+    fn bad_speed_is_refused() {
+        assert!(SimClock::new(-1.0).is_err());
+        assert!(SimClock::new(f64::NAN).is_err());
+    }
+}

@@ -1,0 +1,16 @@
+//! `excavator`: the autonomous excavation service as a library — the machine
+//! interface over CAN and everything the command-line tools and (later) the service
+//! share.
+//!
+//! - [`can`]: our CAN protocol (`deploy/excavator.dbc`): codec, receive checks,
+//!   transports, candump logs.
+//! - [`clock`]: the injected clock (real `CLOCK_MONOTONIC`, or simulated time at a
+//!   speed factor).
+//! - [`rt`]: the realtime control loop, its watchdogs and e-stop, the supervisor side
+//!   of a pass, recording and replay.
+//! - [`plc`]: the virtual PLC that runs the simulator behind the same frames.
+
+pub mod can;
+pub mod clock;
+pub mod plc;
+pub mod rt;

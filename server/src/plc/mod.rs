@@ -1,0 +1,443 @@
+//! The virtual PLC: the simulated excavator (`control_core::sim::Excavator`) behind a
+//! model of the thesis's Moog M2000 PLCs and safety cards (Appendix A), speaking the
+//! frames of `deploy/excavator.dbc` on any [`CanBus`] — the mock hardware of
+//! ros2_control, so the whole realtime path runs without a machine.
+//!
+//! Every cycle (100 Hz, at its own phase of the period): receive and validate the
+//! controller's frames (stale, repeated and corrupt ones rejected and counted by the
+//! [`Receiver`]); decide whether the valves may be driven; apply the commanded
+//! currents (or neutral) to the simulator for one period; then send the status,
+//! encoder and pressure frames of the new state.
+//!
+//! Like the real PLC and safety cards, it drives the valves only while
+//! - the controller heartbeat and the arm command are fresh (received within the
+//!   command timeout, 100 ms: the PLC holds the last command that long, then
+//!   neutralises on its own and reports `FaultCommandTimeout` — the controller process
+//!   may have died),
+//! - the heartbeat asks for `ValveEnableRequest` and not `EStopRequest`,
+//! - the radio e-stop is not pressed ([`PlcControl::press_radio_estop`]): pressing it
+//!   neutralises the valves at the next cycle and asserts safety lines A–D in the
+//!   status frame. The simulator models line C (spools centred); depressurising (A),
+//!   locking (B) and stopping the engine (D) are reported but not simulated.
+//!
+//! For tests it can also fall silent, wholly or per message ([`PlcControl`]).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use control_core::sim::{Excavator, TruthState};
+use serde::Serialize;
+
+use crate::can::{
+    ArmValveCommand, BoomStickPressures, BucketSwingPressures, BusError, BusStats, CanBus,
+    ControllerHeartbeat, DriveValveCommand, EncoderFeedback, Message, MessageKind, PlcFaults,
+    PlcFeedback, PlcStatus, Receiver, ReceiverStats, SafetyLines, TxCounters, ValveCommands,
+};
+use crate::clock::{Clock, NS_PER_US, next_deadline_after};
+use crate::rt::sched::{self, RtPolicy, RtStatus};
+use crate::rt::{PERIOD_NS, PLC_PHASE_NS};
+
+/// Supply pressure below which the PLC reports `FaultSupplyPressureLow`: the
+/// accumulator pre-charge (Table A.2).
+pub const SUPPLY_PRESSURE_LOW_PA: f64 = 7.0e6;
+
+/// Timing of the virtual PLC.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct PlcConfig {
+    /// Cycle period, ns (10 ms).
+    pub period_ns: u64,
+    /// Offset of the cycles within the period, ns (after the loop's commands).
+    pub phase_ns: u64,
+    /// Commands older than this are not applied: valves neutral, µs (100 ms).
+    pub command_timeout_us: u64,
+    /// Most frames read per cycle.
+    pub rx_budget: usize,
+}
+
+impl Default for PlcConfig {
+    fn default() -> Self {
+        Self {
+            period_ns: PERIOD_NS,
+            phase_ns: PLC_PHASE_NS,
+            command_timeout_us: 100_000,
+            rx_budget: 32,
+        }
+    }
+}
+
+/// Buttons and fault injection of the virtual PLC, shared with any thread.
+#[derive(Debug, Default)]
+pub struct PlcControl {
+    radio_estop: AtomicBool,
+    mute_all: AtomicBool,
+    mute_encoders: AtomicBool,
+    mute_status: AtomicBool,
+    shutdown: AtomicBool,
+}
+
+impl PlcControl {
+    /// Presses the radio e-stop (stays pressed until released).
+    pub fn press_radio_estop(&self) {
+        self.radio_estop.store(true, Ordering::Release);
+    }
+
+    /// Releases the radio e-stop (the controller stays latched until its reset).
+    pub fn release_radio_estop(&self) {
+        self.radio_estop.store(false, Ordering::Release);
+    }
+
+    /// Whether the radio e-stop is pressed.
+    pub fn is_radio_estop_pressed(&self) -> bool {
+        self.radio_estop.load(Ordering::Acquire)
+    }
+
+    /// Stops (or resumes) sending every frame: a PLC that died or a cut bus.
+    pub fn set_silent(&self, silent: bool) {
+        self.mute_all.store(silent, Ordering::Release);
+    }
+
+    /// Stops (or resumes) sending the encoder frame only.
+    pub fn set_encoders_muted(&self, muted: bool) {
+        self.mute_encoders.store(muted, Ordering::Release);
+    }
+
+    /// Stops (or resumes) sending the status frame (the PLC heartbeat) only.
+    pub fn set_status_muted(&self, muted: bool) {
+        self.mute_status.store(muted, Ordering::Release);
+    }
+
+    /// Asks the PLC thread to return at its next wake-up.
+    pub fn shutdown(&self) {
+        self.shutdown.store(true, Ordering::Release);
+    }
+}
+
+/// Ground truth of the simulated machine for the supervisor of a simulated run (what a
+/// survey would measure: never seen by the controller). Updated every cycle.
+#[derive(Debug, Default)]
+pub struct PlcProbe {
+    cycles: AtomicU64,
+    sim_time_s_bits: AtomicU64,
+    dumped_m3_bits: AtomicU64,
+    valves_enabled: AtomicBool,
+}
+
+impl PlcProbe {
+    fn update(&self, truth: &TruthState, valves_enabled: bool) {
+        self.sim_time_s_bits
+            .store(truth.time_s.to_bits(), Ordering::Release);
+        self.dumped_m3_bits
+            .store(truth.dumped_m3.to_bits(), Ordering::Release);
+        self.valves_enabled.store(valves_enabled, Ordering::Release);
+        self.cycles.fetch_add(1, Ordering::AcqRel);
+    }
+
+    /// Cycles run.
+    pub fn cycles(&self) -> u64 {
+        self.cycles.load(Ordering::Acquire)
+    }
+
+    /// Simulated time of the machine, s.
+    pub fn sim_time_s(&self) -> f64 {
+        f64::from_bits(self.sim_time_s_bits.load(Ordering::Acquire))
+    }
+
+    /// Bank volume dumped since the start, m³.
+    pub fn dumped_m3(&self) -> f64 {
+        f64::from_bits(self.dumped_m3_bits.load(Ordering::Acquire))
+    }
+
+    /// Whether the valves were driven in the last cycle.
+    pub fn valves_enabled(&self) -> bool {
+        self.valves_enabled.load(Ordering::Acquire)
+    }
+}
+
+/// What one cycle did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlcCycle {
+    /// Currents applied to the valves during the cycle, mA.
+    pub applied: ValveCommands,
+    /// The status sent after it.
+    pub status: PlcStatus,
+}
+
+/// What a PLC thread reports when it returns.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PlcSummary {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Controller frames accepted.
+    pub commands_accepted: u64,
+    /// Controller frames rejected (repeated, corrupt, unknown, wrong direction).
+    pub commands_rejected: u64,
+    /// Cycles that neutralised the valves because commands had stopped.
+    pub timeout_cycles: u64,
+    /// Realtime scheduling obtained.
+    pub rt: RtStatus,
+}
+
+/// The virtual PLC over a bus `B` (see the module doc).
+#[derive(Debug)]
+pub struct VirtualPlc<B: CanBus> {
+    config: PlcConfig,
+    bus: B,
+    machine: Excavator,
+    receiver: Receiver,
+    tx: TxCounters,
+    control: Arc<PlcControl>,
+    probe: Arc<PlcProbe>,
+    heartbeat: Option<ControllerHeartbeat>,
+    arm: Option<ArmValveCommand>,
+    drive: Option<DriveValveCommand>,
+    applied: ValveCommands,
+    status: PlcStatus,
+    rejected_seen: u64,
+    cycles: u64,
+    timeout_cycles: u64,
+}
+
+fn rejected(stats: &ReceiverStats) -> u64 {
+    let t = stats.total();
+    t.repeated + t.corrupt + stats.unknown_id + stats.wrong_direction + stats.not_data
+}
+
+impl<B: CanBus> VirtualPlc<B> {
+    /// A PLC driving `machine` on `bus`.
+    pub fn new(bus: B, machine: Excavator, config: PlcConfig) -> Self {
+        Self {
+            config,
+            bus,
+            machine,
+            receiver: Receiver::for_plc(),
+            tx: TxCounters::new(),
+            control: Arc::new(PlcControl::default()),
+            probe: Arc::new(PlcProbe::default()),
+            heartbeat: None,
+            arm: None,
+            drive: None,
+            applied: ValveCommands::NEUTRAL,
+            status: PlcStatus::default(),
+            rejected_seen: 0,
+            cycles: 0,
+            timeout_cycles: 0,
+        }
+    }
+
+    /// The buttons and fault injection.
+    pub fn control(&self) -> Arc<PlcControl> {
+        Arc::clone(&self.control)
+    }
+
+    /// The ground-truth probe.
+    pub fn probe(&self) -> Arc<PlcProbe> {
+        Arc::clone(&self.probe)
+    }
+
+    /// The simulated machine.
+    pub fn machine(&self) -> &Excavator {
+        &self.machine
+    }
+
+    /// The currents applied in the last cycle.
+    pub fn applied(&self) -> ValveCommands {
+        self.applied
+    }
+
+    /// The last status sent.
+    pub fn last_status(&self) -> PlcStatus {
+        self.status
+    }
+
+    /// Receive counters.
+    pub fn receiver_stats(&self) -> ReceiverStats {
+        self.receiver.stats()
+    }
+
+    /// Transport counters.
+    pub fn bus_stats(&self) -> BusStats {
+        self.bus.stats()
+    }
+
+    fn receive(&mut self, now_us: u64) {
+        for _ in 0..self.config.rx_budget.max(1) {
+            match self.bus.try_recv() {
+                Ok(Some(frame)) => match self.receiver.receive(&frame, now_us) {
+                    Ok(Message::ControllerHeartbeat(m)) => self.heartbeat = Some(m),
+                    Ok(Message::ValveCommandArm(m)) => self.arm = Some(m),
+                    Ok(Message::ValveCommandDrive(m)) => self.drive = Some(m),
+                    Ok(_) | Err(_) => {}
+                },
+                // A gone controller is handled like a silent one (command timeout).
+                Ok(None) | Err(BusError::Disconnected) => break,
+                Err(_) => {}
+            }
+        }
+    }
+
+    fn fresh(&self, kind: MessageKind, now_us: u64) -> bool {
+        !self
+            .receiver
+            .monitor(kind)
+            .is_stale(now_us, self.config.command_timeout_us)
+    }
+
+    fn status_for(&self, now_us: u64, supply_pa: f64) -> PlcStatus {
+        let radio = self.control.is_radio_estop_pressed();
+        let commands_fresh = self.fresh(MessageKind::ControllerHeartbeat, now_us)
+            && self.fresh(MessageKind::ValveCommandArm, now_us);
+        let requested = self
+            .heartbeat
+            .is_some_and(|h| h.valve_enable_request && !h.estop_request);
+        let rejected_now = rejected(&self.receiver.stats());
+        PlcStatus {
+            radio_estop_pressed: radio,
+            safety_lines: SafetyLines {
+                a_depressurise: radio,
+                b_lock_joints: radio,
+                c_disable_valves: radio,
+                d_stop_engine: radio,
+            },
+            valves_enabled: !radio && commands_fresh && requested,
+            faults: PlcFaults {
+                command_timeout: !commands_fresh,
+                command_rejected: rejected_now > self.rejected_seen,
+                supply_pressure_low: supply_pa < SUPPLY_PRESSURE_LOW_PA,
+                ..PlcFaults::default()
+            },
+            supply_pressure_pa: supply_pa,
+            counter: 0,
+        }
+    }
+
+    /// Senses the machine and sends status, encoders and pressures (unless muted).
+    pub fn publish(&mut self, now_us: u64) {
+        let sensors = self.machine.read_sensors();
+        let status = self.status_for(now_us, sensors.supply_pressure_pa);
+        self.send_feedback(status, &sensors);
+    }
+
+    fn send_feedback(&mut self, status: PlcStatus, sensors: &control_core::sim::SensorReadings) {
+        self.status = status;
+        self.rejected_seen = rejected(&self.receiver.stats());
+        let [c0, c1, c2] = sensors.encoder_counts;
+        let p = sensors.port_pressure_pa;
+        let feedback = PlcFeedback {
+            status,
+            encoders: EncoderFeedback {
+                boom_count: c0,
+                stick_count: c1,
+                bucket_count: c2,
+                counter: 0,
+            },
+            boom_stick: BoomStickPressures {
+                boom_a_pa: p[0][0],
+                boom_b_pa: p[0][1],
+                stick_a_pa: p[1][0],
+                stick_b_pa: p[1][1],
+                counter: 0,
+            },
+            // The simulator has no swing motor: its ports read tank pressure.
+            bucket_swing: BucketSwingPressures {
+                bucket_a_pa: p[2][0],
+                bucket_b_pa: p[2][1],
+                swing_a_pa: 0.0,
+                swing_b_pa: 0.0,
+                counter: 0,
+            },
+        };
+        if self.control.mute_all.load(Ordering::Acquire) {
+            return;
+        }
+        let mute_status = self.control.mute_status.load(Ordering::Acquire);
+        let mute_encoders = self.control.mute_encoders.load(Ordering::Acquire);
+        // `plc_frames` order: status, encoders, boom/stick and bucket/swing pressures.
+        let muted = [mute_status, mute_encoders, false, false];
+        for (frame, muted) in self.tx.plc_frames(&feedback).iter().zip(muted) {
+            if !muted {
+                // A full or gone bus drops the frame (counted by the transport).
+                let _ = self.bus.send(frame);
+            }
+        }
+    }
+
+    /// One cycle at `now_us`: receive, decide, apply for one period, sense, send.
+    pub fn cycle(&mut self, now_us: u64) -> PlcCycle {
+        self.receive(now_us);
+        let supply_pa = self.machine.truth().supply_pressure_pa;
+        let status = self.status_for(now_us, supply_pa);
+        self.applied = if status.valves_enabled {
+            match self.arm {
+                Some(arm) => {
+                    let drive = self
+                        .drive
+                        .filter(|_| self.fresh(MessageKind::ValveCommandDrive, now_us))
+                        .unwrap_or_default();
+                    ValveCommands::from_frames(&arm, &drive)
+                }
+                None => ValveCommands::NEUTRAL,
+            }
+        } else {
+            ValveCommands::NEUTRAL
+        };
+        if status.faults.command_timeout {
+            self.timeout_cycles += 1;
+        }
+        let period_s = self.config.period_ns as f64 / 1e9;
+        self.machine.step(
+            [
+                self.applied.boom_ma,
+                self.applied.stick_ma,
+                self.applied.bucket_ma,
+            ],
+            period_s,
+        );
+        let sensors = self.machine.read_sensors();
+        let status = PlcStatus {
+            supply_pressure_pa: sensors.supply_pressure_pa,
+            ..status
+        };
+        self.send_feedback(status, &sensors);
+        self.cycles += 1;
+        self.probe
+            .update(&self.machine.truth(), status.valves_enabled);
+        PlcCycle {
+            applied: self.applied,
+            status,
+        }
+    }
+
+    /// The PLC thread's body: feedback of the initial state at once, then a cycle
+    /// every period at absolute deadlines until [`PlcControl::shutdown`].
+    pub fn run<C: Clock>(mut self, mut clock: C, policy: RtPolicy) -> PlcSummary {
+        let rt = if clock.is_simulated() {
+            RtStatus::default()
+        } else {
+            sched::apply(&policy, "virtual-plc")
+        };
+        let period = self.config.period_ns.max(1);
+        let now = clock.now_ns();
+        self.publish(now / NS_PER_US);
+        self.probe
+            .update(&self.machine.truth(), self.status.valves_enabled);
+        let mut deadline = next_deadline_after(now, period, self.config.phase_ns);
+        loop {
+            let woke = clock.sleep_until(deadline);
+            if self.control.shutdown.load(Ordering::Acquire) {
+                break;
+            }
+            self.cycle(woke / NS_PER_US);
+            // A cycle woken more than a period late skips the periods it missed.
+            deadline += (woke.saturating_sub(deadline) / period + 1) * period;
+        }
+        drop(clock);
+        let stats = self.receiver.stats();
+        PlcSummary {
+            cycles: self.cycles,
+            commands_accepted: stats.total().accepted,
+            commands_rejected: rejected(&stats),
+            timeout_cycles: self.timeout_cycles,
+            rt,
+        }
+    }
+}

@@ -1,0 +1,54 @@
+//! The machine interface's realtime side (SERVICE.md "Realtime thread"): one control
+//! loop thread at 100 Hz — read feedback → controller step → write commands — talking
+//! to the bus only through `CanBus`, with everything it needs prepared off-thread.
+//!
+//! ```text
+//!  supervisor thread (PassRunner)            realtime thread (ControlLoop)      virtual PLC thread
+//!  plans: reference, u_ff, ILC  ──SPSC──▶    read → update → write  ◀──CAN──▶  simulator + safety
+//!  PassRecord, ILC update, metrics ◀─SPSC─   telemetry ring, used plans back
+//!  e-stop / reset / abort  ──atomics──▶      (no alloc, lock, log, IO)         ─▶ candump writer
+//! ```
+//!
+//! - [`control_loop`]: the loop, its watchdogs and e-stop ([`ControlLoop`],
+//!   [`LoopControl`], [`TickTelemetry`]).
+//! - [`plan`]: plans and how they are built ([`PlanContext`]).
+//! - [`runner`]: the supervisor side of a pass ([`PassRunner`]).
+//! - [`rig`]: wiring of loop, virtual PLC, recorder and runner on a clock ([`Rig`]).
+//! - [`record`], [`replay`]: candump recording (`--candump`) and replay.
+//! - [`bench`](mod@bench): the loop's wake-up lateness on the real clock (`bench loop`).
+//! - [`spsc`], [`watchdog`], [`sched`]: bounded queues, the missed-deadline policy,
+//!   SCHED_FIFO and memory locking.
+//!
+//! Phases within each 10 ms period, the same on the real and the simulated clock:
+//! the PLC cycles at 5 ms (commands in, one period of the machine, feedback out), the
+//! loop ticks at 2.5 ms (feedback of the PLC's last cycle in, commands out), the
+//! supervisor wakes at 7.5 ms. So the loop always reads the PLC's newest feedback and
+//! the PLC applies the command computed from it — the order of a lockstep simulation.
+
+pub mod bench;
+pub mod control_loop;
+pub mod plan;
+pub mod record;
+pub mod replay;
+pub mod rig;
+pub mod runner;
+pub mod sched;
+pub mod spsc;
+pub mod watchdog;
+
+pub use control_loop::{
+    ControlLoop, EStopSource, LoopConfig, LoopControl, LoopEvent, LoopFault, LoopState,
+    ResetRefusal, TickInput, TickTelemetry, channels,
+};
+pub use plan::{LoopPlan, PlanContext, PlanKind, PlanSpec, Waypoint};
+pub use rig::{Rig, RigConfig, RigReport};
+pub use runner::{PassReport, PassRunner, RunError};
+
+/// The control period, ns (100 Hz, thesis Table A.2).
+pub const PERIOD_NS: u64 = 10_000_000;
+/// The loop's ticks within the period, ns.
+pub const LOOP_PHASE_NS: u64 = PERIOD_NS / 4;
+/// The virtual PLC's cycles within the period, ns.
+pub const PLC_PHASE_NS: u64 = PERIOD_NS / 2;
+/// The supervisor's wake-ups within the period, ns.
+pub const SUPERVISOR_PHASE_NS: u64 = 3 * PERIOD_NS / 4;

@@ -1,0 +1,231 @@
+//! Pass plans, prepared off the realtime thread: the approach moves to p1 and the
+//! recorded pass of a cut, the same sequence as `control_core::sim::lockstep`
+//! (`Lockstep::run_pass`), and what the loop needs to run them.
+//!
+//! A plan is described by a small serialisable [`PlanSpec`] (kept in the run's
+//! metadata so that a log can be replayed) and built into a [`PassPlan`] by a
+//! [`PlanContext`], which owns the cut reference, the approach waypoints and the ILC
+//! of the cut. The loop receives a [`LoopPlan`]: the built plan, which controller runs
+//! it, and how many neutral ticks follow it before the next plan may start.
+
+use control_core::controller::{ControllerKind, PassPlan};
+use control_core::ilc::Ilc;
+use control_core::kinematics::{JointAngles, TipPose};
+use control_core::metrics::{PassMetrics, PassRecord, pass_metrics};
+use control_core::sim::lockstep::Setup;
+use control_core::trajectory::{CutReference, JointReference};
+use control_core::{CONTROL_PERIOD_S, ParamError, VALVE_LIMIT_MA};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Height of the approach point above p1, m (as `lockstep.rs`).
+pub const APPROACH_HEIGHT_M: f64 = 0.25;
+/// Shortest move to the point above p1, s (as `Lockstep::run_pass`).
+pub const APPROACH_ABOVE_MIN_S: f64 = 2.5;
+/// Shortest move from above p1 down to p1, s (as `Lockstep::run_pass`).
+pub const APPROACH_P1_MIN_S: f64 = 1.5;
+/// Neutral ticks after a transit move, letting the arm settle (as `Lockstep::move_to`).
+pub const TRANSIT_SETTLE_TICKS: u32 = 30;
+/// Neutral ticks after a pass, letting the dump finish (as `Lockstep::run_pass`).
+pub const PASS_SETTLE_TICKS: u32 = 50;
+
+/// Which of the loop's two controllers runs a plan.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanKind {
+    /// A joint-space move under the P controller (not recorded).
+    Transit,
+    /// A recorded pass under the chosen controller, with its ILC prediction.
+    Pass,
+}
+
+/// A posture of the approach.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Waypoint {
+    /// [`APPROACH_HEIGHT_M`] above p1, bucket as at p1.
+    AboveP1,
+    /// p1, the first sample of the cut reference.
+    P1,
+    /// The end of the cut reference (after the dump), where the machine starts.
+    Park,
+}
+
+/// A plan, as recorded in a run's metadata.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum PlanSpec {
+    /// Move from the posture measured at loop tick `from_tick` to `target` in at least
+    /// `min_duration_s` (longer when the distance needs it).
+    Transit {
+        /// Where to go.
+        target: Waypoint,
+        /// Shortest duration, s.
+        min_duration_s: f64,
+        /// The loop tick whose measurement is the start of the move.
+        from_tick: u64,
+    },
+    /// Pass number `pass` (1-based) of the cut, with the ILC prediction learned from
+    /// the passes before it.
+    Pass {
+        /// 1-based pass number.
+        pass: u32,
+    },
+}
+
+impl PlanSpec {
+    /// Which controller runs it.
+    pub const fn kind(&self) -> PlanKind {
+        match self {
+            PlanSpec::Transit { .. } => PlanKind::Transit,
+            PlanSpec::Pass { .. } => PlanKind::Pass,
+        }
+    }
+
+    /// Neutral ticks after it.
+    pub const fn settle_ticks(&self) -> u32 {
+        match self {
+            PlanSpec::Transit { .. } => TRANSIT_SETTLE_TICKS,
+            PlanSpec::Pass { .. } => PASS_SETTLE_TICKS,
+        }
+    }
+}
+
+/// A built plan on its way to the loop.
+#[derive(Debug)]
+pub struct LoopPlan {
+    /// Identifies the plan in telemetry (unique within a run).
+    pub id: u64,
+    /// Which controller runs it.
+    pub kind: PlanKind,
+    /// Neutral ticks after its last sample before the plan is done.
+    pub settle_ticks: u32,
+    /// Reference, feedforward and ILC prediction.
+    pub plan: PassPlan,
+}
+
+/// A plan could not be built.
+#[derive(Debug, Error)]
+pub enum PlanError {
+    /// The setup or a move is infeasible.
+    #[error(transparent)]
+    Param(#[from] ParamError),
+}
+
+/// The duration of a joint-space move from `from` to `to` of at least `min_s`: slow
+/// enough that the minimum-jerk peak speed (1.875 Δq/T) needs at most half of each
+/// valve's range (as `Lockstep::move_to`).
+pub fn transit_duration_s(
+    from: JointAngles,
+    to: JointAngles,
+    min_s: f64,
+    models: &[control_core::JointModel; 3],
+) -> f64 {
+    (0..3).fold(min_s, |t, j| {
+        let peak_rad_per_s = 0.5 * VALVE_LIMIT_MA * models[j].kv_rad_per_s_per_ma;
+        t.max(1.875 * (to[j] - from[j]).abs() / peak_rad_per_s)
+    })
+}
+
+/// Everything needed to build the plans of one cut: the reference, the approach
+/// waypoints and the ILC learned so far.
+#[derive(Debug)]
+pub struct PlanContext {
+    setup: Setup,
+    reference: CutReference,
+    above_p1: JointAngles,
+    ilc: Ilc,
+}
+
+impl PlanContext {
+    /// The cut of `setup`, nothing learned yet.
+    pub fn new(setup: Setup) -> Result<Self, PlanError> {
+        let models = setup.controller.models;
+        let reference = CutReference::generate(
+            &setup.cut,
+            &setup.machine.geometry,
+            &models,
+            CONTROL_PERIOD_S,
+        )?;
+        let p1 = reference.tip[0];
+        let above_p1 = setup.machine.geometry.inverse(&TipPose {
+            y_m: p1.y_m + APPROACH_HEIGHT_M,
+            ..p1
+        })?;
+        let ilc = Ilc::new(models, setup.q_filter, CONTROL_PERIOD_S)?;
+        Ok(Self {
+            setup,
+            reference,
+            above_p1,
+            ilc,
+        })
+    }
+
+    /// The experiment.
+    pub fn setup(&self) -> &Setup {
+        &self.setup
+    }
+
+    /// The cut reference.
+    pub fn reference(&self) -> &CutReference {
+        &self.reference
+    }
+
+    /// The controller of the recorded passes.
+    pub fn kind(&self) -> ControllerKind {
+        self.setup.controller.kind
+    }
+
+    /// A waypoint's joint angles.
+    pub fn waypoint(&self, waypoint: Waypoint) -> JointAngles {
+        match waypoint {
+            Waypoint::AboveP1 => self.above_p1,
+            Waypoint::P1 => self.reference.joints.angles(0),
+            Waypoint::Park => self.reference.joints.angles(self.reference.len() - 1),
+        }
+    }
+
+    /// Builds `spec`; a transit starts at `from_rad` (the measurement of its
+    /// `from_tick`).
+    pub fn build(&self, spec: &PlanSpec, from_rad: JointAngles) -> Result<PassPlan, PlanError> {
+        match *spec {
+            PlanSpec::Transit {
+                target,
+                min_duration_s,
+                ..
+            } => {
+                let models = self.setup.controller.models;
+                let to = self.waypoint(target);
+                let duration_s = transit_duration_s(from_rad, to, min_duration_s, &models);
+                let reference =
+                    JointReference::transit(from_rad, to, duration_s, &models, CONTROL_PERIOD_S)?;
+                Ok(PassPlan::without_prediction(reference))
+            }
+            PlanSpec::Pass { .. } => {
+                let n = self.reference.len();
+                Ok(PassPlan::with_prediction(
+                    self.reference.joints.clone(),
+                    self.ilc.prediction(n),
+                )?)
+            }
+        }
+    }
+
+    /// Learns from a finished pass (eq 5.1) when the controller uses the ILC.
+    pub fn learn(&mut self, record: &PassRecord) -> Result<(), PlanError> {
+        if self.setup.controller.kind.uses_ilc() {
+            self.ilc.update(&record.measured_rad, &record.valve_ma)?;
+        }
+        Ok(())
+    }
+
+    /// Forgets what the ILC learned (a new cut).
+    pub fn reset_learning(&mut self) {
+        self.ilc.reset();
+    }
+
+    /// The metrics of a recorded pass against the cut reference.
+    pub fn metrics(&self, record: &PassRecord) -> PassMetrics {
+        pass_metrics(&self.reference, record, VALVE_LIMIT_MA)
+    }
+}

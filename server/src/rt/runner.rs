@@ -1,0 +1,489 @@
+//! The non-realtime side of a pass: prepares plans, hands them to the loop, drains
+//! its telemetry, builds the [`PassRecord`], learns (ILC, eq 5.1) and computes the
+//! metrics between passes — the same sequence as `Lockstep::run_pass`, through the
+//! realtime path.
+//!
+//! The runner wakes once per period at its own phase (after the loop's tick and the
+//! PLC's cycle) on the injected clock. With a simulated clock it is a participant:
+//! simulated time stands still while it builds a plan or updates the ILC, so a run is
+//! deterministic. Every wait is bounded in ticks.
+//!
+//! Sequencing: a plan is pushed as soon as the previous one reports its last settle
+//! tick (`PlanDone`), so the loop starts it at the very next tick, as the lockstep
+//! runner does. A transit starts from the posture measured at that last tick (the
+//! lockstep runner uses the one a tick later; with the arm settled they are the same
+//! encoder counts).
+
+use std::sync::Arc;
+
+use control_core::CONTROL_PERIOD_S;
+use control_core::metrics::PassRecord;
+use control_core::sim::lockstep::PassOutcome;
+use serde::Serialize;
+use thiserror::Error;
+
+use super::SUPERVISOR_PHASE_NS;
+use super::control_loop::{
+    LoopControl, LoopEvent, LoopFault, LoopState, ResetRefusal, SupervisorEnds, TickTelemetry,
+};
+use super::plan::{
+    APPROACH_ABOVE_MIN_S, APPROACH_P1_MIN_S, LoopPlan, PlanContext, PlanError, PlanSpec, Waypoint,
+};
+use super::record::MetaEvent;
+use crate::clock::{Clock, next_deadline_after};
+use crate::plc::PlcProbe;
+
+/// Ticks a wait may exceed the plan it waits for before it gives up.
+const WAIT_MARGIN_TICKS: u64 = 500;
+/// Ticks to wait for a reset to be seen and the PLC to enable the valves.
+const RESET_TIMEOUT_TICKS: u64 = 100;
+
+/// What stopped a run.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// A plan could not be built.
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+    /// The loop latched before the pass started.
+    #[error("the loop latched during the {during}: {fault}")]
+    Latched {
+        /// What the runner was doing.
+        during: &'static str,
+        /// Why.
+        fault: LoopFault,
+    },
+    /// The loop refused the reset.
+    #[error("reset refused: {0}")]
+    ResetRefused(ResetRefusal),
+    /// The loop is not idle.
+    #[error("the loop is not ready for a pass (state {0:?}); reset it first")]
+    NotReady(LoopState),
+    /// Nothing happened in time.
+    #[error("timed out after {ticks} ticks waiting for {waiting_for}")]
+    Timeout {
+        /// What.
+        waiting_for: &'static str,
+        /// How long.
+        ticks: u64,
+    },
+    /// The loop thread is gone.
+    #[error("the control loop has stopped")]
+    LoopGone,
+    /// The plan queue stayed full.
+    #[error("the loop's plan queue is full")]
+    QueueFull,
+    /// Telemetry was dropped during the pass, so its record is incomplete.
+    #[error("{0} telemetry samples were lost during the pass")]
+    TelemetryLost(u64),
+}
+
+/// One pass through the realtime path.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PassReport {
+    /// 1-based pass number of the cut.
+    pub pass: u32,
+    /// Metrics, soil removed, whether it was aborted (as the lockstep runner).
+    pub outcome: PassOutcome,
+    /// What aborted it.
+    pub fault: Option<LoopFault>,
+}
+
+/// Called with every telemetry sample while a pass runs (tests press e-stops here, at
+/// a deterministic tick).
+pub type Observer<'a> = &'a mut dyn FnMut(&TickTelemetry, &LoopControl);
+
+/// The supervisor side of one loop (see the module doc).
+#[derive(Debug)]
+pub struct PassRunner<C: Clock> {
+    clock: Option<C>,
+    ends: SupervisorEnds,
+    context: PlanContext,
+    probe: Option<Arc<PlcProbe>>,
+    period_ns: u64,
+    next_poll_ns: u64,
+    next_plan_id: u64,
+    specs: Vec<(u64, PlanSpec)>,
+    meta_events: Vec<MetaEvent>,
+    latest: Option<TickTelemetry>,
+    batch: Vec<TickTelemetry>,
+    lateness_ns: Option<Vec<u64>>,
+    passes: u32,
+}
+
+impl<C: Clock> PassRunner<C> {
+    /// A runner over the supervisor ends of a loop; `probe` reads the virtual PLC's
+    /// ground truth (soil removed), `None` on a real machine.
+    pub fn new(
+        clock: C,
+        ends: SupervisorEnds,
+        context: PlanContext,
+        probe: Option<Arc<PlcProbe>>,
+        period_ns: u64,
+    ) -> Self {
+        let next_poll_ns = next_deadline_after(clock.now_ns(), period_ns, SUPERVISOR_PHASE_NS);
+        Self {
+            clock: Some(clock),
+            ends,
+            context,
+            probe,
+            period_ns: period_ns.max(1),
+            next_poll_ns,
+            next_plan_id: 1,
+            specs: Vec::new(),
+            meta_events: Vec::new(),
+            latest: None,
+            batch: Vec::with_capacity(64),
+            lateness_ns: None,
+            passes: 0,
+        }
+    }
+
+    /// Keeps the lateness of every tick seen from now on (for `bench loop`).
+    pub fn collect_lateness(&mut self) {
+        self.lateness_ns.get_or_insert_with(Vec::new);
+    }
+
+    /// The lateness of the ticks seen since [`PassRunner::collect_lateness`], ns.
+    pub fn take_lateness_ns(&mut self) -> Vec<u64> {
+        self.lateness_ns.take().unwrap_or_default()
+    }
+
+    /// The shared flags of the loop (e-stop, reset, abort).
+    pub fn control(&self) -> &Arc<LoopControl> {
+        &self.ends.control
+    }
+
+    /// The plans and the cut.
+    pub fn context(&self) -> &PlanContext {
+        &self.context
+    }
+
+    /// The last telemetry sample seen.
+    pub fn latest(&self) -> Option<&TickTelemetry> {
+        self.latest.as_ref()
+    }
+
+    /// The loop's inputs seen so far (for a recording's metadata).
+    pub fn meta_events(&self) -> &[MetaEvent] {
+        &self.meta_events
+    }
+
+    /// The clock's current time, ns.
+    pub fn now_ns(&self) -> u64 {
+        self.clock.as_ref().map_or(0, |c| c.now_ns())
+    }
+
+    /// Leaves the clock (a simulated clock's participant must be dropped before the
+    /// threads it shares time with are joined).
+    pub fn release_clock(&mut self) {
+        self.clock = None;
+    }
+
+    fn observe(&mut self, t: &TickTelemetry) {
+        for event in t.events.iter() {
+            let meta = match *event {
+                LoopEvent::PlanLoaded { plan_id } => self
+                    .specs
+                    .iter()
+                    .find(|(id, _)| *id == plan_id)
+                    .map(|&(_, plan)| MetaEvent::Plan {
+                        tick: t.tick,
+                        plan_id,
+                        plan,
+                    }),
+                LoopEvent::Reset { .. } => Some(MetaEvent::Reset { tick: t.tick }),
+                LoopEvent::Aborted => Some(MetaEvent::Abort { tick: t.tick }),
+                LoopEvent::EStopFlag { set } => Some(MetaEvent::EStop { tick: t.tick, set }),
+                LoopEvent::PlanDone { .. }
+                | LoopEvent::PlanDiscarded { .. }
+                | LoopEvent::Latched { .. } => None,
+            };
+            self.meta_events.extend(meta);
+        }
+        if t.missed_deadlines > 0 {
+            self.meta_events.push(MetaEvent::MissedDeadlines {
+                tick: t.tick,
+                count: t.missed_deadlines,
+            });
+        }
+        if let Some(lateness) = &mut self.lateness_ns {
+            lateness.push(t.lateness_ns);
+        }
+        self.latest = Some(*t);
+    }
+
+    /// Sleeps to the next supervisor phase, frees used plans and drains telemetry into
+    /// the batch.
+    fn poll(&mut self) -> Result<(), RunError> {
+        let Some(clock) = self.clock.as_mut() else {
+            return Err(RunError::LoopGone);
+        };
+        let woke = clock.sleep_until(self.next_poll_ns);
+        self.next_poll_ns = next_deadline_after(woke, self.period_ns, SUPERVISOR_PHASE_NS);
+        // Dropping them here frees their memory off the realtime thread.
+        while self.ends.retired.pop().is_some() {}
+        self.batch.clear();
+        for _ in 0..self.ends.telemetry.capacity() {
+            match self.ends.telemetry.pop() {
+                Some(t) => self.batch.push(t),
+                None => break,
+            }
+        }
+        let batch = std::mem::take(&mut self.batch);
+        for t in &batch {
+            self.observe(t);
+        }
+        self.batch = batch;
+        if self.batch.is_empty() && self.ends.telemetry.is_disconnected() {
+            return Err(RunError::LoopGone);
+        }
+        Ok(())
+    }
+
+    /// Polls for `ticks` periods (telemetry is observed, nothing else done).
+    pub fn idle(&mut self, ticks: u64) -> Result<(), RunError> {
+        for _ in 0..ticks {
+            self.poll()?;
+        }
+        Ok(())
+    }
+
+    /// Polls until `f` answers for a sample, for at most `max_ticks` periods; stops at
+    /// a latch. `observer` sees every sample.
+    fn wait<T>(
+        &mut self,
+        max_ticks: u64,
+        waiting_for: &'static str,
+        observer: &mut Option<Observer<'_>>,
+        mut f: impl FnMut(&TickTelemetry) -> Option<T>,
+    ) -> Result<Result<T, LoopFault>, RunError> {
+        for _ in 0..max_ticks {
+            self.poll()?;
+            for t in &self.batch {
+                if let Some(observer) = observer.as_mut() {
+                    observer(t, &self.ends.control);
+                }
+                if let Some(v) = f(t) {
+                    return Ok(Ok(v));
+                }
+                if let Some(fault) = t.events.iter().find_map(|e| match e {
+                    LoopEvent::Latched { fault } => Some(*fault),
+                    _ => None,
+                }) {
+                    return Ok(Err(fault));
+                }
+            }
+        }
+        Err(RunError::Timeout {
+            waiting_for,
+            ticks: max_ticks,
+        })
+    }
+
+    /// Operator reset: waits until the loop is idle and the PLC drives the valves.
+    pub fn reset(&mut self) -> Result<(), RunError> {
+        self.ends.control.reset();
+        let refusal = self.wait(RESET_TIMEOUT_TICKS, "the reset", &mut None, |t| {
+            t.events.iter().find_map(|e| match e {
+                LoopEvent::Reset { refusal, .. } => Some(*refusal),
+                _ => None,
+            })
+        })?;
+        match refusal {
+            Ok(None) => {}
+            Ok(Some(refusal)) => return Err(RunError::ResetRefused(refusal)),
+            Err(fault) => {
+                return Err(RunError::Latched {
+                    during: "reset",
+                    fault,
+                });
+            }
+        }
+        let enabled = self.wait(
+            RESET_TIMEOUT_TICKS,
+            "the PLC to enable the valves",
+            &mut None,
+            |t| t.plc_status.filter(|s| s.valves_enabled).map(|_| ()),
+        )?;
+        enabled.map_err(|fault| RunError::Latched {
+            during: "reset",
+            fault,
+        })
+    }
+
+    fn push(&mut self, spec: PlanSpec, from_rad: [f64; 3]) -> Result<(u64, usize), RunError> {
+        let plan = self.context.build(&spec, from_rad)?;
+        let len = plan.len();
+        let id = self.next_plan_id;
+        self.next_plan_id += 1;
+        self.specs.push((id, spec));
+        let item = LoopPlan {
+            id,
+            kind: spec.kind(),
+            settle_ticks: spec.settle_ticks(),
+            plan,
+        };
+        self.ends
+            .plans
+            .try_push(item)
+            .map_err(|_| RunError::QueueFull)?;
+        Ok((id, len))
+    }
+
+    fn measured(t: &TickTelemetry) -> [f64; 3] {
+        t.command.joints.map(|j| j.measured_rad)
+    }
+
+    fn wait_done(
+        &mut self,
+        plan_id: u64,
+        len: usize,
+        waiting_for: &'static str,
+        observer: &mut Option<Observer<'_>>,
+        mut each: impl FnMut(&TickTelemetry),
+    ) -> Result<Result<TickTelemetry, LoopFault>, RunError> {
+        let max = len as u64 + u64::from(super::plan::PASS_SETTLE_TICKS) + WAIT_MARGIN_TICKS;
+        self.wait(max, waiting_for, observer, |t| {
+            each(t);
+            t.events
+                .iter()
+                .any(|e| *e == LoopEvent::PlanDone { plan_id })
+                .then_some(*t)
+        })
+    }
+
+    /// One pass: approach p1 (above it, then down to it, under the P controller), the
+    /// recorded pass under the chosen controller, the dump; then the ILC update and the
+    /// metrics. A latch during the pass ends it (`faulted`); during the approach it is
+    /// an error.
+    pub fn run_pass(&mut self) -> Result<PassReport, RunError> {
+        self.run_pass_observed(None)
+    }
+
+    /// [`PassRunner::run_pass`] with an observer of every telemetry sample.
+    pub fn run_pass_observed(
+        &mut self,
+        mut observer: Option<Observer<'_>>,
+    ) -> Result<PassReport, RunError> {
+        let latest = match self.latest {
+            Some(t) if t.state == LoopState::Idle => t,
+            Some(t) => return Err(RunError::NotReady(t.state)),
+            None => {
+                return Err(RunError::NotReady(LoopState::Latched { fault: None }));
+            }
+        };
+        let approach_fault = |fault| RunError::Latched {
+            during: "approach",
+            fault,
+        };
+        // Above p1.
+        let (id, len) = self.push(
+            PlanSpec::Transit {
+                target: Waypoint::AboveP1,
+                min_duration_s: APPROACH_ABOVE_MIN_S,
+                from_tick: latest.tick,
+            },
+            Self::measured(&latest),
+        )?;
+        let done = self
+            .wait_done(id, len, "the approach", &mut observer, |_| {})?
+            .map_err(approach_fault)?;
+        // Down to p1, then the pass queued right behind it.
+        let (id, len) = self.push(
+            PlanSpec::Transit {
+                target: Waypoint::P1,
+                min_duration_s: APPROACH_P1_MIN_S,
+                from_tick: done.tick,
+            },
+            Self::measured(&done),
+        )?;
+        let pass = self.passes + 1;
+        let (pass_id, n) = self.push(PlanSpec::Pass { pass }, [0.0; 3])?;
+        let dropped_before = self.ends.telemetry.dropped();
+        self.wait_done(id, len, "the approach", &mut observer, |_| {})?
+            .map_err(approach_fault)?;
+        let dumped_before = self.probe.as_ref().map_or(f64::NAN, |p| p.dumped_m3());
+
+        let mut record = PassRecord::with_capacity(CONTROL_PERIOD_S, n);
+        let waited = self.wait_done(pass_id, n, "the pass", &mut observer, |t| {
+            if t.plan_id == Some(pass_id)
+                && matches!(
+                    t.command.status,
+                    control_core::controller::TickStatus::Running { .. }
+                )
+            {
+                record.push(&t.command);
+            }
+        })?;
+        let fault = waited.err();
+        let lost = self.ends.telemetry.dropped() - dropped_before;
+        if lost > 0 {
+            return Err(RunError::TelemetryLost(lost));
+        }
+        let soil_removed_m3 = self
+            .probe
+            .as_ref()
+            .map_or(f64::NAN, |p| p.dumped_m3() - dumped_before);
+        self.passes = pass;
+        if fault.is_none() {
+            self.context.learn(&record)?;
+        }
+        let metrics = self.context.metrics(&record);
+        Ok(PassReport {
+            pass,
+            outcome: PassOutcome {
+                metrics,
+                soil_removed_m3,
+                faulted: fault.is_some(),
+            },
+            fault,
+        })
+    }
+
+    /// Sleeps to the next supervisor phase and returns the telemetry drained (the
+    /// runner observes it too: latest sample, metadata, lateness).
+    pub fn poll_batch(&mut self) -> Result<&[TickTelemetry], RunError> {
+        self.poll()?;
+        Ok(&self.batch)
+    }
+
+    /// Queues a move from the latest measured posture to `target` without waiting;
+    /// returns the plan's id (its `PlanDone` event tells when it is over).
+    pub fn push_transit(&mut self, target: Waypoint, min_duration_s: f64) -> Result<u64, RunError> {
+        let latest = self
+            .latest
+            .ok_or(RunError::NotReady(LoopState::Latched { fault: None }))?;
+        let (id, _) = self.push(
+            PlanSpec::Transit {
+                target,
+                min_duration_s,
+                from_tick: latest.tick,
+            },
+            Self::measured(&latest),
+        )?;
+        Ok(id)
+    }
+
+    /// Moves to `target` (a transit plan), for benchmarks and tests.
+    pub fn transit(&mut self, target: Waypoint, min_duration_s: f64) -> Result<(), RunError> {
+        let latest = match self.latest {
+            Some(t) if t.state == LoopState::Idle => t,
+            Some(t) => return Err(RunError::NotReady(t.state)),
+            None => return Err(RunError::NotReady(LoopState::Latched { fault: None })),
+        };
+        let (id, len) = self.push(
+            PlanSpec::Transit {
+                target,
+                min_duration_s,
+                from_tick: latest.tick,
+            },
+            Self::measured(&latest),
+        )?;
+        self.wait_done(id, len, "the transit", &mut None, |_| {})?
+            .map(|_| ())
+            .map_err(|fault| RunError::Latched {
+                during: "transit",
+                fault,
+            })
+    }
+}

@@ -1,0 +1,173 @@
+//! A loop and a virtual PLC stepped by hand on one thread, tick by tick, with the
+//! phases of the real schedule (loop at 2.5 ms, PLC at 5 ms of every 10 ms period):
+//! the `Pair` of the realtime path, for tests that need to act between two ticks.
+#![allow(dead_code, clippy::unwrap_used)]
+
+use std::sync::Arc;
+
+use control_core::controller::ControllerKind;
+use control_core::sim::Excavator;
+use control_core::sim::lockstep::Setup;
+use excavator::can::MemoryBus;
+use excavator::plc::{PlcConfig, PlcControl, VirtualPlc};
+use excavator::rt::control_loop::{LoopConfig, SupervisorEnds};
+use excavator::rt::record::FrameTap;
+use excavator::rt::{
+    ControlLoop, LoopControl, LoopPlan, LoopState, PlanContext, PlanSpec, TickInput, TickTelemetry,
+    Waypoint, channels,
+};
+
+pub const PERIOD_US: u64 = 10_000;
+
+pub struct Manual {
+    pub lp: ControlLoop<MemoryBus>,
+    pub plc: VirtualPlc<MemoryBus>,
+    pub sup: SupervisorEnds,
+    pub ctx: PlanContext,
+    /// The next tick's index.
+    pub k: u64,
+    pub telemetry: Vec<TickTelemetry>,
+    /// Deadlines reported missed at the next tick.
+    pub missed_next: u32,
+    next_id: u64,
+}
+
+impl Manual {
+    pub fn new(kind: ControllerKind, seed: u64) -> Self {
+        Self::with_tap(kind, seed, None)
+    }
+
+    /// With the loop's frames recorded through `tap`.
+    pub fn with_tap(kind: ControllerKind, seed: u64, tap: Option<FrameTap>) -> Self {
+        let setup = Setup::thesis(kind, seed);
+        let ctx = PlanContext::new(setup.clone()).unwrap();
+        let (loop_bus, plc_bus) = MemoryBus::pair();
+        let machine = Excavator::new(
+            setup.machine,
+            setup.soil.clone(),
+            ctx.waypoint(Waypoint::Park),
+            0.0,
+            setup.cut.surface_y_m,
+            seed,
+        )
+        .unwrap();
+        let mut plc = VirtualPlc::new(plc_bus, machine, PlcConfig::default());
+        plc.publish(0);
+        let (ends, sup) = channels();
+        let lp = ControlLoop::new(
+            loop_bus,
+            LoopConfig::default(),
+            setup.controller,
+            setup.machine,
+            ends,
+        )
+        .unwrap();
+        let lp = match tap {
+            Some(tap) => lp.with_tap(tap),
+            None => lp,
+        };
+        Self {
+            lp,
+            plc,
+            sup,
+            ctx,
+            k: 0,
+            telemetry: Vec::new(),
+            missed_next: 0,
+            next_id: 1,
+        }
+    }
+
+    pub fn control(&self) -> Arc<LoopControl> {
+        Arc::clone(&self.sup.control)
+    }
+
+    pub fn plc_control(&self) -> Arc<PlcControl> {
+        self.plc.control()
+    }
+
+    /// The loop's tick `k` (no PLC cycle after it).
+    pub fn tick_only(&mut self) -> TickTelemetry {
+        self.lp.tick(TickInput {
+            now_us: self.k * PERIOD_US + PERIOD_US / 4,
+            lateness_ns: 0,
+            missed_deadlines: std::mem::take(&mut self.missed_next),
+        });
+        self.k += 1;
+        self.drain()
+    }
+
+    /// The PLC's cycle of the current period.
+    pub fn plc_cycle(&mut self) {
+        let k = self.k.saturating_sub(1);
+        self.plc.cycle(k * PERIOD_US + PERIOD_US / 2);
+    }
+
+    /// One period: loop tick, then PLC cycle.
+    pub fn step(&mut self) -> TickTelemetry {
+        let t = self.tick_only();
+        self.plc_cycle();
+        t
+    }
+
+    pub fn step_n(&mut self, n: usize) -> TickTelemetry {
+        let mut last = self.step();
+        for _ in 1..n {
+            last = self.step();
+        }
+        last
+    }
+
+    fn drain(&mut self) -> TickTelemetry {
+        while self.sup.retired.pop().is_some() {}
+        while let Some(t) = self.sup.telemetry.pop() {
+            self.telemetry.push(t);
+        }
+        *self.telemetry.last().unwrap()
+    }
+
+    pub fn latest(&self) -> &TickTelemetry {
+        self.telemetry.last().unwrap()
+    }
+
+    /// Reset, then periods until the loop is idle and the PLC drives the valves.
+    pub fn arm(&mut self) {
+        self.control().reset();
+        for _ in 0..10 {
+            let t = self.step();
+            if t.state == LoopState::Idle && t.plc_status.is_some_and(|s| s.valves_enabled) {
+                return;
+            }
+        }
+        panic!("the loop did not arm: {:?}", self.latest().state);
+    }
+
+    /// Queues a plan built from the latest measurement; returns its id.
+    pub fn push(&mut self, spec: PlanSpec) -> u64 {
+        let from = self.latest().command.joints.map(|j| j.measured_rad);
+        let plan = self.ctx.build(&spec, from).unwrap();
+        let id = self.next_id;
+        self.next_id += 1;
+        self.sup
+            .plans
+            .try_push(LoopPlan {
+                id,
+                kind: spec.kind(),
+                settle_ticks: spec.settle_ticks(),
+                plan,
+            })
+            .map_err(|_| ())
+            .unwrap();
+        id
+    }
+
+    /// A move to above p1 (moves every joint for about 2.5 s).
+    pub fn push_approach(&mut self) -> u64 {
+        let tick = self.latest().tick;
+        self.push(PlanSpec::Transit {
+            target: Waypoint::AboveP1,
+            min_duration_s: 2.5,
+            from_tick: tick,
+        })
+    }
+}
