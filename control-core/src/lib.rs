@@ -16,6 +16,7 @@ pub mod ilc;
 pub mod joint;
 pub mod kinematics;
 pub mod metrics;
+pub mod sequence;
 pub mod sim;
 pub mod tillage;
 pub mod trajectory;

@@ -16,8 +16,8 @@ use crate::controller::{
 };
 use crate::error::{ParamError, positive};
 use crate::ilc::{Ilc, QFilter};
-use crate::kinematics::TipPose;
 use crate::metrics::{PassMetrics, PassRecord, pass_metrics};
+use crate::sequence;
 use crate::sim::soil::SoilSpec;
 use crate::sim::{Excavator, MachineSpec, TruthState};
 use crate::trajectory::{CutReference, CutSpec, JointReference};
@@ -72,9 +72,6 @@ pub struct Lockstep {
     last_record: Option<PassRecord>,
     last_truth: Vec<TruthState>,
 }
-
-/// Height of the approach point above p1, m.
-const APPROACH_HEIGHT_M: f64 = 0.25;
 
 impl Lockstep {
     pub fn new(setup: Setup) -> Result<Self, ParamError> {
@@ -150,15 +147,10 @@ impl Lockstep {
     }
 
     /// Move in joint space to `target` under the P controller (not recorded).
-    fn move_to(&mut self, target: [f64; 3], duration_s: f64) -> Result<(), ParamError> {
+    fn move_to(&mut self, target: [f64; 3], min_duration_s: f64) -> Result<(), ParamError> {
         let from = self.machine.measured_rad();
         let models = self.controller.config().models;
-        // Slow enough that the minimum-jerk peak speed (1.875 Δq/T) needs at most half
-        // of each valve's range, however far the arm has to go.
-        let duration_s = (0..3).fold(duration_s, |t, j| {
-            let peak_rad_per_s = 0.5 * VALVE_LIMIT_MA * models[j].kv_rad_per_s_per_ma;
-            t.max(1.875 * (target[j] - from[j]).abs() / peak_rad_per_s)
-        });
+        let duration_s = sequence::transit_duration_s(from, target, min_duration_s, &models);
         let reference =
             JointReference::transit(from, target, duration_s, &models, CONTROL_PERIOD_S)?;
         // Settle for a short time at the end.
@@ -166,7 +158,7 @@ impl Lockstep {
         self.transit.clear_fault();
         self.transit
             .load(PassPlan::without_prediction(reference), from);
-        for _ in 0..n + 30 {
+        for _ in 0..n + sequence::TRANSIT_SETTLE_TICKS as usize {
             let cmd = self
                 .transit
                 .step(self.machine.measured_rad(), CONTROL_PERIOD_S);
@@ -184,13 +176,9 @@ impl Lockstep {
     /// Run one pass of the cut: approach, the recorded pass, the ILC update.
     pub fn run_pass(&mut self) -> Result<PassOutcome, ParamError> {
         let start = self.reference.joints.angles(0);
-        let p1 = self.reference.tip[0];
-        let above = self.setup.machine.geometry.inverse(&TipPose {
-            y_m: p1.y_m + APPROACH_HEIGHT_M,
-            ..p1
-        })?;
-        self.move_to(above, 2.5)?;
-        self.move_to(start, 1.5)?;
+        let above = sequence::above_p1(&self.reference, &self.setup.machine.geometry)?;
+        self.move_to(above, sequence::APPROACH_ABOVE_MIN_S)?;
+        self.move_to(start, sequence::APPROACH_P1_MIN_S)?;
 
         let n = self.reference.len();
         let prediction = self.ilc.prediction(n);
@@ -215,7 +203,7 @@ impl Lockstep {
         }
         self.controller.unload();
         // Let the dump finish before the return.
-        for _ in 0..50 {
+        for _ in 0..sequence::PASS_SETTLE_TICKS {
             self.machine.step([0.0; 3], CONTROL_PERIOD_S);
         }
         let soil_removed_m3 = self.machine.truth().dumped_m3 - dumped_before;
@@ -235,12 +223,8 @@ impl Lockstep {
     /// Tram by `dx_m` (negative: backwards) to start a new cut; the ILC is reset.
     pub fn tram(&mut self, dx_m: f64) -> Result<(), ParamError> {
         // Raise the bucket clear before travelling.
-        let p1 = self.reference.tip[0];
-        let above = self.setup.machine.geometry.inverse(&TipPose {
-            y_m: p1.y_m + APPROACH_HEIGHT_M,
-            ..p1
-        })?;
-        self.move_to(above, 2.0)?;
+        let above = sequence::above_p1(&self.reference, &self.setup.machine.geometry)?;
+        self.move_to(above, sequence::RAISE_MIN_S)?;
         self.machine.tram(dx_m);
         self.ilc.reset();
         Ok(())

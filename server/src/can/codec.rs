@@ -614,7 +614,7 @@ impl SafetyLines {
 /// The PLC's fault bits (see the DBC comments).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct PlcFaults {
-    /// Controller frames missing for more than 5 cycles; valves neutralised.
+    /// Controller command frames missing for more than 100 ms; valves neutralised.
     pub command_timeout: bool,
     /// The PLC rejected controller frames since its last status.
     pub command_rejected: bool,

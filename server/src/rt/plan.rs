@@ -10,7 +10,7 @@
 
 use control_core::controller::{ControllerKind, PassPlan};
 use control_core::ilc::Ilc;
-use control_core::kinematics::{JointAngles, TipPose};
+use control_core::kinematics::JointAngles;
 use control_core::metrics::{PassMetrics, PassRecord, pass_metrics};
 use control_core::sim::lockstep::Setup;
 use control_core::trajectory::{CutReference, JointReference};
@@ -18,16 +18,10 @@ use control_core::{CONTROL_PERIOD_S, ParamError, VALVE_LIMIT_MA};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-/// Height of the approach point above p1, m (as `lockstep.rs`).
-pub const APPROACH_HEIGHT_M: f64 = 0.25;
-/// Shortest move to the point above p1, s (as `Lockstep::run_pass`).
-pub const APPROACH_ABOVE_MIN_S: f64 = 2.5;
-/// Shortest move from above p1 down to p1, s (as `Lockstep::run_pass`).
-pub const APPROACH_P1_MIN_S: f64 = 1.5;
-/// Neutral ticks after a transit move, letting the arm settle (as `Lockstep::move_to`).
-pub const TRANSIT_SETTLE_TICKS: u32 = 30;
-/// Neutral ticks after a pass, letting the dump finish (as `Lockstep::run_pass`).
-pub const PASS_SETTLE_TICKS: u32 = 50;
+pub use control_core::sequence::{
+    APPROACH_ABOVE_MIN_S, APPROACH_HEIGHT_M, APPROACH_P1_MIN_S, PASS_SETTLE_TICKS,
+    TRANSIT_SETTLE_TICKS, transit_duration_s,
+};
 
 /// Which of the loop's two controllers runs a plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -112,21 +106,6 @@ pub enum PlanError {
     Param(#[from] ParamError),
 }
 
-/// The duration of a joint-space move from `from` to `to` of at least `min_s`: slow
-/// enough that the minimum-jerk peak speed (1.875 Δq/T) needs at most half of each
-/// valve's range (as `Lockstep::move_to`).
-pub fn transit_duration_s(
-    from: JointAngles,
-    to: JointAngles,
-    min_s: f64,
-    models: &[control_core::JointModel; 3],
-) -> f64 {
-    (0..3).fold(min_s, |t, j| {
-        let peak_rad_per_s = 0.5 * VALVE_LIMIT_MA * models[j].kv_rad_per_s_per_ma;
-        t.max(1.875 * (to[j] - from[j]).abs() / peak_rad_per_s)
-    })
-}
-
 /// Everything needed to build the plans of one cut: the reference, the approach
 /// waypoints and the ILC learned so far.
 #[derive(Debug)]
@@ -147,11 +126,7 @@ impl PlanContext {
             &models,
             CONTROL_PERIOD_S,
         )?;
-        let p1 = reference.tip[0];
-        let above_p1 = setup.machine.geometry.inverse(&TipPose {
-            y_m: p1.y_m + APPROACH_HEIGHT_M,
-            ..p1
-        })?;
+        let above_p1 = control_core::sequence::above_p1(&reference, &setup.machine.geometry)?;
         let ilc = Ilc::new(models, setup.q_filter, CONTROL_PERIOD_S)?;
         Ok(Self {
             setup,
