@@ -18,10 +18,26 @@ pub const APPROACH_ABOVE_MIN_S: f64 = 2.5;
 pub const APPROACH_P1_MIN_S: f64 = 1.5;
 /// Shortest move to raise the bucket clear before tramming, s.
 pub const RAISE_MIN_S: f64 = 2.0;
+/// Neutral ticks at start-up while the latched machine is reset (the realtime loop's
+/// reset handshake: the loop sees the reset, the PLC then enables the valves).
+pub const STARTUP_NEUTRAL_TICKS: u32 = 2;
 /// Neutral ticks after a joint-space move, letting the arm settle.
 pub const TRANSIT_SETTLE_TICKS: u32 = 30;
 /// Neutral ticks after a pass, letting the dump finish.
 pub const PASS_SETTLE_TICKS: u32 = 50;
+
+/// Resolution of a valve command on the bus, mA (deploy/excavator.dbc: 0.001 mA).
+pub const BUS_COMMAND_RESOLUTION_MA: f64 = 0.001;
+
+/// A valve command as the PLC receives it: saturated to ±10 mA and rounded to the bus
+/// resolution, exactly as the CAN codec encodes it (NaN is neutral). The lockstep
+/// simulation applies it too, so that `sim` and the realtime path see the same machine.
+#[inline]
+pub fn bus_command_ma(command_ma: f64) -> f64 {
+    let u = if command_ma.is_nan() { 0.0 } else { command_ma };
+    let raw = (u.clamp(-VALVE_LIMIT_MA, VALVE_LIMIT_MA) / BUS_COMMAND_RESOLUTION_MA).round();
+    raw as i64 as f64 * BUS_COMMAND_RESOLUTION_MA
+}
 
 /// The duration of a joint-space move from `from` to `to` of at least `min_s`: slow
 /// enough that the minimum-jerk peak speed (1.875 Δq/T) needs at most half of each

@@ -17,7 +17,7 @@ use crate::controller::{
 use crate::error::{ParamError, positive};
 use crate::ilc::{Ilc, QFilter};
 use crate::metrics::{PassMetrics, PassRecord, pass_metrics};
-use crate::sequence;
+use crate::sequence::{self, bus_command_ma};
 use crate::sim::soil::SoilSpec;
 use crate::sim::{Excavator, MachineSpec, TruthState};
 use crate::trajectory::{CutReference, CutSpec, JointReference};
@@ -71,6 +71,9 @@ pub struct Lockstep {
     /// The last recorded pass (for identification and plots).
     last_record: Option<PassRecord>,
     last_truth: Vec<TruthState>,
+    /// The measurement of the previous tick: moves are planned from it, as on the
+    /// realtime path where a plan is prepared off-thread and loaded a tick later.
+    previous_measured: [f64; 3],
 }
 
 impl Lockstep {
@@ -113,7 +116,8 @@ impl Lockstep {
             ..setup.controller
         })?;
         let ilc = Ilc::new(models, setup.q_filter, CONTROL_PERIOD_S)?;
-        Ok(Self {
+        let previous_measured = machine.measured_rad();
+        let mut sim = Self {
             setup,
             machine,
             controller,
@@ -122,7 +126,21 @@ impl Lockstep {
             reference,
             last_record: None,
             last_truth: Vec::new(),
-        })
+            previous_measured,
+        };
+        // The machine starts latched: valves neutral while the operator's reset is
+        // handled (sequence::STARTUP_NEUTRAL_TICKS, as on the realtime path).
+        for _ in 0..sequence::STARTUP_NEUTRAL_TICKS {
+            sim.step_machine([0.0; 3]);
+        }
+        Ok(sim)
+    }
+
+    /// One control period of the machine with these commands, as the bus delivers them.
+    fn step_machine(&mut self, command_ma: [f64; 3]) {
+        self.previous_measured = self.machine.measured_rad();
+        self.machine
+            .step(command_ma.map(bus_command_ma), CONTROL_PERIOD_S);
     }
 
     pub fn machine(&self) -> &Excavator {
@@ -148,7 +166,7 @@ impl Lockstep {
 
     /// Move in joint space to `target` under the P controller (not recorded).
     fn move_to(&mut self, target: [f64; 3], min_duration_s: f64) -> Result<(), ParamError> {
-        let from = self.machine.measured_rad();
+        let from = self.previous_measured;
         let models = self.controller.config().models;
         let duration_s = sequence::transit_duration_s(from, target, min_duration_s, &models);
         let reference =
@@ -156,8 +174,9 @@ impl Lockstep {
         // Settle for a short time at the end.
         let n = reference.len();
         self.transit.clear_fault();
+        let now = self.machine.measured_rad();
         self.transit
-            .load(PassPlan::without_prediction(reference), from);
+            .load(PassPlan::without_prediction(reference), now);
         for _ in 0..n + sequence::TRANSIT_SETTLE_TICKS as usize {
             let cmd = self
                 .transit
@@ -167,7 +186,7 @@ impl Lockstep {
             } else {
                 [0.0; 3]
             };
-            self.machine.step(valve, CONTROL_PERIOD_S);
+            self.step_machine(valve);
         }
         self.transit.unload();
         Ok(())
@@ -198,13 +217,13 @@ impl Lockstep {
                 break;
             }
             record.push(&cmd);
-            self.machine.step(cmd.valve_ma, CONTROL_PERIOD_S);
+            self.step_machine(cmd.valve_ma);
             tip_path.push(self.machine.truth());
         }
         self.controller.unload();
         // Let the dump finish before the return.
         for _ in 0..sequence::PASS_SETTLE_TICKS {
-            self.machine.step([0.0; 3], CONTROL_PERIOD_S);
+            self.step_machine([0.0; 3]);
         }
         let soil_removed_m3 = self.machine.truth().dumped_m3 - dumped_before;
         if !faulted && self.setup.controller.kind.uses_ilc() {
