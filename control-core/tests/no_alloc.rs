@@ -3,6 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 mod common;
@@ -14,15 +15,27 @@ use control_core::ilc::{Ilc, QFilter};
 struct Counting;
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    // Only the thread running the ticks counts: the test harness's own threads may
+    // allocate at any time. Const-initialised, so reading it never allocates.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         // SAFETY: forwarding to the system allocator with the caller's layout.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         // SAFETY: ptr was allocated by System.alloc with this layout.
         unsafe { System.dealloc(ptr, layout) }
     }
@@ -45,6 +58,7 @@ fn a_control_tick_allocates_nothing() {
             let mut measured_rad = Vec::with_capacity(cut.len() + 5);
             let mut valve_ma = Vec::with_capacity(cut.len() + 5);
             let before = ALLOCATIONS.load(Ordering::SeqCst);
+            COUNTING.with(|c| c.set(true));
             for k in 0..cut.len() + 5 {
                 let q = plants.map(|p| p.position_rad());
                 let cmd = ctrl.step(q, T);
@@ -56,6 +70,7 @@ fn a_control_tick_allocates_nothing() {
             }
             // A fault path too.
             ctrl.step([f64::NAN; 3], T);
+            COUNTING.with(|c| c.set(false));
             let after = ALLOCATIONS.load(Ordering::SeqCst);
             assert_eq!(
                 after - before,
