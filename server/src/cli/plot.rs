@@ -60,6 +60,7 @@ pub fn figure_6_4(
             .configure_mesh()
             .x_desc("pass")
             .x_labels(passes)
+            .x_label_formatter(&|x| format!("{}", x.round() as i64))
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
         if pick == 0 {
