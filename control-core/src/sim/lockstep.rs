@@ -36,6 +36,16 @@ pub struct Setup {
 }
 
 impl Setup {
+    /// The cut's reference for this machine and controller model, at 100 Hz.
+    pub fn reference(&self) -> Result<CutReference, ParamError> {
+        CutReference::generate(
+            &self.cut,
+            &self.machine.geometry,
+            &self.controller.models,
+            CONTROL_PERIOD_S,
+        )
+    }
+
     /// The thesis's cut in chapter 6's field.
     pub fn thesis(controller: ControllerKind, seed: u64) -> Self {
         Self {
@@ -90,12 +100,7 @@ impl Lockstep {
     fn build(setup: Setup, free_motion: bool) -> Result<Self, ParamError> {
         let config = setup.controller;
         let models = config.models;
-        let reference = CutReference::generate(
-            &setup.cut,
-            &setup.machine.geometry,
-            &models,
-            CONTROL_PERIOD_S,
-        )?;
+        let reference = setup.reference()?;
         let park = reference.joints.angles(reference.len() - 1);
         let ground_y_m = if free_motion {
             setup.cut.surface_y_m - 10.0
@@ -354,12 +359,7 @@ pub fn step_identification(
     setup: &Setup,
     joint: crate::Joint,
 ) -> Result<crate::joint::Identification, ParamError> {
-    let reference = CutReference::generate(
-        &setup.cut,
-        &setup.machine.geometry,
-        &setup.controller.models,
-        CONTROL_PERIOD_S,
-    )?;
+    let reference = setup.reference()?;
     let q0 = reference.joints.angles(0);
     let mut machine = Excavator::new(
         setup.machine,

@@ -120,12 +120,7 @@ impl PlanContext {
     /// The cut of `setup`, nothing learned yet.
     pub fn new(setup: Setup) -> Result<Self, PlanError> {
         let models = setup.controller.models;
-        let reference = CutReference::generate(
-            &setup.cut,
-            &setup.machine.geometry,
-            &models,
-            CONTROL_PERIOD_S,
-        )?;
+        let reference = setup.reference()?;
         let above_p1 = control_core::sequence::above_p1(&reference, &setup.machine.geometry)?;
         let ilc = Ilc::new(models, setup.q_filter, CONTROL_PERIOD_S)?;
         Ok(Self {
