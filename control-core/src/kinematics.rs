@@ -110,6 +110,32 @@ impl ArmGeometry {
         Ok([q1, q2, q3])
     }
 
+    /// Forward kinematics and the Jacobian together, sharing the trigonometry (the
+    /// simulator needs both at every sub-step).
+    #[inline]
+    pub fn forward_and_jacobian(&self, q: &JointAngles) -> (TipPose, [[f64; 3]; 3]) {
+        let t123 = q[0] + q[1] + q[2];
+        let (s1, c1) = q[0].sin_cos();
+        let (s12, c12) = (q[0] + q[1]).sin_cos();
+        let (s123, c123) = t123.sin_cos();
+        let (a1, a2, a3) = (self.boom_m, self.stick_m, self.bucket_m);
+        let pose = TipPose {
+            x_m: a1 * c1 + a2 * c12 + a3 * c123,
+            y_m: a1 * s1 + a2 * s12 + a3 * s123,
+            theta_rad: t123,
+        };
+        let jac = [
+            [
+                -a1 * s1 - a2 * s12 - a3 * s123,
+                -a2 * s12 - a3 * s123,
+                -a3 * s123,
+            ],
+            [pose.x_m, a2 * c12 + a3 * c123, a3 * c123],
+            [1.0, 1.0, 1.0],
+        ];
+        (pose, jac)
+    }
+
     /// Jacobian ∂(x, y, θ)/∂(q1, q2, q3), rows x, y, θ.
     pub fn jacobian(&self, q: &JointAngles) -> [[f64; 3]; 3] {
         let t1 = q[0];

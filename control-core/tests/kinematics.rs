@@ -90,3 +90,18 @@ fn unreachable_points_are_typed_errors() {
     assert!(g.inverse(&nan).is_err());
     assert!(ArmGeometry::new(1.0, -0.5, 0.5).is_err());
 }
+
+#[test]
+fn forward_and_jacobian_agree_with_the_separate_functions() {
+    let g = ArmGeometry::default();
+    for q in grid() {
+        let (pose, jac) = g.forward_and_jacobian(&q);
+        assert_eq!(pose, g.forward(&q));
+        let separate = g.jacobian(&q);
+        for r in 0..3 {
+            for c in 0..3 {
+                assert!((jac[r][c] - separate[r][c]).abs() < 1e-12);
+            }
+        }
+    }
+}

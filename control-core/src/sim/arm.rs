@@ -43,8 +43,7 @@ pub struct DynamicsTerms {
 }
 
 #[inline]
-fn rot(phi: f64, v: [f64; 2]) -> [f64; 2] {
-    let (s, c) = phi.sin_cos();
+fn rot((s, c): (f64, f64), v: [f64; 2]) -> [f64; 2] {
     [c * v[0] - s * v[1], s * v[0] + c * v[1]]
 }
 
@@ -63,13 +62,14 @@ impl ArmInertia {
         payload_kg: f64,
     ) -> DynamicsTerms {
         let phi = [q[0], q[0] + q[1], q[0] + q[1] + q[2]];
+        let sc = phi.map(f64::sin_cos);
         let omega = [qd[0], qd[0] + qd[1], qd[0] + qd[1] + qd[2]];
         let lengths = [geometry.boom_m, geometry.stick_m];
         // Joint origins o1 = 0, o2 (elbow), o3 (wrist), and their velocities.
         let mut origin = [[0.0; 2]; 3];
         let mut origin_vel = [[0.0; 2]; 3];
         for i in 1..3 {
-            let link = rot(phi[i - 1], [lengths[i - 1], 0.0]);
+            let link = rot(sc[i - 1], [lengths[i - 1], 0.0]);
             origin[i] = [origin[i - 1][0] + link[0], origin[i - 1][1] + link[1]];
             let v = perp(link);
             origin_vel[i] = [
@@ -90,7 +90,7 @@ impl ArmInertia {
             if m == 0.0 {
                 continue;
             }
-            let r = rot(phi[link], com);
+            let r = rot(sc[link], com);
             let p = [origin[link][0] + r[0], origin[link][1] + r[1]];
             let v_rel = perp(r);
             let v = [

@@ -443,11 +443,13 @@ impl Excavator {
                 pb_new.clamp(1e4, supply.port_relief_pa),
             ];
             const COULOMB_VELOCITY_M_PER_S: f64 = 0.005;
-            let t = (xd / COULOMB_VELOCITY_M_PER_S).tanh();
-            let friction = c.coulomb_friction_n * t + c.viscous_friction_n_s_per_m * xd;
+            // Smooth Coulomb friction, u/√(1+u²) (the shape of tanh, without its exp).
+            let u = xd / COULOMB_VELOCITY_M_PER_S;
+            let root = (1.0 + u * u).sqrt();
+            let friction = c.coulomb_friction_n * u / root + c.viscous_friction_n_s_per_m * xd;
             // Joint-space damping −∂τ/∂q̇ of the friction, for the implicit velocity step.
             let slope_n_s_per_m = c.viscous_friction_n_s_per_m
-                + c.coulomb_friction_n / COULOMB_VELOCITY_M_PER_S * (1.0 - t * t);
+                + c.coulomb_friction_n / COULOMB_VELOCITY_M_PER_S / (root * root * root);
             damping[j] = slope_n_s_per_m * c.moment_arm_m * c.moment_arm_m;
             let f = self.pressure_pa[j][0] * c.head_area_m2()
                 - self.pressure_pa[j][1] * c.rod_area_m2()
@@ -470,9 +472,8 @@ impl Excavator {
 
         // Soil at the bucket tip.
         let geometry = &spec.geometry;
-        let tip = geometry.forward(&self.q);
+        let (tip, jac) = geometry.forward_and_jacobian(&self.q);
         let tip_world = [self.base_x_m + tip.x_m, tip.y_m];
-        let jac = geometry.jacobian(&self.q);
         // Arm dynamics without the soil: M q̈ = τ_cyl − (c + g), semi-implicit Euler with
         // the friction and line-loss damping D taken implicitly, (M + h D) Δq̇ = h τ:
         // that damping is stiff on the light bucket and an explicit step would change
@@ -576,7 +577,8 @@ impl Excavator {
         let step_m = (new_world[0] - tip_world[0]).hypot(new_world[1] - tip_world[1]);
         if step_m > 1e-12 {
             const PATH_WINDOW_M: f64 = 0.03;
-            let keep = (-step_m / PATH_WINDOW_M).exp();
+            // exp(−s/λ) to first order: steps are far shorter than the window.
+            let keep = 1.0 / (1.0 + step_m / PATH_WINDOW_M);
             let down = ((tip_world[1] - new_world[1]) / step_m).max(0.0);
             let cut = if area > 0.0 {
                 area.max(bucket.lip_thickness_m * down * step_m)

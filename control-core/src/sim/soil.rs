@@ -295,37 +295,35 @@ fn gaussian_field(
 ) -> Vec<f64> {
     let normal = Normal::new(0.0, 1.0).expect("unit normal");
     let mut f: Vec<f64> = (0..nx * nz).map(|_| normal.sample(rng)).collect();
-    let kernel = |sigma: f64| -> Vec<f64> {
-        let sigma = sigma.max(0.3);
-        let half = (3.0 * sigma).ceil() as isize;
-        let k: Vec<f64> = (-half..=half)
-            .map(|i| (-0.5 * (i as f64 / sigma).powi(2)).exp())
-            .collect();
-        let s: f64 = k.iter().sum();
-        k.into_iter().map(|v| v / s).collect()
+    // A Gaussian of standard deviation σ (cells) as three box blurs of radius r,
+    // σ² ≈ 3 · ((2r + 1)² − 1) / 12 (the central-limit approximation): O(n) per pass
+    // whatever the correlation length, with the edges replicated.
+    let radius = |sigma: f64| -> usize {
+        let width = (4.0 * sigma * sigma + 1.0).sqrt();
+        (((width - 1.0) / 2.0).round().max(0.0)) as usize
     };
-    let convolve = |data: &mut Vec<f64>, along_x: bool, k: &[f64]| {
-        let half = (k.len() / 2) as isize;
-        let mut out = vec![0.0; data.len()];
-        for ix in 0..nx {
-            for iz in 0..nz {
-                let mut acc = 0.0;
-                for (t, w) in k.iter().enumerate() {
-                    let off = t as isize - half;
-                    let (jx, jz) = if along_x {
-                        ((ix as isize + off).clamp(0, nx as isize - 1) as usize, iz)
-                    } else {
-                        (ix, (iz as isize + off).clamp(0, nz as isize - 1) as usize)
-                    };
-                    acc += w * data[jx * nz + jz];
-                }
-                out[ix * nz + iz] = acc;
+    let mut line = Vec::with_capacity(nx.max(nz));
+    let mut scratch = Vec::with_capacity(nx.max(nz));
+    let mut blur_axis = |data: &mut [f64], along_x: bool, r: usize| {
+        if r == 0 {
+            return;
+        }
+        let (lines, len) = if along_x { (nz, nx) } else { (nx, nz) };
+        let index = |l: usize, k: usize| if along_x { k * nz + l } else { l * nz + k };
+        for l in 0..lines {
+            line.clear();
+            line.extend((0..len).map(|k| data[index(l, k)]));
+            for _ in 0..3 {
+                box_blur(&line, &mut scratch, r);
+                std::mem::swap(&mut line, &mut scratch);
+            }
+            for (k, v) in line.iter().enumerate() {
+                data[index(l, k)] = *v;
             }
         }
-        *data = out;
     };
-    convolve(&mut f, true, &kernel(lx_cells));
-    convolve(&mut f, false, &kernel(lz_cells));
+    blur_axis(&mut f, true, radius(lx_cells));
+    blur_axis(&mut f, false, radius(lz_cells));
     let n = f.len() as f64;
     let mean = f.iter().sum::<f64>() / n;
     let sd = (f.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n)
@@ -333,6 +331,22 @@ fn gaussian_field(
         .max(1e-12);
     f.iter_mut().for_each(|v| *v = (*v - mean) / sd);
     f
+}
+
+/// One box blur of radius `r` over a line, edges replicated, into `out`.
+fn box_blur(src: &[f64], out: &mut Vec<f64>, r: usize) {
+    let n = src.len();
+    out.clear();
+    if n == 0 {
+        return;
+    }
+    let at = |i: isize| src[i.clamp(0, n as isize - 1) as usize];
+    let width = (2 * r + 1) as f64;
+    let mut acc: f64 = (-(r as isize)..=r as isize).map(at).sum();
+    for i in 0..n as isize {
+        out.push(acc / width);
+        acc += at(i + r as isize + 1) - at(i - r as isize);
+    }
 }
 
 impl Ground {
