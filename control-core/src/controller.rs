@@ -507,7 +507,10 @@ impl ArmController {
             let u_p = gains.kp_ma_per_rad * e;
             if kind.uses_integral() {
                 // Eq (4.5): freeze when the command is at the threshold and integrating
-                // would push it further the same way.
+                // would push it further the same way. The equation writes |u_p + u_i|; we
+                // count the feedforward in u_p, since what saturates is the total
+                // actuation command (the thesis's wording in section 4.2), and a PI with
+                // feedforward would otherwise wind up whenever u_ff alone saturates.
                 let total = u_ff + u_p + state.integral_ma;
                 let frozen =
                     total.abs() >= gains.integral_threshold_ma && e * state.integral_ma >= 0.0;

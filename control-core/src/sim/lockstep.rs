@@ -263,6 +263,14 @@ pub struct CutOutcome {
     pub reached_target: bool,
 }
 
+/// Longest trench the simulated ground strip holds, m (it spans 12 m behind the boom
+/// foot; the cut itself reaches 2.4 m in front of it).
+pub const MAX_TRENCH_LENGTH_M: f64 = 10.0;
+/// Most passes allowed on one cut.
+pub const MAX_PASSES_PER_CUT: usize = 1000;
+/// Most cuts in one trench.
+pub const MAX_CUTS: usize = 100;
+
 /// Parameters of a trench (section 6.2.4).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrenchSpec {
@@ -288,10 +296,30 @@ impl TrenchSpec {
         positive("length_m", self.length_m)?;
         positive("tram_m", self.tram_m)?;
         positive("rms_target_m", self.rms_target_m)?;
-        if self.max_passes_per_cut == 0 {
-            return Err(ParamError::NotPositive {
+        if self.max_passes_per_cut == 0 || self.max_passes_per_cut > MAX_PASSES_PER_CUT {
+            return Err(ParamError::OutOfRange {
                 name: "max_passes_per_cut",
-                value: 0.0,
+                value: self.max_passes_per_cut as f64,
+                min: 1.0,
+                max: MAX_PASSES_PER_CUT as f64,
+            });
+        }
+        // The machine trams back over the modelled ground strip (see `Excavator::new`);
+        // a trench that would leave it is refused rather than dug in air.
+        if self.length_m > MAX_TRENCH_LENGTH_M {
+            return Err(ParamError::OutOfRange {
+                name: "length_m (the simulated ground strip)",
+                value: self.length_m,
+                min: 0.0,
+                max: MAX_TRENCH_LENGTH_M,
+            });
+        }
+        if self.cuts(1.2) > MAX_CUTS {
+            return Err(ParamError::OutOfRange {
+                name: "tram_m (too many cuts)",
+                value: self.tram_m,
+                min: self.length_m / MAX_CUTS as f64,
+                max: f64::INFINITY,
             });
         }
         Ok(())
@@ -302,7 +330,9 @@ impl TrenchSpec {
         if self.length_m <= cut_length_m {
             1
         } else {
-            1 + ((self.length_m - cut_length_m) / self.tram_m - 1e-9).ceil() as usize
+            // Saturating: a validated spec keeps this small; an absurd one stays finite.
+            let extra = ((self.length_m - cut_length_m) / self.tram_m - 1e-9).ceil();
+            1 + extra.min(1e9) as usize
         }
     }
 }

@@ -527,9 +527,19 @@ impl Ground {
     /// passed below it, loosen the soil under the path, and return the bank area
     /// removed, m² (per unit width).
     pub fn carve(&mut self, from: [f64; 2], to: [f64; 2]) -> f64 {
-        let (Some(a), Some(b)) = (self.column(from[0]), self.column(to[0])) else {
+        // Clip the segment's columns to the modelled strip.
+        if !(from[0].is_finite() && to[0].is_finite()) {
             return 0.0;
-        };
+        }
+        let last = (self.height_m.len() - 1) as f64;
+        let (ra, rb) = (
+            ((from[0] - self.x_min_m) / TERRAIN_CELL_M).round(),
+            ((to[0] - self.x_min_m) / TERRAIN_CELL_M).round(),
+        );
+        if (ra < 0.0 && rb < 0.0) || (ra > last && rb > last) {
+            return 0.0;
+        }
+        let (a, b) = (ra.clamp(0.0, last) as usize, rb.clamp(0.0, last) as usize);
         let (lo, hi) = (a.min(b), a.max(b));
         let mut removed = 0.0;
         for i in lo..=hi {

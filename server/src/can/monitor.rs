@@ -16,7 +16,7 @@ use thiserror::Error;
 
 use super::codec::{
     COUNTER_MODULUS, ControllerHeartbeat, DecodeError, Direction, Message, MessageKind,
-    PlcFeedback, STALE_AFTER_US, ValveCommands,
+    PlcFeedback, STALE_AFTER_CYCLES, STALE_AFTER_US, ValveCommands,
 };
 
 /// Per-message receive counters, for metrics.
@@ -69,6 +69,17 @@ pub enum RxError {
         /// The repeated counter.
         counter: u8,
     },
+    /// The counter jumped further than frames can be lost while the message is fresh:
+    /// a delayed or replayed frame (e.g. the one before the last).
+    #[error("{kind}: counter {counter} out of sequence (last {last})")]
+    OutOfSequence {
+        /// The message.
+        kind: MessageKind,
+        /// The received counter.
+        counter: u8,
+        /// The last accepted counter.
+        last: u8,
+    },
     /// A valid message that this receiver's node sends rather than receives.
     #[error("{kind}: sent by the wrong node for this receiver")]
     WrongDirection {
@@ -116,11 +127,21 @@ impl RxMonitor {
     }
 
     /// Checks the rolling counter of a decoded, checksum-valid frame received at
-    /// `now_us`, and counts it. A repeat is rejected; a jump is accepted.
+    /// `now_us`, and counts it. A repeat is rejected. While the message is fresh a
+    /// jump of up to [`STALE_AFTER_CYCLES`] is accepted (the frames between counted as
+    /// lost); a larger one cannot be a loss — in that time at most that many frames
+    /// were sent — so it is a delayed or replayed frame and is rejected (counted with
+    /// the repeats). Once the message has gone stale the counter resynchronises (on
+    /// any counter but a repeat: a stuck sender never looks alive).
     pub fn check_counter(&mut self, counter: u8, now_us: u64) -> Result<CounterVerdict, RxError> {
         let counter = counter % COUNTER_MODULUS;
+        let fresh = self
+            .last_accepted_us
+            .is_some_and(|t| now_us.saturating_sub(t) <= STALE_AFTER_US);
         let verdict = match self.last_counter {
             None => CounterVerdict::First,
+            // A repeat is never a resync: a stuck sender must not look alive.
+            Some(last) if !fresh && counter != last => CounterVerdict::First,
             Some(last) => {
                 let step = counter.wrapping_sub(last) % COUNTER_MODULUS;
                 match step {
@@ -132,6 +153,14 @@ impl RxMonitor {
                         });
                     }
                     1 => CounterVerdict::InSequence,
+                    step if u64::from(step) > STALE_AFTER_CYCLES => {
+                        self.stats.repeated += 1;
+                        return Err(RxError::OutOfSequence {
+                            kind: self.kind,
+                            counter,
+                            last,
+                        });
+                    }
                     _ => {
                         let lost = step - 1;
                         self.stats.lost += u64::from(lost);

@@ -10,7 +10,9 @@ use control_core::controller::{ControllerKind, UnknownController};
 use control_core::filter::Butterworth;
 use control_core::joint::{Joint, derivative, identify, rad_to_deg};
 use control_core::metrics::{PassRecord, relative_improvement};
-use control_core::sim::lockstep::{Lockstep, PassOutcome, Setup, TrenchSpec, trench};
+use control_core::sim::lockstep::{
+    Lockstep, MAX_PASSES_PER_CUT, PassOutcome, Setup, TrenchSpec, trench,
+};
 use control_core::sim::soil::{SOIL_PRESETS, SoilSpec};
 use control_core::{CONTROL_PERIOD_S, JointModel};
 use serde::Serialize;
@@ -143,6 +145,9 @@ pub struct PassJson {
     saturation: Saturation,
     duration_s: f64,
     soil_removed_m3: f64,
+    /// Extension: the controller faulted and the pass was aborted (its metrics cover
+    /// only the samples before the fault).
+    faulted: bool,
 }
 
 impl PassJson {
@@ -160,6 +165,7 @@ impl PassJson {
             },
             duration_s: m.duration_s,
             soil_removed_m3: o.soil_removed_m3,
+            faulted: o.faulted,
         }
     }
 }
@@ -246,8 +252,11 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         println!("  total {} passes", out.total_passes);
         return Ok(());
     }
-    if args.passes == 0 {
-        bail!("--passes must be at least 1");
+    if args.passes == 0 || args.passes > MAX_PASSES_PER_CUT {
+        bail!(
+            "--passes must be between 1 and {MAX_PASSES_PER_CUT}, got {}",
+            args.passes
+        );
     }
     let mut sim = Lockstep::new(setup)?;
     let mut passes = Vec::with_capacity(args.passes);
@@ -385,8 +394,11 @@ pub fn parallel_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -
 }
 
 pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
-    if args.passes == 0 {
-        bail!("--passes must be at least 1");
+    if args.passes < 2 || args.passes > MAX_PASSES_PER_CUT {
+        bail!(
+            "--passes must be between 2 and {MAX_PASSES_PER_CUT} (the relative improvement of eq 6.1 starts at pass 2), got {}",
+            args.passes
+        );
     }
     if let Some(plot) = &args.plot {
         super::check_output_path(plot)?;

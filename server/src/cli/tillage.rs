@@ -70,8 +70,11 @@ struct Report {
 pub fn run(args: TillageArgs) -> anyhow::Result<()> {
     let grid = FieldGrid::thesis();
     debug_assert_eq!(grid.len(), THESIS_FIELD_COUNT);
-    if args.iterations == 0 {
-        bail!("--iterations must be at least 1 (the thesis runs 10 per field)");
+    if args.iterations == 0 || args.iterations > 1000 {
+        bail!(
+            "--iterations must be between 1 and 1000 (the thesis runs 10 per field), got {}",
+            args.iterations
+        );
     }
     let count = args.fields.unwrap_or(grid.len());
     if count == 0 || count > grid.len() {

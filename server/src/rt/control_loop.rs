@@ -629,10 +629,13 @@ impl<B: CanBus> ControlLoop<B> {
 
     fn retire(&mut self, id: u64, plan: Option<PassPlan>) {
         if let Some(plan) = plan
-            && self.ends.retired.try_push((id, plan)).is_err()
+            && let Err(plan) = self.ends.retired.try_push((id, plan))
         {
-            // Last resort: the queue is sized so that this does not happen; freeing
-            // here would cost a trip to the allocator on the realtime thread.
+            // The queue is sized so that this does not happen (the supervisor drains it
+            // every period). Freeing the plan here would be a trip to the allocator on
+            // the realtime thread, so it is leaked instead — bounded by how many plans
+            // the supervisor can ever queue — and counted.
+            std::mem::forget(plan);
             self.retire_overflow += 1;
         }
     }

@@ -106,6 +106,8 @@ pub struct PassRunner<C: Clock> {
     meta_events: Vec<MetaEvent>,
     latest: Option<TickTelemetry>,
     batch: Vec<TickTelemetry>,
+    /// The next sample of `batch` a wait has not seen.
+    batch_pos: usize,
     lateness_ns: Option<Vec<u64>>,
     passes: u32,
 }
@@ -133,6 +135,7 @@ impl<C: Clock> PassRunner<C> {
             meta_events: Vec::new(),
             latest: None,
             batch: Vec::with_capacity(64),
+            batch_pos: 0,
             lateness_ns: None,
             passes: 0,
         }
@@ -223,6 +226,7 @@ impl<C: Clock> PassRunner<C> {
         // Dropping them here frees their memory off the realtime thread.
         while self.ends.retired.pop().is_some() {}
         self.batch.clear();
+        self.batch_pos = 0;
         for _ in 0..self.ends.telemetry.capacity() {
             match self.ends.telemetry.pop() {
                 Some(t) => self.batch.push(t),
@@ -257,9 +261,15 @@ impl<C: Clock> PassRunner<C> {
         observer: &mut Option<Observer<'_>>,
         mut f: impl FnMut(&TickTelemetry) -> Option<T>,
     ) -> Result<Result<T, LoopFault>, RunError> {
-        for _ in 0..max_ticks {
-            self.poll()?;
-            for t in &self.batch {
+        // Samples left over from the previous wait come first: a wait that returns at a
+        // sample leaves the rest of its batch for the next one (the pass's first samples
+        // can share a batch with the approach's end).
+        let mut polls = 0;
+        loop {
+            while self.batch_pos < self.batch.len() {
+                let i = self.batch_pos;
+                self.batch_pos += 1;
+                let t = &self.batch[i];
                 if let Some(observer) = observer.as_mut() {
                     observer(t, &self.ends.control);
                 }
@@ -273,6 +283,11 @@ impl<C: Clock> PassRunner<C> {
                     return Ok(Err(fault));
                 }
             }
+            if polls >= max_ticks {
+                break;
+            }
+            self.poll()?;
+            polls += 1;
         }
         Err(RunError::Timeout {
             waiting_for,
@@ -282,13 +297,31 @@ impl<C: Clock> PassRunner<C> {
 
     /// Operator reset: waits until the loop is idle and the PLC drives the valves.
     pub fn reset(&mut self) -> Result<(), RunError> {
-        self.ends.control.reset();
-        let refusal = self.wait(RESET_TIMEOUT_TICKS, "the reset", &mut None, |t| {
-            t.events.iter().find_map(|e| match e {
-                LoopEvent::Reset { refusal, .. } => Some(*refusal),
-                _ => None,
-            })
-        })?;
+        // Right after start-up the PLC's first status or feedback frame may not have
+        // arrived yet (on a real bus it can take a period); a reset refused for that
+        // alone is retried, a bounded number of times, a period apart.
+        const RESET_ATTEMPTS: u32 = 20;
+        let mut attempt = 0;
+        let refusal = loop {
+            attempt += 1;
+            self.ends.control.reset();
+            let refusal = self.wait(RESET_TIMEOUT_TICKS, "the reset", &mut None, |t| {
+                t.events.iter().find_map(|e| match e {
+                    LoopEvent::Reset { refusal, .. } => Some(*refusal),
+                    _ => None,
+                })
+            })?;
+            let not_yet_heard = matches!(
+                refusal,
+                Ok(Some(
+                    ResetRefusal::PlcHeartbeatLost | ResetRefusal::FeedbackStale
+                ))
+            );
+            if !not_yet_heard || attempt >= RESET_ATTEMPTS {
+                break refusal;
+            }
+            self.poll()?;
+        };
         match refusal {
             Ok(None) => {}
             Ok(Some(refusal)) => return Err(RunError::ResetRefused(refusal)),
@@ -420,6 +453,13 @@ impl<C: Clock> PassRunner<C> {
         if lost > 0 {
             return Err(RunError::TelemetryLost(lost));
         }
+        // A complete pass has one sample per reference sample; learning from less would
+        // misalign the ILC prediction with the reference.
+        if fault.is_none() && record.len() != n {
+            return Err(RunError::TelemetryLost(
+                (n as u64).abs_diff(record.len() as u64),
+            ));
+        }
         let soil_removed_m3 = self
             .probe
             .as_ref()
@@ -444,6 +484,7 @@ impl<C: Clock> PassRunner<C> {
     /// runner observes it too: latest sample, metadata, lateness).
     pub fn poll_batch(&mut self) -> Result<&[TickTelemetry], RunError> {
         self.poll()?;
+        self.batch_pos = self.batch.len();
         Ok(&self.batch)
     }
 
