@@ -62,6 +62,9 @@ pub struct RunPassArgs {
     /// Soil seed (the same seed as `excavator sim` digs the same soil).
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Extension: passes on the cut, the ILC learning between them (1–20).
+    #[arg(long, default_value_t = 1)]
+    passes: usize,
     /// Run the simulated machine at X times real time on simulated time (0: as fast
     /// as possible, deterministic). Without it the loop runs on the real clock.
     #[arg(long, value_parser = parse_speed, allow_negative_numbers = true)]
@@ -115,6 +118,9 @@ struct RunPassJson {
 }
 
 pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
+    if args.passes == 0 || args.passes > 20 {
+        bail!("--passes must be between 1 and 20, got {}", args.passes);
+    }
     if let Some(path) = &args.candump {
         super::check_output_path(path)?;
     }
@@ -158,14 +164,27 @@ fn drive<C: Clock + 'static>(
     let started = Instant::now();
     let runner = rig.runner();
     runner.reset().context("resetting the machine")?;
-    let pass = runner.run_pass().context("running the pass")?;
+    let mut reports = Vec::with_capacity(args.passes);
+    for _ in 0..args.passes {
+        let pass = runner.run_pass().context("running the pass")?;
+        let faulted = pass.outcome.faulted;
+        reports.push(pass);
+        if faulted {
+            break;
+        }
+    }
+    let passes = reports
+        .iter()
+        .map(|p| PassJson::new(p.pass as usize, &p.outcome))
+        .collect();
+    let fault = reports.last().and_then(|p| p.fault);
     let report: RigReport = rig.finish()?;
     let wall_time_s = started.elapsed().as_secs_f64();
     let summary = report.loop_summary;
     let out = RunPassJson {
         controller: args.controller.to_string(),
         seed: args.seed,
-        passes: vec![PassJson::new(pass.pass as usize, &pass.outcome)],
+        passes,
         sim_time_s: report.sim_time_s.unwrap_or(f64::NAN),
         wall_time_s,
         machine: MachineJson {
@@ -179,7 +198,7 @@ fn drive<C: Clock + 'static>(
             memory_locked: summary.is_some_and(|s| s.rt.memory_locked),
             plc_commands_rejected: report.plc_summary.map(|s| s.commands_rejected),
             bus_load: bus_load(BITRATE_BPS),
-            fault: pass.fault,
+            fault,
             candump: match (&report.candump, report.recording) {
                 (Some(path), Some(stats)) => Some(CandumpJson {
                     path: path.clone(),
@@ -196,7 +215,7 @@ fn drive<C: Clock + 'static>(
     } else {
         let m = &out.machine;
         println!(
-            "{} on seed {}: one pass through the realtime path ({}, {} clock{})",
+            "{} on seed {}: through the realtime path ({}, {} clock{})",
             out.controller,
             out.seed,
             m.transport,
@@ -207,20 +226,22 @@ fn drive<C: Clock + 'static>(
                 " as fast as possible".to_owned()
             })
         );
-        let o = &pass.outcome;
-        let mm = &o.metrics;
-        println!(
-            "  pass {}: d_xy RMS {:.3} m, θ RMS {:.3} rad, overshoot {:.3} m, saturation b/s/k {:.2}/{:.2}/{:.2}, {:.2} s, soil {:.4} m³",
-            pass.pass,
-            mm.dxy_rms_m,
-            mm.theta_rms_rad,
-            mm.overshoot_m,
-            mm.saturation[0],
-            mm.saturation[1],
-            mm.saturation[2],
-            mm.duration_s,
-            o.soil_removed_m3
-        );
+        for pass in &reports {
+            let o = &pass.outcome;
+            let mm = &o.metrics;
+            println!(
+                "  pass {}: d_xy RMS {:.3} m, θ RMS {:.3} rad, overshoot {:.3} m, saturation b/s/k {:.2}/{:.2}/{:.2}, {:.2} s, soil {:.4} m³",
+                pass.pass,
+                mm.dxy_rms_m,
+                mm.theta_rms_rad,
+                mm.overshoot_m,
+                mm.saturation[0],
+                mm.saturation[1],
+                mm.saturation[2],
+                mm.duration_s,
+                o.soil_removed_m3
+            );
+        }
         println!(
             "  {} ticks, {} missed deadlines, SCHED_FIFO {}, memory locked {}",
             m.ticks, m.missed_deadlines, m.sched_fifo, m.memory_locked
@@ -243,7 +264,7 @@ fn drive<C: Clock + 'static>(
             out.sim_time_s, out.wall_time_s
         );
     }
-    if let Some(fault) = pass.fault {
+    if let Some(fault) = fault {
         bail!("the pass was aborted: {fault}");
     }
     Ok(())
