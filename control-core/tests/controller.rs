@@ -209,3 +209,25 @@ fn controller_is_deterministic() {
     };
     assert_eq!(run(), run());
 }
+
+/// Our reading of eq (4.5): the freeze threshold applies to the total actuation
+/// command, feedforward included (documented in controller.rs). With u_ff = 9.5 mA and a
+/// small error, u_p + u_i alone stays far below 10 mA, yet the command is at the limit,
+/// so the integrator must not wind up.
+#[test]
+fn eq_4_5_counts_the_feedforward_in_the_threshold() {
+    let n = 100;
+    let reference = JointReference {
+        period_s: T,
+        q_rad: [vec![0.0; n], vec![-1.0; n], vec![4.7; n]],
+        feedforward_ma: [vec![9.5; n], vec![0.0; n], vec![0.0; n]],
+    };
+    let mut ctrl = controller(ControllerKind::Pi, DobKind::Robust);
+    ctrl.load(PassPlan::without_prediction(reference), [0.0, -1.0, 4.7]);
+    for _ in 0..50 {
+        // Error +5 mrad: u_p = 0.785 mA, total 10.29 mA ≥ 10, e·u_i = 0 → frozen.
+        let cmd = ctrl.step([-0.005, -1.0, 4.7], T);
+        assert_eq!(cmd.joints[0].integral_ma, 0.0);
+        assert_eq!(cmd.valve_ma[0], 10.0);
+    }
+}
