@@ -3,18 +3,9 @@
 #![allow(clippy::unwrap_used)]
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
-fn excavator(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_excavator"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
+mod cli_common;
+use cli_common::{excavator, stderr};
 
 fn scratch_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("excavator-tillage-{}-{name}", std::process::id()));
