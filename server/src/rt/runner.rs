@@ -494,15 +494,25 @@ impl<C: Clock> PassRunner<C> {
         let latest = self
             .latest
             .ok_or(RunError::NotReady(LoopState::Latched { fault: None }))?;
-        let (id, _) = self.push(
+        Ok(self.push_transit_from(&latest, target, min_duration_s)?.0)
+    }
+
+    /// Queues a transit to `target` planned from the telemetry sample `latest`;
+    /// returns the plan's id and length.
+    fn push_transit_from(
+        &mut self,
+        latest: &TickTelemetry,
+        target: Waypoint,
+        min_duration_s: f64,
+    ) -> Result<(u64, usize), RunError> {
+        self.push(
             PlanSpec::Transit {
                 target,
                 min_duration_s,
                 from_tick: latest.tick,
             },
-            Self::measured(&latest),
-        )?;
-        Ok(id)
+            Self::measured(latest),
+        )
     }
 
     /// Moves to `target` (a transit plan), for benchmarks and tests.
@@ -512,14 +522,7 @@ impl<C: Clock> PassRunner<C> {
             Some(t) => return Err(RunError::NotReady(t.state)),
             None => return Err(RunError::NotReady(LoopState::Latched { fault: None })),
         };
-        let (id, len) = self.push(
-            PlanSpec::Transit {
-                target,
-                min_duration_s,
-                from_tick: latest.tick,
-            },
-            Self::measured(&latest),
-        )?;
+        let (id, len) = self.push_transit_from(&latest, target, min_duration_s)?;
         self.wait_done(id, len, "the transit", &mut None, |_| {})?
             .map(|_| ())
             .map_err(|fault| RunError::Latched {
