@@ -48,7 +48,7 @@ pub enum ParamError {
 }
 
 /// Check helpers used by every validating constructor.
-pub(crate) fn finite(name: &'static str, value: f64) -> Result<f64, ParamError> {
+pub fn finite(name: &'static str, value: f64) -> Result<f64, ParamError> {
     if value.is_finite() {
         Ok(value)
     } else {
@@ -56,7 +56,7 @@ pub(crate) fn finite(name: &'static str, value: f64) -> Result<f64, ParamError> 
     }
 }
 
-pub(crate) fn positive(name: &'static str, value: f64) -> Result<f64, ParamError> {
+pub fn positive(name: &'static str, value: f64) -> Result<f64, ParamError> {
     finite(name, value)?;
     if value > 0.0 {
         Ok(value)
@@ -65,7 +65,7 @@ pub(crate) fn positive(name: &'static str, value: f64) -> Result<f64, ParamError
     }
 }
 
-pub(crate) fn non_negative(name: &'static str, value: f64) -> Result<f64, ParamError> {
+pub fn non_negative(name: &'static str, value: f64) -> Result<f64, ParamError> {
     finite(name, value)?;
     if value >= 0.0 {
         Ok(value)
@@ -74,7 +74,7 @@ pub(crate) fn non_negative(name: &'static str, value: f64) -> Result<f64, ParamE
     }
 }
 
-pub(crate) fn min_len(name: &'static str, len: usize, min: usize) -> Result<(), ParamError> {
+pub fn min_len(name: &'static str, len: usize, min: usize) -> Result<(), ParamError> {
     if len >= min {
         Ok(())
     } else {

@@ -16,17 +16,19 @@ pub mod ilc;
 pub mod joint;
 pub mod kinematics;
 pub mod metrics;
+pub mod sensors;
 pub mod sequence;
-pub mod sim;
-pub mod tillage;
 pub mod trajectory;
 
 pub use error::ParamError;
 pub use joint::{Joint, JointModel};
 
-/// Control rate of the thesis's real-time controller and PLCs (Table A.2), Hz.
-pub const CONTROL_RATE_HZ: f64 = 100.0;
+/// Nominal control period, ns: the one definition the realtime loop, the PLC and the
+/// CAN cycle times derive from.
+pub const CONTROL_PERIOD_NS: u64 = 10_000_000;
 /// Nominal control period, s.
-pub const CONTROL_PERIOD_S: f64 = 1.0 / CONTROL_RATE_HZ;
+pub const CONTROL_PERIOD_S: f64 = CONTROL_PERIOD_NS as f64 * 1e-9;
+/// Control rate of the thesis's real-time controller and PLCs (Table A.2), Hz.
+pub const CONTROL_RATE_HZ: f64 = 1e9 / CONTROL_PERIOD_NS as f64;
 /// Servo-valve command full scale, mA (the PLC maps ±10 mA onto 4–20 mA).
 pub const VALVE_LIMIT_MA: f64 = 10.0;

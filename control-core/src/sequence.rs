@@ -3,11 +3,132 @@
 //! settle time after moves and passes. One definition, so that the two paths dig the
 //! same way (issue 4: `run-pass` matches `sim`).
 
-use crate::VALVE_LIMIT_MA;
-use crate::error::ParamError;
+use serde::{Deserialize, Serialize};
+
+use crate::controller::{ControllerConfig, ControllerKind, DobKind};
+use crate::error::{ParamError, positive};
+use crate::ilc::QFilter;
 use crate::joint::JointModel;
 use crate::kinematics::{ArmGeometry, JointAngles, TipPose};
-use crate::trajectory::CutReference;
+use crate::metrics::PassMetrics;
+use crate::trajectory::{CutReference, CutSpec};
+use crate::{CONTROL_PERIOD_S, VALVE_LIMIT_MA};
+
+/// What a pass needs on any machine: the controller (kind, gains, observer laws), the
+/// ILC's Q-filter, the cut, and the arm's geometry the reference is planned with. No
+/// soil: a real machine does not carry a model of the ground it digs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PassSetup {
+    pub controller: ControllerConfig,
+    pub q_filter: QFilter,
+    pub cut: CutSpec,
+    pub geometry: ArmGeometry,
+}
+
+impl PassSetup {
+    /// The thesis's cut (section 3.2.2) with `controller` and the robust observer.
+    pub fn thesis(controller: ControllerKind) -> Self {
+        Self {
+            controller: ControllerConfig::thesis(controller, DobKind::Robust),
+            q_filter: QFilter::default(),
+            cut: CutSpec::default(),
+            geometry: ArmGeometry::default(),
+        }
+    }
+
+    /// The cut's reference for this arm and controller model, at 100 Hz.
+    pub fn reference(&self) -> Result<CutReference, ParamError> {
+        CutReference::generate(
+            &self.cut,
+            &self.geometry,
+            &self.controller.models,
+            CONTROL_PERIOD_S,
+        )
+    }
+}
+
+/// One pass's results.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PassOutcome {
+    pub metrics: PassMetrics,
+    /// Bank volume dumped during the pass, m³ (NaN where nothing measures it: a real
+    /// machine without a survey).
+    pub soil_removed_m3: f64,
+    /// The controller faulted during the pass (the pass was aborted).
+    pub faulted: bool,
+}
+
+/// Most passes allowed on one cut.
+pub const MAX_PASSES_PER_CUT: usize = 1000;
+/// Most cuts in one trench.
+pub const MAX_CUTS: usize = 100;
+
+/// Parameters of a trench (section 6.2.4): auto cut until the RMS target or the pass
+/// limit, tram back, reset the ILC, repeat until the length is covered.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrenchSpec {
+    pub length_m: f64,
+    pub tram_m: f64,
+    pub rms_target_m: f64,
+    pub max_passes_per_cut: usize,
+}
+
+impl Default for TrenchSpec {
+    fn default() -> Self {
+        Self {
+            length_m: 3.6,
+            tram_m: 0.9,
+            rms_target_m: 0.05,
+            max_passes_per_cut: 12,
+        }
+    }
+}
+
+impl TrenchSpec {
+    /// Checks the values, and that the trench fits within `max_length_m` (the ground a
+    /// machine may travel over).
+    pub fn validate(&self, max_length_m: f64) -> Result<(), ParamError> {
+        positive("length_m", self.length_m)?;
+        positive("tram_m", self.tram_m)?;
+        positive("rms_target_m", self.rms_target_m)?;
+        if self.max_passes_per_cut == 0 || self.max_passes_per_cut > MAX_PASSES_PER_CUT {
+            return Err(ParamError::OutOfRange {
+                name: "max_passes_per_cut",
+                value: self.max_passes_per_cut as f64,
+                min: 1.0,
+                max: MAX_PASSES_PER_CUT as f64,
+            });
+        }
+        if self.length_m > max_length_m {
+            return Err(ParamError::OutOfRange {
+                name: "length_m (longer than the ground strip)",
+                value: self.length_m,
+                min: 0.0,
+                max: max_length_m,
+            });
+        }
+        if self.cuts(1.2) > MAX_CUTS {
+            return Err(ParamError::OutOfRange {
+                name: "tram_m (too many cuts)",
+                value: self.tram_m,
+                min: self.length_m / MAX_CUTS as f64,
+                max: f64::INFINITY,
+            });
+        }
+        Ok(())
+    }
+
+    /// Number of cuts to cover the length with cuts of `cut_length_m`, trammed apart.
+    pub fn cuts(&self, cut_length_m: f64) -> usize {
+        if self.length_m <= cut_length_m {
+            1
+        } else {
+            // Saturating: a validated spec keeps this small; an absurd one stays finite.
+            let extra = ((self.length_m - cut_length_m) / self.tram_m - 1e-9).ceil();
+            1 + extra.min(1e9) as usize
+        }
+    }
+}
 
 /// Height of the approach point above p1, m: the bucket comes down onto the soil, as
 /// the thesis found p1 by lowering the arm until contact (section 3.2.2).

@@ -10,8 +10,6 @@ use control_core::CONTROL_PERIOD_S;
 use control_core::controller::{
     ArmController, ControllerConfig, ControllerKind, DobKind, PassPlan,
 };
-use control_core::sim::lockstep::Setup;
-use control_core::sim::{Excavator, MachineSpec};
 use control_core::trajectory::JointReference;
 use divan::{Bencher, black_box};
 use excavator::can::{
@@ -20,6 +18,8 @@ use excavator::can::{
 };
 use excavator::rt::control_loop::LoopConfig;
 use excavator::rt::{ControlLoop, LoopPlan, PlanContext, PlanKind, TickInput, Waypoint, channels};
+use excavator_sim::lockstep::Setup;
+use excavator_sim::{Excavator, MachineSpec};
 
 fn main() {
     divan::main();
@@ -31,7 +31,7 @@ const PLAN_S: f64 = 1000.0;
 
 /// A long, slow move between two postures of the cut, as a plan for `kind`.
 fn long_plan(setup: &Setup) -> (PassPlan, [u16; 3]) {
-    let ctx = PlanContext::new(setup.clone()).unwrap();
+    let ctx = PlanContext::new(setup.pass()).unwrap();
     let from = ctx.waypoint(Waypoint::Park);
     let to = ctx.waypoint(Waypoint::AboveP1);
     let reference =
@@ -87,7 +87,7 @@ fn tick_p_dob_ilc(bencher: Bencher) {
         loop_bus,
         LoopConfig::default(),
         setup.controller,
-        MachineSpec::default(),
+        MachineSpec::default().encoders(),
         ends,
     )
     .unwrap();

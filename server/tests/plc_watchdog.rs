@@ -6,14 +6,14 @@
 #![allow(clippy::unwrap_used)]
 
 use control_core::controller::ControllerKind;
-use control_core::sim::Excavator;
-use control_core::sim::lockstep::Setup;
 use excavator::can::{
     CanBus, ControllerHeartbeat, ControllerState, MemoryBus, Message, PlcStatus, Receiver,
     TxCounters, ValveCommands,
 };
 use excavator::plc::{PlcConfig, VirtualPlc};
 use excavator::rt::{PlanContext, Waypoint};
+use excavator_sim::Excavator;
+use excavator_sim::lockstep::Setup;
 use socketcan::{CanFrame, EmbeddedFrame, StandardId};
 
 const PERIOD_US: u64 = 10_000;
@@ -46,7 +46,7 @@ const ENABLE: ControllerHeartbeat = ControllerHeartbeat {
 impl Harness {
     fn new() -> Self {
         let setup = Setup::thesis(ControllerKind::P, 1);
-        let ctx = PlanContext::new(setup.clone()).unwrap();
+        let ctx = PlanContext::new(setup.pass()).unwrap();
         let machine = Excavator::new(
             setup.machine,
             setup.soil.clone(),

@@ -10,14 +10,13 @@ mod rt_common;
 use std::time::{Duration, Instant};
 
 use control_core::controller::ControllerKind;
-use control_core::sim::lockstep::Setup;
 use excavator::can::ValveCommands;
 use excavator::clock::RealClock;
+use excavator::plc::{VirtualRig, virtual_setup};
 use excavator::rt::control_loop::ResetRefusal;
 use excavator::rt::sched::RtPolicy;
-use excavator::rt::{
-    EStopSource, LoopEvent, LoopFault, LoopState, Rig, RigConfig, TickTelemetry, Waypoint,
-};
+use excavator::rt::{EStopSource, LoopEvent, LoopFault, LoopState, TickTelemetry, Waypoint};
+use excavator_sim::lockstep::Setup;
 use rt_common::Manual;
 
 fn estop_fault(t: &TickTelemetry) -> Option<LoopFault> {
@@ -79,10 +78,10 @@ fn api_estop_is_on_the_bus_at_the_next_tick() {
 
 #[test]
 fn api_estop_from_another_thread_is_neutral_within_2_ticks_on_the_real_clock() {
-    let mut config = RigConfig::new(Setup::thesis(ControllerKind::P, 1));
+    let (mut config, mut machine) = virtual_setup(&Setup::thesis(ControllerKind::P, 1));
     config.loop_policy = RtPolicy::NONE;
-    config.plc_policy = RtPolicy::NONE;
-    let mut rig = Rig::start_virtual(config, RealClock::new().unwrap()).unwrap();
+    machine.plc_policy = RtPolicy::NONE;
+    let mut rig = VirtualRig::start(config, machine, RealClock::new().unwrap()).unwrap();
     let control = std::sync::Arc::clone(rig.control());
     let runner = rig.runner();
     let mut worst = 0;

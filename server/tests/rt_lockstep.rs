@@ -7,22 +7,18 @@
 use control_core::CONTROL_PERIOD_S;
 use control_core::controller::{ArmController, ControllerConfig, ControllerKind, TickStatus};
 use control_core::metrics::PassRecord;
-use control_core::sim::Excavator;
-use control_core::sim::lockstep::Setup;
 use excavator::can::{ArmValveCommand, Message};
 use excavator::clock::SimClock;
+use excavator::plc::{VirtualRig, virtual_setup};
 use excavator::rt::plan::{PASS_SETTLE_TICKS, TRANSIT_SETTLE_TICKS};
-use excavator::rt::{
-    LoopEvent, PassReport, PlanContext, PlanSpec, Rig, RigConfig, TickTelemetry, Waypoint,
-};
+use excavator::rt::{LoopEvent, PassReport, PlanContext, PlanSpec, TickTelemetry, Waypoint};
+use excavator_sim::Excavator;
+use excavator_sim::lockstep::Setup;
 
 /// One pass through the realtime path; returns the report and every telemetry sample.
 fn rt_pass(kind: ControllerKind, seed: u64, speed: f64) -> (PassReport, Vec<TickTelemetry>) {
-    let mut rig = Rig::start_virtual(
-        RigConfig::new(Setup::thesis(kind, seed)),
-        SimClock::new(speed).unwrap(),
-    )
-    .unwrap();
+    let (config, machine) = virtual_setup(&Setup::thesis(kind, seed));
+    let mut rig = VirtualRig::start(config, machine, SimClock::new(speed).unwrap()).unwrap();
     let mut seen = Vec::new();
     let runner = rig.runner();
     runner.reset().unwrap();
@@ -55,7 +51,7 @@ fn through_codec(valve_ma: [f64; 3]) -> [f64; 3] {
 /// loaded, and every command through the codec.
 fn reference_pass(kind: ControllerKind, seed: u64, idle: u64) -> (PassReport, f64) {
     let setup = Setup::thesis(kind, seed);
-    let mut ctx = PlanContext::new(setup.clone()).unwrap();
+    let mut ctx = PlanContext::new(setup.pass()).unwrap();
     let mut m = Excavator::new(
         setup.machine,
         setup.soil.clone(),
@@ -113,7 +109,7 @@ fn reference_pass(kind: ControllerKind, seed: u64, idle: u64) -> (PassReport, f6
     ctx.learn(&record).unwrap();
     let report = PassReport {
         pass: 1,
-        outcome: control_core::sim::lockstep::PassOutcome {
+        outcome: control_core::sequence::PassOutcome {
             metrics,
             soil_removed_m3: m.truth().dumped_m3 - dumped_before,
             faulted: false,

@@ -8,14 +8,16 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use control_core::controller::ControllerKind;
-use control_core::sim::lockstep::Setup;
 use excavator::can::candump::read_log;
 use excavator::can::{Message, MessageKind};
+use excavator::clock::Clock;
 use excavator::clock::{RealClock, SimClock};
+use excavator::plc::{VirtualRig, virtual_setup};
 use excavator::rt::record::{RunMeta, meta_path};
 use excavator::rt::replay::{replay, replay_file};
 use excavator::rt::sched::RtPolicy;
-use excavator::rt::{LoopEvent, Rig, RigConfig, Waypoint};
+use excavator::rt::{LoopEvent, Waypoint};
+use excavator_sim::lockstep::Setup;
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("excavator-rt-replay-{}", std::process::id()));
@@ -23,22 +25,29 @@ fn temp(name: &str) -> PathBuf {
     dir.join(name)
 }
 
-fn config(kind: ControllerKind, seed: u64, path: &Path) -> RigConfig {
-    let mut config = RigConfig::new(Setup::thesis(kind, seed));
+/// The virtual machine with every frame recorded to `path`, no realtime scheduling.
+fn start<C: Clock + 'static>(
+    kind: ControllerKind,
+    seed: u64,
+    path: &Path,
+    clock: C,
+) -> VirtualRig<C> {
+    let (mut config, mut machine) = virtual_setup(&Setup::thesis(kind, seed));
     config.candump = Some(path.to_owned());
     config.loop_policy = RtPolicy::NONE;
-    config.plc_policy = RtPolicy::NONE;
-    config
+    machine.plc_policy = RtPolicy::NONE;
+    VirtualRig::start(config, machine, clock).unwrap()
 }
 
 /// Two passes of P-DOB-ILC (the second with the ILC prediction learned from the
 /// first), then a third pass interrupted by an e-stop, a reset, and a fourth pass.
 fn record_lockstep(path: &Path, seed: u64) -> u64 {
-    let mut rig = Rig::start_virtual(
-        config(ControllerKind::PDobIlc, seed, path),
+    let mut rig = start(
+        ControllerKind::PDobIlc,
+        seed,
+        path,
         SimClock::new(0.0).unwrap(),
-    )
-    .unwrap();
+    );
     let runner = rig.runner();
     runner.reset().unwrap();
     let p1 = runner.run_pass().unwrap();
@@ -69,8 +78,8 @@ fn record_lockstep(path: &Path, seed: u64) -> u64 {
     runner.reset().unwrap();
     runner.run_pass().unwrap();
     let report = rig.finish().unwrap();
-    assert_eq!(report.recording.unwrap().dropped, 0);
-    report.loop_summary.unwrap().ticks
+    assert_eq!(report.rig.recording.unwrap().dropped, 0);
+    report.rig.loop_summary.unwrap().ticks
 }
 
 #[test]
@@ -93,11 +102,7 @@ fn a_lockstep_recording_replays_with_no_command_differing() {
 #[test]
 fn a_real_time_recording_replays_with_no_command_differing() {
     let path = temp("realtime.log");
-    let mut rig = Rig::start_virtual(
-        config(ControllerKind::PDob, 2, &path),
-        RealClock::new().unwrap(),
-    )
-    .unwrap();
+    let mut rig = start(ControllerKind::PDob, 2, &path, RealClock::new().unwrap());
     let runner = rig.runner();
     runner.reset().unwrap();
     runner.transit(Waypoint::AboveP1, 0.5).unwrap();
@@ -110,11 +115,7 @@ fn a_real_time_recording_replays_with_no_command_differing() {
 #[test]
 fn a_tampered_recording_does_not_replay() {
     let path = temp("tampered-source.log");
-    let mut rig = Rig::start_virtual(
-        config(ControllerKind::P, 4, &path),
-        SimClock::new(0.0).unwrap(),
-    )
-    .unwrap();
+    let mut rig = start(ControllerKind::P, 4, &path, SimClock::new(0.0).unwrap());
     rig.runner().reset().unwrap();
     rig.runner().transit(Waypoint::AboveP1, 2.5).unwrap();
     rig.finish().unwrap();
@@ -150,11 +151,12 @@ fn the_same_seed_records_the_same_bytes() {
     let a = temp("same-a.log");
     let b = temp("same-b.log");
     for path in [&a, &b] {
-        let mut rig = Rig::start_virtual(
-            config(ControllerKind::PDobIlc, 8, path),
+        let mut rig = start(
+            ControllerKind::PDobIlc,
+            8,
+            path,
             SimClock::new(0.0).unwrap(),
-        )
-        .unwrap();
+        );
         rig.runner().reset().unwrap();
         rig.runner().run_pass().unwrap();
         rig.finish().unwrap();
@@ -177,15 +179,11 @@ fn log2long_reads_the_recording() {
         return;
     }
     let path = temp("log2long.log");
-    let mut rig = Rig::start_virtual(
-        config(ControllerKind::P, 1, &path),
-        SimClock::new(0.0).unwrap(),
-    )
-    .unwrap();
+    let mut rig = start(ControllerKind::P, 1, &path, SimClock::new(0.0).unwrap());
     rig.runner().reset().unwrap();
     rig.runner().transit(Waypoint::AboveP1, 1.0).unwrap();
     let report = rig.finish().unwrap();
-    let frames = report.recording.unwrap().frames;
+    let frames = report.rig.recording.unwrap().frames;
     let out = Command::new("sh")
         .arg("-c")
         .arg(format!("log2long < '{}'", path.display()))

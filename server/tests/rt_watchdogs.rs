@@ -10,8 +10,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use control_core::controller::ControllerKind;
-use control_core::sim::Excavator;
-use control_core::sim::lockstep::Setup;
 use excavator::can::{MemoryBus, ValveCommands};
 use excavator::clock::{Clock, SimClock};
 use excavator::plc::{PlcConfig, VirtualPlc};
@@ -21,6 +19,8 @@ use excavator::rt::{
     ControlLoop, LoopEvent, LoopFault, LoopPlan, LoopState, PlanContext, PlanKind, PlanSpec,
     TickTelemetry, Waypoint, channels,
 };
+use excavator_sim::Excavator;
+use excavator_sim::lockstep::Setup;
 use rt_common::Manual;
 
 /// Armed and moving towards p1 for `ticks` ticks.
@@ -250,7 +250,7 @@ fn the_loop_thread_counts_late_wakeups_as_missed_deadlines() {
     // Loop and virtual PLC on their own threads, on simulated time at 50× real time;
     // the loop's clock reports some wake-ups 3 ms late (beyond the 2.5 ms slack).
     let setup = Setup::thesis(ControllerKind::P, 1);
-    let ctx = PlanContext::new(setup.clone()).unwrap();
+    let ctx = PlanContext::new(setup.pass()).unwrap();
     let (loop_bus, plc_bus) = MemoryBus::pair();
     let (ends, mut sup) = channels();
     let control = Arc::clone(&sup.control);
@@ -258,7 +258,7 @@ fn the_loop_thread_counts_late_wakeups_as_missed_deadlines() {
         loop_bus,
         LoopConfig::default(),
         setup.controller,
-        setup.machine,
+        setup.machine.encoders(),
         ends,
     )
     .unwrap();

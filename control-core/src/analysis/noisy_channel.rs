@@ -48,8 +48,8 @@ use crate::error::{ParamError, non_negative, positive};
 
 /// σ_d² inferred from Table 2.1 rows s1 and s2 (see module doc).
 pub const DEFAULT_DISTURBANCE_VAR: f64 = 2.2355;
-/// Sample time of the ZOH discretisation of eq (2.24), s.
-pub const DEFAULT_SAMPLE_PERIOD_S: f64 = 0.01;
+/// Sample time of the ZOH discretisation of eq (2.24), s: the control period.
+pub const DEFAULT_SAMPLE_PERIOD_S: f64 = crate::CONTROL_PERIOD_S;
 /// Default simulation length, samples (655 s at 100 Hz).
 pub const DEFAULT_SAMPLES: usize = 1 << 16;
 /// Default Welch segment length.

@@ -33,17 +33,20 @@ use thiserror::Error;
 
 /// The bus bit rate (thesis Table A.2).
 pub const BITRATE_BPS: u32 = 250_000;
-/// The cycle time of every message (`GenMsgCycleTime` in the DBC): 100 Hz.
-pub const CYCLE_TIME_US: u64 = 10_000;
+/// The cycle time of every message (`GenMsgCycleTime` in the DBC): the control period.
+pub const CYCLE_TIME_US: u64 = control_core::CONTROL_PERIOD_NS / 1000;
 /// A message is stale after this many cycles without an accepted frame
 /// (SERVICE.md: "feedback frames stale for more than 5 ticks → neutral + latched fault").
 pub const STALE_AFTER_CYCLES: u64 = 5;
 /// [`STALE_AFTER_CYCLES`] in microseconds.
 pub const STALE_AFTER_US: u64 = STALE_AFTER_CYCLES * CYCLE_TIME_US;
 /// Valve command full scale, ±10 mA (the PLC maps it to the D633's 4–20 mA).
-pub const VALVE_LIMIT_MA: f64 = 10.0;
+pub use control_core::VALVE_LIMIT_MA;
+/// A valve command's scale on the bus, mA per bit (the DBC's factor; the lockstep
+/// simulation rounds to it too).
+pub use control_core::sequence::BUS_COMMAND_RESOLUTION_MA;
 /// Largest count of a 12-bit absolute encoder.
-pub const ENCODER_COUNT_MAX: u16 = 4095;
+pub const ENCODER_COUNT_MAX: u16 = control_core::sensors::ENCODER_COUNTS - 1;
 /// Largest pressure a frame can carry: 4095 × 10 kPa.
 pub const PRESSURE_MAX_PA: f64 = 40.95e6;
 /// The rolling counter counts modulo this.
@@ -119,7 +122,7 @@ impl SignalSpec {
             start_bit,
             size_bits: 16,
             signed: true,
-            factor: 0.001,
+            factor: BUS_COMMAND_RESOLUTION_MA,
             offset: 0.0,
             min: -VALVE_LIMIT_MA,
             max: VALVE_LIMIT_MA,

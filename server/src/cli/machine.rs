@@ -9,16 +9,18 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use control_core::controller::{ControllerKind, UnknownController};
-use control_core::sim::lockstep::Setup;
 use excavator::can::SocketCanBus;
 use excavator::can::codec::{
     BITRATE_BPS, CYCLE_TIME_US, MessageKind, bus_load, bus_traffic_bps, frame_bits_worst_case,
 };
 use excavator::clock::{Clock, RealClock, SimClock};
-use excavator::rt::bench::{LoopBenchReport, bench_loop};
+use excavator::plc::PlcSummary;
+use excavator::plc::bench::{LoopBenchReport, bench_loop};
+use excavator::plc::{VirtualRig, virtual_setup};
 use excavator::rt::replay::replay_file;
 use excavator::rt::sched::RtPolicy;
-use excavator::rt::{LoopFault, Rig, RigConfig, RigReport};
+use excavator::rt::{LoopFault, PassReport, PassRunner, Rig, RigReport};
+use excavator_sim::lockstep::Setup;
 use serde::Serialize;
 
 use super::sim::PassJson;
@@ -118,54 +120,72 @@ struct RunPassJson {
 }
 
 pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
+    let args = &args;
     if args.passes == 0 || args.passes > 20 {
         bail!("--passes must be between 1 and 20, got {}", args.passes);
     }
     if let Some(path) = &args.candump {
         super::check_output_path(path)?;
     }
-    let setup = Setup::thesis(args.controller, args.seed);
-    let mut config = RigConfig::new(setup);
+    let (mut config, machine) = virtual_setup(&Setup::thesis(args.controller, args.seed));
     config.candump = args.candump.clone();
+    let started = Instant::now();
     if let Some(iface) = &args.can {
+        if args.sim_speed.is_some() {
+            bail!("--sim-speed runs the simulated machine; it cannot be used with --can");
+        }
         // Opened first: on a machine without the interface nothing else starts.
         let bus =
             SocketCanBus::open(iface).map_err(|err| anyhow::anyhow!("--can {iface}: {err}"))?;
         config.iface = iface.clone();
-        return match args.sim_speed {
-            Some(_) => {
-                bail!("--sim-speed runs the simulated machine; it cannot be used with --can")
-            }
-            None => {
-                let rig = Rig::start_on_bus(config, RealClock::new()?, bus)?;
-                drive(rig, &args, None, iface.clone())
-            }
-        };
+        let mut rig = Rig::start(config, RealClock::new()?, bus, None)?;
+        let reports = dig(rig.runner(), args.passes);
+        let report = rig.finish()?;
+        return print_run(
+            args,
+            reports?,
+            Run::new(report, None, f64::NAN, iface.clone(), None, started),
+        );
     }
+    let transport = "virtual PLC".to_owned();
     match args.sim_speed {
         None => {
-            let rig = Rig::start_virtual(config, RealClock::new()?)?;
-            drive(rig, &args, None, "virtual PLC".to_owned())
+            let mut rig = VirtualRig::start(config, machine, RealClock::new()?)?;
+            let reports = dig(rig.runner(), args.passes);
+            let report = rig.finish()?;
+            let run = Run::new(
+                report.rig,
+                report.plc_summary,
+                report.sim_time_s,
+                transport,
+                None,
+                started,
+            );
+            print_run(args, reports?, run)
         }
         Some(speed) => {
-            let mut rig = Rig::start_virtual(config, SimClock::new(speed)?)?;
+            let mut rig = VirtualRig::start(config, machine, SimClock::new(speed)?)?;
             rig.set_sim_speed(Some(speed));
-            drive(rig, &args, Some(speed), "virtual PLC".to_owned())
+            let reports = dig(rig.runner(), args.passes);
+            let report = rig.finish()?;
+            let run = Run::new(
+                report.rig,
+                report.plc_summary,
+                report.sim_time_s,
+                transport,
+                Some(speed),
+                started,
+            );
+            print_run(args, reports?, run)
         }
     }
 }
 
-fn drive<C: Clock + 'static>(
-    mut rig: Rig<C>,
-    args: &RunPassArgs,
-    sim_speed: Option<f64>,
-    transport: String,
-) -> anyhow::Result<()> {
-    let started = Instant::now();
-    let runner = rig.runner();
+/// Resets the machine and digs up to `passes` passes, stopping at a faulted one.
+fn dig<C: Clock>(runner: &mut PassRunner<C>, passes: usize) -> anyhow::Result<Vec<PassReport>> {
     runner.reset().context("resetting the machine")?;
-    let mut reports = Vec::with_capacity(args.passes);
-    for _ in 0..args.passes {
+    let mut reports = Vec::with_capacity(passes);
+    for _ in 0..passes {
         let pass = runner.run_pass().context("running the pass")?;
         let faulted = pass.outcome.faulted;
         reports.push(pass);
@@ -173,19 +193,59 @@ fn drive<C: Clock + 'static>(
             break;
         }
     }
+    Ok(reports)
+}
+
+/// How a run went, whatever was behind the bus.
+struct Run {
+    report: RigReport,
+    plc: Option<PlcSummary>,
+    sim_time_s: f64,
+    transport: String,
+    sim_speed: Option<f64>,
+    wall_time_s: f64,
+}
+
+impl Run {
+    fn new(
+        report: RigReport,
+        plc: Option<PlcSummary>,
+        sim_time_s: f64,
+        transport: String,
+        sim_speed: Option<f64>,
+        started: Instant,
+    ) -> Self {
+        Self {
+            report,
+            plc,
+            sim_time_s,
+            transport,
+            sim_speed,
+            wall_time_s: started.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+fn print_run(args: &RunPassArgs, reports: Vec<PassReport>, run: Run) -> anyhow::Result<()> {
     let passes = reports
         .iter()
         .map(|p| PassJson::new(p.pass as usize, &p.outcome))
         .collect();
     let fault = reports.last().and_then(|p| p.fault);
-    let report: RigReport = rig.finish()?;
-    let wall_time_s = started.elapsed().as_secs_f64();
+    let Run {
+        report,
+        plc,
+        sim_time_s,
+        transport,
+        sim_speed,
+        wall_time_s,
+    } = run;
     let summary = report.loop_summary;
     let out = RunPassJson {
         controller: args.controller.to_string(),
         seed: args.seed,
         passes,
-        sim_time_s: report.sim_time_s.unwrap_or(f64::NAN),
+        sim_time_s,
         wall_time_s,
         machine: MachineJson {
             clock: if sim_speed.is_some() { "sim" } else { "real" },
@@ -196,7 +256,7 @@ fn drive<C: Clock + 'static>(
             telemetry_dropped: summary.map_or(0, |s| s.telemetry_dropped),
             sched_fifo: summary.is_some_and(|s| s.rt.sched_fifo),
             memory_locked: summary.is_some_and(|s| s.rt.memory_locked),
-            plc_commands_rejected: report.plc_summary.map(|s| s.commands_rejected),
+            plc_commands_rejected: plc.map(|s| s.commands_rejected),
             bus_load: bus_load(BITRATE_BPS),
             fault,
             candump: match (&report.candump, report.recording) {

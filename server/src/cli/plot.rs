@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{Context, anyhow};
 use plotters::prelude::*;
 
-use super::sim::ControllerCurves;
+use excavator_sim::experiments::ControllerCurves;
 
 const COLOURS: [RGBColor; 5] = [
     RGBColor(0, 0, 0),

@@ -6,15 +6,14 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use control_core::CONTROL_PERIOD_S;
 use control_core::controller::{ControllerKind, UnknownController};
-use control_core::filter::Butterworth;
-use control_core::joint::{Joint, derivative, identify, rad_to_deg};
-use control_core::metrics::{PassRecord, relative_improvement};
-use control_core::sim::lockstep::{
-    Lockstep, MAX_PASSES_PER_CUT, PassOutcome, Setup, TrenchSpec, trench,
+use control_core::joint::Joint;
+use excavator_sim::experiments::{CompareJson, compare, identify_joints};
+use excavator_sim::lockstep::{
+    Lockstep, MAX_PASSES_PER_CUT, MAX_TRENCH_LENGTH_M, PassOutcome, Setup, TrenchSpec, trench,
 };
-use control_core::sim::soil::{SOIL_PRESETS, SoilSpec};
-use control_core::{CONTROL_PERIOD_S, JointModel};
+use excavator_sim::soil::{SOIL_PRESETS, SoilSpec};
 use serde::Serialize;
 
 fn parse_controller(s: &str) -> Result<ControllerKind, UnknownController> {
@@ -206,7 +205,8 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<()> {
             rms_target_m: args.rms_target_m,
             max_passes_per_cut: args.max_passes_per_cut,
         };
-        spec.validate().context("invalid trench")?;
+        spec.validate(MAX_TRENCH_LENGTH_M)
+            .context("invalid trench")?;
         let cuts = trench(setup, &spec)?;
         let total_passes = cuts.iter().map(|c| c.passes.len()).sum();
         let sim_time_s = cuts
@@ -339,60 +339,6 @@ fn parse_seeds(s: &str) -> anyhow::Result<Vec<u64>> {
     Ok((a..=b).collect())
 }
 
-#[derive(Debug, Serialize)]
-pub struct ControllerCurves {
-    pub mean_dxy_rms_m_by_pass: Vec<f64>,
-    pub mean_theta_rms_rad_by_pass: Vec<f64>,
-    /// Extension: mean overshoot below the profile and boom saturation by pass.
-    pub mean_overshoot_m_by_pass: Vec<f64>,
-    pub mean_boom_saturation_by_pass: Vec<f64>,
-}
-
-#[derive(Debug, Serialize)]
-pub struct RiJson {
-    #[serde(rename = "p-ilc_vs_p")]
-    pub p_ilc_vs_p: f64,
-    #[serde(rename = "p-dob-ilc_vs_p-dob")]
-    pub p_dob_ilc_vs_p_dob: f64,
-    #[serde(rename = "p-dob-ilc_vs_p-ilc")]
-    pub p_dob_ilc_vs_p_ilc: f64,
-}
-
-#[derive(Debug, Serialize)]
-pub struct CompareJson {
-    pub controllers: std::collections::BTreeMap<String, ControllerCurves>,
-    pub ri: RiJson,
-    pub seeds: Vec<u64>,
-    pub wall_time_s: f64,
-}
-
-/// Runs `f` over `items` on all cores (bounded: one worker per core), in order.
-pub fn parallel_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    let workers = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(items.len().max(1));
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let mut slots: Vec<Option<R>> = (0..items.len()).map(|_| None).collect();
-    let results = std::sync::Mutex::new(&mut slots);
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    if i >= items.len() {
-                        break;
-                    }
-                    let r = f(&items[i]);
-                    if let Ok(mut slots) = results.lock() {
-                        slots[i] = Some(r);
-                    }
-                }
-            });
-        }
-    });
-    slots.into_iter().flatten().collect()
-}
-
 pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
     if args.passes < 2 || args.passes > MAX_PASSES_PER_CUT {
         bail!(
@@ -404,7 +350,10 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
         super::check_output_path(plot)?;
     }
     let seeds = parse_seeds(&args.seeds)?;
-    let out = compare(&args.soil, &seeds, args.passes)?;
+    let base = args.soil.setup(ControllerKind::P, seeds[0])?;
+    let started = Instant::now();
+    let mut out = compare(&base, &seeds, args.passes)?;
+    out.wall_time_s = started.elapsed().as_secs_f64();
     if let Some(plot) = &args.plot {
         super::plot::figure_6_4(plot, &out.controllers, seeds.len())?;
     }
@@ -416,64 +365,6 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
         println!("plot written to {}", plot.display());
     }
     Ok(())
-}
-
-/// The five controllers on every seed, `passes` passes each, in parallel.
-pub fn compare(soil: &SoilArgs, seeds: &[u64], passes: usize) -> anyhow::Result<CompareJson> {
-    if passes == 0 || seeds.is_empty() {
-        bail!("compare needs at least one seed and one pass");
-    }
-    // Validate once before fanning out.
-    soil.setup(ControllerKind::P, seeds[0])?;
-    let started = Instant::now();
-    let jobs: Vec<(ControllerKind, u64)> = ControllerKind::ALL
-        .iter()
-        .flat_map(|&k| seeds.iter().map(move |&s| (k, s)))
-        .collect();
-    let results = parallel_map(&jobs, |&(kind, seed)| -> anyhow::Result<Vec<PassOutcome>> {
-        let mut sim = Lockstep::new(soil.setup(kind, seed)?)?;
-        (0..passes).map(|_| Ok(sim.run_pass()?)).collect()
-    });
-    let mut controllers = std::collections::BTreeMap::new();
-    for kind in ControllerKind::ALL {
-        let runs: Vec<&Vec<PassOutcome>> = jobs
-            .iter()
-            .zip(&results)
-            .filter(|((k, _), _)| *k == kind)
-            .map(|(_, r)| r.as_ref().map_err(|e| anyhow::anyhow!("{e:#}")))
-            .collect::<anyhow::Result<_>>()?;
-        let mean = |f: &dyn Fn(&PassOutcome) -> f64| -> Vec<f64> {
-            (0..passes)
-                .map(|p| runs.iter().map(|r| f(&r[p])).sum::<f64>() / runs.len() as f64)
-                .collect()
-        };
-        controllers.insert(
-            kind.to_string(),
-            ControllerCurves {
-                mean_dxy_rms_m_by_pass: mean(&|o| o.metrics.dxy_rms_m),
-                mean_theta_rms_rad_by_pass: mean(&|o| o.metrics.theta_rms_rad),
-                mean_overshoot_m_by_pass: mean(&|o| o.metrics.overshoot_m),
-                mean_boom_saturation_by_pass: mean(&|o| o.metrics.saturation[0]),
-            },
-        );
-    }
-    let curve = |k: &str| &controllers[k].mean_dxy_rms_m_by_pass;
-    let ri = |a: &str, b: &str| -> anyhow::Result<f64> {
-        if passes < 2 {
-            return Ok(f64::NAN);
-        }
-        Ok(relative_improvement(curve(a), curve(b))?)
-    };
-    Ok(CompareJson {
-        ri: RiJson {
-            p_ilc_vs_p: ri("p-ilc", "p")?,
-            p_dob_ilc_vs_p_dob: ri("p-dob-ilc", "p-dob")?,
-            p_dob_ilc_vs_p_ilc: ri("p-dob-ilc", "p-ilc")?,
-        },
-        controllers,
-        seeds: seeds.to_vec(),
-        wall_time_s: started.elapsed().as_secs_f64(),
-    })
 }
 
 fn print_compare(out: &CompareJson, seeds: &str) {
@@ -507,33 +398,6 @@ pub struct IdentifyArgs {
     json: bool,
 }
 
-#[derive(Debug, Serialize)]
-pub struct JointId {
-    pub kv_deg_per_s_per_ma: f64,
-    pub tau_s: f64,
-    pub rms_error_deg_per_s: f64,
-    pub mean_speed_deg_per_s: f64,
-    /// Extension: the RMS error on this pass of the model identified in free motion
-    /// (the thesis's 4.1 → 18.9 deg/s comparison).
-    pub free_motion_model_rms_error_deg_per_s: f64,
-    /// Extension: Table 3.1's values for this joint.
-    pub thesis_kv_deg_per_s_per_ma: f64,
-    pub thesis_tau_s: f64,
-}
-
-/// One recorded pass of the P controller (free motion or in soil).
-fn recorded_pass(setup: Setup, free_motion: bool) -> anyhow::Result<PassRecord> {
-    let mut sim = if free_motion {
-        Lockstep::free_motion(setup)?
-    } else {
-        Lockstep::new(setup)?
-    };
-    sim.run_pass()?;
-    sim.last_record()
-        .cloned()
-        .context("the pass recorded nothing")
-}
-
 pub fn run_identify(args: IdentifyArgs) -> anyhow::Result<()> {
     let setup = args.soil.setup(ControllerKind::P, args.seed)?;
     let out = identify_joints(setup, args.in_soil)?;
@@ -563,58 +427,4 @@ pub fn run_identify(args: IdentifyArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// Section 3.1.4: eq (3.1) identified per joint from a P-controlled pass of the cut in
-/// free motion, or in soil (with the free-motion model's error on that pass).
-pub fn identify_joints(
-    setup: Setup,
-    in_soil: bool,
-) -> anyhow::Result<std::collections::BTreeMap<&'static str, JointId>> {
-    let free = recorded_pass(setup.clone(), true)?;
-    let record = if in_soil {
-        recorded_pass(setup, false)?
-    } else {
-        free.clone()
-    };
-    let mut out = std::collections::BTreeMap::new();
-    // Velocity from the 12-bit encoders by central differences; command and velocity
-    // both low-passed by the same zero-phase filter (5 Hz, well above the joints'
-    // bandwidth), which leaves the relation of eq (3.1) intact and removes the
-    // quantisation noise the feedback would otherwise correlate with the command.
-    let lowpass = Butterworth::lowpass(2, 5.0, 1.0 / CONTROL_PERIOD_S)?;
-    let smooth = |x: &[f64]| lowpass.filtfilt(x);
-    for joint in Joint::ALL {
-        let j = joint.index();
-        let velocity = |r: &PassRecord| smooth(&derivative(&r.measured_rad[j], CONTROL_PERIOD_S));
-        let (free_u, free_w) = (smooth(&free.valve_ma[j])?, velocity(&free)?);
-        let (u, measured) = (smooth(&record.valve_ma[j])?, velocity(&record)?);
-        let free_id = identify(&free_u, &free_w, CONTROL_PERIOD_S)?;
-        let id = identify(&u, &measured, CONTROL_PERIOD_S)?;
-        // The free-motion model predicting this pass.
-        let predicted = free_id
-            .model
-            .simulate_velocity(&u, CONTROL_PERIOD_S, measured[0]);
-        let free_rms = (predicted
-            .iter()
-            .zip(&measured)
-            .map(|(p, m)| (p - m).powi(2))
-            .sum::<f64>()
-            / measured.len().max(1) as f64)
-            .sqrt();
-        let thesis = JointModel::thesis(joint);
-        out.insert(
-            joint.name(),
-            JointId {
-                kv_deg_per_s_per_ma: rad_to_deg(id.model.kv_rad_per_s_per_ma),
-                tau_s: id.model.tau_s,
-                rms_error_deg_per_s: rad_to_deg(id.rms_error_rad_per_s),
-                mean_speed_deg_per_s: rad_to_deg(id.mean_speed_rad_per_s),
-                free_motion_model_rms_error_deg_per_s: rad_to_deg(free_rms),
-                thesis_kv_deg_per_s_per_ma: rad_to_deg(thesis.kv_rad_per_s_per_ma),
-                thesis_tau_s: thesis.tau_s,
-            },
-        );
-    }
-    Ok(out)
 }

@@ -1,7 +1,7 @@
 //! `excavator tillage …`: the 1D tillage benchmark of thesis section 5.3 (Table 5.1,
 //! Fig 5.8, Table 5.2). Runs the five controllers over a sweep of stiction fields
 //! (by default the thesis's 4,112 fields: 257 σ_x × 16 σ_y, see
-//! `control_core::tillage::FieldGrid::thesis`), 10 iterations each with the ILC reset
+//! `excavator_sim::tillage::FieldGrid::thesis`), 10 iterations each with the ILC reset
 //! per field, in parallel over fields, and reports the range of RMS tracking errors per
 //! controller (Fig 5.8 f). `--plot` draws the simulated Fig 5.8 as SVG: one
 //! predictability × reactability heat map per controller, (a)–(e), and the ranges (f).
@@ -17,7 +17,7 @@ use std::time::Instant;
 
 use anyhow::{Context, anyhow, bail};
 use clap::Args;
-use control_core::tillage::{
+use excavator_sim::tillage::{
     FieldGrid, FieldResult, RmsRange, Sweep, THESIS_FIELD_COUNT, THESIS_ITERATIONS, TillageConfig,
     TillageController, summarize,
 };
@@ -247,7 +247,7 @@ mod plot {
     use std::path::Path;
 
     use anyhow::anyhow;
-    use control_core::tillage::{FieldGrid, FieldResult, RmsRange, TillageController};
+    use excavator_sim::tillage::{FieldGrid, FieldResult, RmsRange, TillageController};
     use plotters::coord::Shift;
     use plotters::prelude::*;
 

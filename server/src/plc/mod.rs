@@ -1,4 +1,4 @@
-//! The virtual PLC: the simulated excavator (`control_core::sim::Excavator`) behind a
+//! The virtual PLC: the simulated excavator (`excavator_sim::Excavator`) behind a
 //! model of the thesis's Moog M2000 PLCs and safety cards (Appendix A), speaking the
 //! frames of `deploy/excavator.dbc` on any [`CanBus`] — the mock hardware of
 //! ros2_control, so the whole realtime path runs without a machine.
@@ -21,11 +21,14 @@
 //!   locking (B) and stopping the engine (D) are reported but not simulated.
 //!
 //! For tests it can also fall silent, wholly or per message ([`PlcControl`]).
+//!
+//! [`rig`] wires it to the realtime loop ([`VirtualRig`]); [`bench`](mod@bench) measures
+//! the loop's lateness on it.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use control_core::sim::{Excavator, TruthState};
+use excavator_sim::{Excavator, SensorReadings, TruthState};
 use serde::Serialize;
 
 use crate::can::{
@@ -36,6 +39,11 @@ use crate::can::{
 use crate::clock::{Clock, NS_PER_US, next_deadline_after};
 use crate::rt::sched::{self, RtPolicy, RtStatus};
 use crate::rt::{PERIOD_NS, PLC_PHASE_NS};
+
+pub mod bench;
+pub mod rig;
+
+pub use rig::{VirtualMachine, VirtualReport, VirtualRig, virtual_setup};
 
 /// Supply pressure below which the PLC reports `FaultSupplyPressureLow`: the
 /// accumulator pre-charge (Table A.2).
@@ -317,7 +325,7 @@ impl<B: CanBus> VirtualPlc<B> {
         self.send_feedback(status, &sensors);
     }
 
-    fn send_feedback(&mut self, status: PlcStatus, sensors: &control_core::sim::SensorReadings) {
+    fn send_feedback(&mut self, status: PlcStatus, sensors: &SensorReadings) {
         self.status = status;
         self.rejected_seen = rejected(&self.receiver.stats());
         let [c0, c1, c2] = sensors.encoder_counts;

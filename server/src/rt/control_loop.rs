@@ -33,7 +33,7 @@ use control_core::controller::{
     ArmCommand, ArmController, ControllerConfig, ControllerKind, Fault, JointSample, PassPlan,
     TickStatus,
 };
-use control_core::sim::{Excavator, MachineSpec};
+use control_core::sensors::EncoderCalibration;
 use serde::Serialize;
 use thiserror::Error;
 
@@ -496,7 +496,7 @@ struct Active {
 #[derive(Debug)]
 pub struct ControlLoop<B: CanBus> {
     config: LoopConfig,
-    machine: MachineSpec,
+    calibration: EncoderCalibration,
     bus: B,
     receiver: Receiver,
     tx: TxCounters,
@@ -521,13 +521,13 @@ pub struct ControlLoop<B: CanBus> {
 }
 
 impl<B: CanBus> ControlLoop<B> {
-    /// A loop for `controller` on `bus`, reading encoders with the calibration of
-    /// `machine`. It starts latched.
+    /// A loop for `controller` on `bus`, reading encoders with `encoders`. It starts
+    /// latched.
     pub fn new(
         bus: B,
         config: LoopConfig,
         controller: ControllerConfig,
-        machine: MachineSpec,
+        encoders: EncoderCalibration,
         ends: LoopEnds,
     ) -> Result<Self, ParamError> {
         let pass = ArmController::new(controller)?;
@@ -539,7 +539,7 @@ impl<B: CanBus> ControlLoop<B> {
         let seen_abort = ends.control.abort_seq.load(Ordering::Acquire);
         Ok(Self {
             config,
-            machine,
+            calibration: encoders,
             bus,
             receiver: Receiver::for_controller(),
             tx: TxCounters::new(),
@@ -617,10 +617,9 @@ impl<B: CanBus> ControlLoop<B> {
 
     fn measured_rad(&self) -> [f64; 3] {
         match self.encoders {
-            Some(e) => {
-                let counts = [e.boom_count, e.stick_count, e.bucket_count];
-                std::array::from_fn(|j| Excavator::angle_from_counts(&self.machine, j, counts[j]))
-            }
+            Some(e) => self
+                .calibration
+                .angles_rad([e.boom_count, e.stick_count, e.bucket_count]),
             // Never stepped into a controller: the loop cannot leave the latched state
             // without fresh encoder feedback.
             None => [f64::NAN; 3],

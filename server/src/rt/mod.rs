@@ -13,9 +13,9 @@
 //!   [`LoopControl`], [`TickTelemetry`]).
 //! - [`plan`]: plans and how they are built ([`PlanContext`]).
 //! - [`runner`]: the supervisor side of a pass ([`PassRunner`]).
-//! - [`rig`]: wiring of loop, virtual PLC, recorder and runner on a clock ([`Rig`]).
+//! - [`rig`]: wiring of loop, recorder, runner and a peer thread on a clock ([`Rig`]);
+//!   the virtual PLC's wiring is `crate::plc::VirtualRig`.
 //! - [`record`], [`replay`]: candump recording (`--candump`) and replay.
-//! - [`bench`](mod@bench): the loop's wake-up lateness on the real clock (`bench loop`).
 //! - [`spsc`], [`watchdog`], [`sched`]: bounded queues, the missed-deadline policy,
 //!   SCHED_FIFO and memory locking.
 //!
@@ -25,7 +25,6 @@
 //! supervisor wakes at 7.5 ms. So the loop always reads the PLC's newest feedback and
 //! the PLC applies the command computed from it — the order of a lockstep simulation.
 
-pub mod bench;
 pub mod control_loop;
 pub mod plan;
 pub mod record;
@@ -41,11 +40,11 @@ pub use control_loop::{
     ResetRefusal, TickInput, TickTelemetry, channels,
 };
 pub use plan::{LoopPlan, PlanContext, PlanKind, PlanSpec, Waypoint};
-pub use rig::{Rig, RigConfig, RigReport};
-pub use runner::{PassReport, PassRunner, RunError};
+pub use rig::{Peer, Rig, RigConfig, RigReport, RunOrigin};
+pub use runner::{GroundTruth, PassReport, PassRunner, RunError};
 
 /// The control period, ns (100 Hz, thesis Table A.2).
-pub const PERIOD_NS: u64 = 10_000_000;
+pub const PERIOD_NS: u64 = control_core::CONTROL_PERIOD_NS;
 /// The loop's ticks within the period, ns.
 pub const LOOP_PHASE_NS: u64 = PERIOD_NS / 4;
 /// The virtual PLC's cycles within the period, ns.

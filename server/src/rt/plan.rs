@@ -1,6 +1,6 @@
 //! Pass plans, prepared off the realtime thread: the approach moves to p1 and the
-//! recorded pass of a cut, the same sequence as `control_core::sim::lockstep`
-//! (`Lockstep::run_pass`), and what the loop needs to run them.
+//! recorded pass of a cut, the same sequence as the lockstep simulation
+//! (`control_core::sequence`), and what the loop needs to run them.
 //!
 //! A plan is described by a small serialisable [`PlanSpec`] (kept in the run's
 //! metadata so that a log can be replayed) and built into a [`PassPlan`] by a
@@ -12,7 +12,7 @@ use control_core::controller::{ControllerKind, PassPlan};
 use control_core::ilc::Ilc;
 use control_core::kinematics::JointAngles;
 use control_core::metrics::{PassMetrics, PassRecord, pass_metrics};
-use control_core::sim::lockstep::Setup;
+use control_core::sequence::PassSetup;
 use control_core::trajectory::{CutReference, JointReference};
 use control_core::{CONTROL_PERIOD_S, ParamError, VALVE_LIMIT_MA};
 use serde::{Deserialize, Serialize};
@@ -110,7 +110,7 @@ pub enum PlanError {
 /// waypoints and the ILC learned so far.
 #[derive(Debug)]
 pub struct PlanContext {
-    setup: Setup,
+    setup: PassSetup,
     reference: CutReference,
     above_p1: JointAngles,
     ilc: Ilc,
@@ -118,10 +118,10 @@ pub struct PlanContext {
 
 impl PlanContext {
     /// The cut of `setup`, nothing learned yet.
-    pub fn new(setup: Setup) -> Result<Self, PlanError> {
+    pub fn new(setup: PassSetup) -> Result<Self, PlanError> {
         let models = setup.controller.models;
         let reference = setup.reference()?;
-        let above_p1 = control_core::sequence::above_p1(&reference, &setup.machine.geometry)?;
+        let above_p1 = control_core::sequence::above_p1(&reference, &setup.geometry)?;
         let ilc = Ilc::new(models, setup.q_filter, CONTROL_PERIOD_S)?;
         Ok(Self {
             setup,
@@ -131,8 +131,8 @@ impl PlanContext {
         })
     }
 
-    /// The experiment.
-    pub fn setup(&self) -> &Setup {
+    /// The pass setup.
+    pub fn setup(&self) -> &PassSetup {
         &self.setup
     }
 

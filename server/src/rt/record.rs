@@ -248,6 +248,10 @@ pub struct RunMeta {
     pub soil: String,
     /// Loop period, µs.
     pub period_us: u64,
+    /// The encoder calibration the loop read the machine with (older recordings: the
+    /// default calibration).
+    #[serde(default = "default_encoder_offsets")]
+    pub encoder_offset_rad: [f64; 3],
     /// `real` or `sim`.
     pub clock: String,
     /// The simulation speed factor (`sim` clock only; 0: as fast as possible).
@@ -258,6 +262,10 @@ pub struct RunMeta {
     pub candump_frames: u64,
     /// The loop's inputs, in tick order.
     pub events: Vec<MetaEvent>,
+}
+
+fn default_encoder_offsets() -> [f64; 3] {
+    control_core::sensors::EncoderCalibration::default().offset_rad
 }
 
 impl RunMeta {

@@ -19,8 +19,8 @@ use std::path::Path;
 use control_core::CONTROL_PERIOD_S;
 use control_core::controller::TickStatus;
 use control_core::metrics::PassRecord;
-use control_core::sim::lockstep::Setup;
-use control_core::sim::soil::SoilSpec;
+use control_core::sensors::EncoderCalibration;
+use control_core::sequence::PassSetup;
 use serde::Serialize;
 use socketcan::{CanFrame, EmbeddedFrame, Id};
 use thiserror::Error;
@@ -59,9 +59,6 @@ pub enum ReplayError {
     /// The metadata is of another format.
     #[error("unsupported run metadata format {0:?} (expected {META_FORMAT:?})")]
     Format(String),
-    /// The soil is not a preset.
-    #[error("unknown soil preset {0:?} in the run metadata")]
-    Soil(String),
     /// Frames are missing from the log.
     #[error("the recording dropped {0} frames; it cannot be replayed")]
     Incomplete(u64),
@@ -203,10 +200,9 @@ pub fn replay(records: &[LogRecord], meta: &RunMeta) -> Result<ReplayReport, Rep
     if meta.candump_dropped > 0 {
         return Err(ReplayError::Incomplete(meta.candump_dropped));
     }
-    let mut setup = Setup::thesis(meta.controller, meta.seed);
-    setup.soil =
-        SoilSpec::preset(&meta.soil).ok_or_else(|| ReplayError::Soil(meta.soil.clone()))?;
-    let mut context = PlanContext::new(setup.clone())?;
+    // The controller replays on recorded feedback: it needs the pass, never the soil.
+    let setup = PassSetup::thesis(meta.controller);
+    let mut context = PlanContext::new(setup)?;
     let (loop_ends, mut ends) = channels();
     let control = std::sync::Arc::clone(&loop_ends.control);
     let config = LoopConfig {
@@ -217,7 +213,9 @@ pub fn replay(records: &[LogRecord], meta: &RunMeta) -> Result<ReplayReport, Rep
         ScriptBus::default(),
         config,
         setup.controller,
-        setup.machine,
+        EncoderCalibration {
+            offset_rad: meta.encoder_offset_rad,
+        },
         loop_ends,
     )?;
     let ticks = ticks_of(records);

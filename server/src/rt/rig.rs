@@ -1,6 +1,8 @@
-//! Wiring of one machine: the control loop on its thread, the virtual PLC with the
-//! simulator on another (or a real bus and no PLC), the candump recorder, and the
-//! [`PassRunner`] on the calling thread — all on one injected clock.
+//! Wiring of one machine: the control loop on its thread over any [`CanBus`], the
+//! candump recorder, the [`PassRunner`] on the calling thread, and optionally a
+//! [`Peer`] thread on the far side of the bus run by this process (the virtual PLC,
+//! which `crate::plc::VirtualRig` wires in) — all on one injected clock. This module
+//! knows the bus, never what is behind it.
 //!
 //! Clock participants are made before any thread starts; on [`Rig::finish`] (or drop)
 //! the threads are told to stop, the runner leaves the clock, and the threads are
@@ -12,35 +14,42 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use control_core::ParamError;
-use control_core::sim::Excavator;
-use control_core::sim::lockstep::Setup;
+use control_core::sensors::EncoderCalibration;
+use control_core::sequence::PassSetup;
 use serde::Serialize;
 use thiserror::Error;
 
 use super::control_loop::{ControlLoop, LoopConfig, LoopControl, LoopSummary, channels};
-use super::plan::{PlanContext, PlanError, Waypoint};
+use super::plan::{PlanContext, PlanError};
 use super::record::{CandumpRecorder, META_FORMAT, RecordError, RecordStats, RunMeta, meta_path};
-use super::runner::PassRunner;
+use super::runner::{GroundTruth, PassRunner};
 use super::sched::RtPolicy;
-use crate::can::{CanBus, MemoryBus};
+use crate::can::CanBus;
 use crate::clock::Clock;
-use crate::plc::{PlcConfig, PlcControl, PlcProbe, PlcSummary, VirtualPlc};
+
+/// Where a recorded run came from, kept in its metadata (the seed and soil of a
+/// simulated machine; a real one has none).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RunOrigin {
+    /// The simulated soil's seed.
+    pub seed: u64,
+    /// The soil preset's name.
+    pub soil: String,
+}
 
 /// Everything a rig needs.
 #[derive(Clone, Debug)]
 pub struct RigConfig {
-    /// Controller, cut, soil, machine and seed.
-    pub setup: Setup,
-    /// The soil preset's name (kept in a recording's metadata).
-    pub soil_name: String,
+    /// Controller, filter, cut and arm geometry.
+    pub pass: PassSetup,
+    /// How the loop reads the machine's encoders.
+    pub encoders: EncoderCalibration,
+    /// Where the run comes from (kept in a recording's metadata).
+    pub origin: RunOrigin,
     /// The loop's timing and watchdogs.
     pub loop_config: LoopConfig,
-    /// The virtual PLC's timing.
-    pub plc_config: PlcConfig,
     /// Realtime scheduling of the loop thread (real clock only).
     pub loop_policy: RtPolicy,
-    /// Realtime scheduling of the virtual PLC thread (real clock only).
-    pub plc_policy: RtPolicy,
     /// Record every frame to this candump file (and its `.meta.json` sidecar).
     pub candump: Option<PathBuf>,
     /// Interface name written in the candump file.
@@ -48,19 +57,49 @@ pub struct RigConfig {
 }
 
 impl RigConfig {
-    /// The thesis's setup of `setup`, on the marulan soil, default timing, realtime
+    /// A pass setup on a machine read with `encoders`: default timing, realtime
     /// scheduling on a real clock, no recording.
-    pub fn new(setup: Setup) -> Self {
+    pub fn new(pass: PassSetup, encoders: EncoderCalibration) -> Self {
         Self {
-            setup,
-            soil_name: "marulan".to_owned(),
+            pass,
+            encoders,
+            origin: RunOrigin::default(),
             loop_config: LoopConfig::default(),
-            plc_config: PlcConfig::default(),
             loop_policy: RtPolicy::CONTROL,
-            plc_policy: RtPolicy::PLC,
             candump: None,
             iface: "vcan0".to_owned(),
         }
+    }
+}
+
+/// A thread on the far side of the bus that this process runs (the virtual PLC): how
+/// to start it on its own clock participant, and how to ask it to return.
+pub struct Peer<C> {
+    /// The thread's name.
+    pub name: &'static str,
+    /// Starts the thread with its clock participant.
+    pub spawn: Box<dyn FnOnce(C) -> std::io::Result<JoinHandle<()>> + Send>,
+    /// Asks the thread to return at its next wake-up.
+    pub stop: Arc<dyn Fn() + Send + Sync>,
+    /// Ground truth the supervisor may read between passes.
+    pub truth: Option<Arc<dyn GroundTruth>>,
+}
+
+impl<C> std::fmt::Debug for Peer<C> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Peer").field("name", &self.name).finish()
+    }
+}
+
+/// A started peer thread.
+struct PeerThread {
+    handle: JoinHandle<()>,
+    stop: Arc<dyn Fn() + Send + Sync>,
+}
+
+impl std::fmt::Debug for PeerThread {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PeerThread").finish_non_exhaustive()
     }
 }
 
@@ -89,16 +128,12 @@ pub enum RigError {
 pub struct RigReport {
     /// The loop thread's summary.
     pub loop_summary: Option<LoopSummary>,
-    /// The PLC thread's summary (virtual PLC only).
-    pub plc_summary: Option<PlcSummary>,
     /// The recording (with `--candump`).
     pub recording: Option<RecordStats>,
     /// The candump file.
     pub candump: Option<PathBuf>,
     /// Its metadata sidecar.
     pub meta: Option<PathBuf>,
-    /// Simulated time of the machine at the end, s (virtual PLC only).
-    pub sim_time_s: Option<f64>,
 }
 
 /// A running machine (see the module doc).
@@ -107,57 +142,28 @@ pub struct Rig<C: Clock + 'static> {
     runner: PassRunner<C>,
     control: Arc<LoopControl>,
     loop_thread: Option<JoinHandle<LoopSummary>>,
-    plc_thread: Option<JoinHandle<PlcSummary>>,
-    plc_control: Option<Arc<PlcControl>>,
-    probe: Option<Arc<PlcProbe>>,
+    peer: Option<PeerThread>,
     recorder: Option<CandumpRecorder>,
     meta: Option<RunMeta>,
 }
 
 impl<C: Clock + 'static> Rig<C> {
-    /// The simulated excavator behind the virtual PLC, on an in-process bus; the
-    /// machine starts parked at the end of the cut reference, as in the lockstep
-    /// simulation.
-    pub fn start_virtual(config: RigConfig, clock: C) -> Result<Self, RigError> {
-        let (loop_bus, plc_bus) = MemoryBus::pair();
-        let context = PlanContext::new(config.setup.clone())?;
-        let setup = &config.setup;
-        let machine = Excavator::new(
-            setup.machine,
-            setup.soil.clone(),
-            context.waypoint(Waypoint::Park),
-            0.0,
-            setup.cut.surface_y_m,
-            setup.seed,
-        )?;
-        let plc = VirtualPlc::new(plc_bus, machine, config.plc_config);
-        Self::start(config, clock, loop_bus, Some(plc), context)
-    }
-
-    /// The loop on an external bus (SocketCAN to real PLCs): no virtual PLC.
-    pub fn start_on_bus<B: CanBus + Send + 'static>(
+    /// The loop on `bus` (SocketCAN to real PLCs, or the near end of a virtual PLC's
+    /// bus with `peer` its thread).
+    pub fn start<B: CanBus + Send + 'static>(
         config: RigConfig,
         clock: C,
         bus: B,
+        peer: Option<Peer<C>>,
     ) -> Result<Self, RigError> {
-        let context = PlanContext::new(config.setup.clone())?;
-        Self::start::<B>(config, clock, bus, None, context)
-    }
-
-    fn start<B: CanBus + Send + 'static>(
-        config: RigConfig,
-        clock: C,
-        bus: B,
-        plc: Option<VirtualPlc<MemoryBus>>,
-        context: PlanContext,
-    ) -> Result<Self, RigError> {
+        let context = PlanContext::new(config.pass)?;
         let (loop_ends, supervisor_ends) = channels();
         let control = Arc::clone(&loop_ends.control);
         let mut control_loop = ControlLoop::new(
             bus,
             config.loop_config,
-            config.setup.controller,
-            config.setup.machine,
+            config.pass.controller,
+            config.encoders,
             loop_ends,
         )?;
         let mut recorder = None;
@@ -168,9 +174,10 @@ impl<C: Clock + 'static> Rig<C> {
             recorder = Some(rec);
             meta = Some(RunMeta {
                 format: META_FORMAT.to_owned(),
-                controller: config.setup.controller.kind,
-                seed: config.setup.seed,
-                soil: config.soil_name.clone(),
+                controller: config.pass.controller.kind,
+                seed: config.origin.seed,
+                soil: config.origin.soil.clone(),
+                encoder_offset_rad: config.encoders.offset_rad,
                 period_us: config.loop_config.period_us(),
                 clock: if clock.is_simulated() { "sim" } else { "real" }.to_owned(),
                 sim_speed: None,
@@ -181,20 +188,18 @@ impl<C: Clock + 'static> Rig<C> {
         }
         // Every participant exists before any thread runs.
         let loop_clock = clock.participant();
-        let plc_clock = plc.as_ref().map(|_| clock.participant());
-        let probe = plc.as_ref().map(VirtualPlc::probe);
-        let plc_control = plc.as_ref().map(VirtualPlc::control);
-        let plc_thread = match (plc, plc_clock) {
-            (Some(plc), Some(plc_clock)) => {
-                let policy = config.plc_policy;
-                Some(
-                    std::thread::Builder::new()
-                        .name("virtual-plc".into())
-                        .spawn(move || plc.run(plc_clock, policy))
-                        .map_err(|e| RigError::Spawn("virtual PLC", e))?,
-                )
+        let mut truth = None;
+        let peer = match peer {
+            Some(peer) => {
+                truth = peer.truth;
+                let handle =
+                    (peer.spawn)(clock.participant()).map_err(|e| RigError::Spawn(peer.name, e))?;
+                Some(PeerThread {
+                    handle,
+                    stop: peer.stop,
+                })
             }
-            _ => None,
+            None => None,
         };
         let policy = config.loop_policy;
         let loop_thread = std::thread::Builder::new()
@@ -203,21 +208,20 @@ impl<C: Clock + 'static> Rig<C> {
         let loop_thread = match loop_thread {
             Ok(t) => t,
             Err(e) => {
-                if let Some(c) = &plc_control {
-                    c.shutdown();
+                if let Some(peer) = peer {
+                    (peer.stop)();
+                    let _ = peer.handle.join();
                 }
                 return Err(RigError::Spawn("control loop", e));
             }
         };
         let period_ns = config.loop_config.period_ns;
-        let runner = PassRunner::new(clock, supervisor_ends, context, probe.clone(), period_ns);
+        let runner = PassRunner::new(clock, supervisor_ends, context, truth, period_ns);
         Ok(Self {
             runner,
             control,
             loop_thread: Some(loop_thread),
-            plc_thread,
-            plc_control,
-            probe,
+            peer,
             recorder,
             meta,
         })
@@ -233,25 +237,15 @@ impl<C: Clock + 'static> Rig<C> {
         &self.control
     }
 
-    /// The virtual PLC's buttons (radio e-stop) and fault injection.
-    pub fn plc_control(&self) -> Option<&Arc<PlcControl>> {
-        self.plc_control.as_ref()
-    }
-
-    /// The simulated machine's ground truth.
-    pub fn probe(&self) -> Option<&Arc<PlcProbe>> {
-        self.probe.as_ref()
-    }
-
     /// Where the recording goes.
     pub fn candump_path(&self) -> Option<&Path> {
         self.recorder.as_ref().map(CandumpRecorder::path)
     }
 
-    fn stop_threads(&mut self) -> (Option<LoopSummary>, Option<PlcSummary>, bool) {
+    fn stop_threads(&mut self) -> (Option<LoopSummary>, bool) {
         self.control.shutdown();
-        if let Some(c) = &self.plc_control {
-            c.shutdown();
+        if let Some(peer) = &self.peer {
+            (peer.stop)();
         }
         self.runner.release_clock();
         let mut panicked = false;
@@ -260,25 +254,20 @@ impl<C: Clock + 'static> Rig<C> {
             panicked |= r.is_none();
             r
         });
-        let plc_summary = self.plc_thread.take().and_then(|t| {
-            let r = t.join().ok();
-            panicked |= r.is_none();
-            r
-        });
-        (loop_summary, plc_summary, panicked)
+        if let Some(peer) = self.peer.take() {
+            panicked |= peer.handle.join().is_err();
+        }
+        (loop_summary, panicked)
     }
 
     /// Stops the threads, finishes the recording and writes its metadata.
     pub fn finish(mut self) -> Result<RigReport, RigError> {
-        let (loop_summary, plc_summary, panicked) = self.stop_threads();
-        let sim_time_s = self.probe.as_ref().map(|p| p.sim_time_s());
+        let (loop_summary, panicked) = self.stop_threads();
         let mut report = RigReport {
             loop_summary,
-            plc_summary,
             recording: None,
             candump: None,
             meta: None,
-            sim_time_s,
         };
         if let Some(recorder) = self.recorder.take() {
             let path = recorder.path().to_owned();
@@ -296,7 +285,7 @@ impl<C: Clock + 'static> Rig<C> {
             report.candump = Some(path);
         }
         if panicked {
-            return Err(RigError::Panicked("control loop or virtual PLC"));
+            return Err(RigError::Panicked("control loop or its peer"));
         }
         Ok(report)
     }
@@ -311,7 +300,7 @@ impl<C: Clock + 'static> Rig<C> {
 
 impl<C: Clock + 'static> Drop for Rig<C> {
     fn drop(&mut self) {
-        if self.loop_thread.is_some() || self.plc_thread.is_some() {
+        if self.loop_thread.is_some() || self.peer.is_some() {
             let _ = self.stop_threads();
         }
     }

@@ -18,7 +18,7 @@ use std::sync::Arc;
 
 use control_core::CONTROL_PERIOD_S;
 use control_core::metrics::PassRecord;
-use control_core::sim::lockstep::PassOutcome;
+use control_core::sequence::PassOutcome;
 use serde::Serialize;
 use thiserror::Error;
 
@@ -31,7 +31,6 @@ use super::plan::{
 };
 use super::record::MetaEvent;
 use crate::clock::{Clock, next_deadline_after};
-use crate::plc::PlcProbe;
 
 /// Ticks a wait may exceed the plan it waits for before it gives up.
 const WAIT_MARGIN_TICKS: u64 = 500;
@@ -88,6 +87,13 @@ pub struct PassReport {
     pub fault: Option<LoopFault>,
 }
 
+/// What a survey of a simulated machine knows and the controller never sees, read by
+/// the supervisor between passes (the virtual PLC provides it; a real machine has none).
+pub trait GroundTruth: Send + Sync + std::fmt::Debug {
+    /// Bank volume dumped since the start, m³.
+    fn dumped_m3(&self) -> f64;
+}
+
 /// Called with every telemetry sample while a pass runs (tests press e-stops here, at
 /// a deterministic tick).
 pub type Observer<'a> = &'a mut dyn FnMut(&TickTelemetry, &LoopControl);
@@ -98,7 +104,7 @@ pub struct PassRunner<C: Clock> {
     clock: Option<C>,
     ends: SupervisorEnds,
     context: PlanContext,
-    probe: Option<Arc<PlcProbe>>,
+    probe: Option<Arc<dyn GroundTruth>>,
     period_ns: u64,
     next_poll_ns: u64,
     next_plan_id: u64,
@@ -113,13 +119,13 @@ pub struct PassRunner<C: Clock> {
 }
 
 impl<C: Clock> PassRunner<C> {
-    /// A runner over the supervisor ends of a loop; `probe` reads the virtual PLC's
-    /// ground truth (soil removed), `None` on a real machine.
+    /// A runner over the supervisor ends of a loop; `probe` reads the machine's ground
+    /// truth (soil removed) where there is one (the virtual PLC), `None` on a real one.
     pub fn new(
         clock: C,
         ends: SupervisorEnds,
         context: PlanContext,
-        probe: Option<Arc<PlcProbe>>,
+        probe: Option<Arc<dyn GroundTruth>>,
         period_ns: u64,
     ) -> Self {
         let next_poll_ns = next_deadline_after(clock.now_ns(), period_ns, SUPERVISOR_PHASE_NS);

@@ -6,8 +6,6 @@
 use std::sync::Arc;
 
 use control_core::controller::ControllerKind;
-use control_core::sim::Excavator;
-use control_core::sim::lockstep::Setup;
 use excavator::can::MemoryBus;
 use excavator::plc::{PlcConfig, PlcControl, VirtualPlc};
 use excavator::rt::control_loop::{LoopConfig, SupervisorEnds};
@@ -16,6 +14,8 @@ use excavator::rt::{
     ControlLoop, LoopControl, LoopPlan, LoopState, PlanContext, PlanSpec, TickInput, TickTelemetry,
     Waypoint, channels,
 };
+use excavator_sim::Excavator;
+use excavator_sim::lockstep::Setup;
 
 pub const PERIOD_US: u64 = 10_000;
 
@@ -40,7 +40,7 @@ impl Manual {
     /// With the loop's frames recorded through `tap`.
     pub fn with_tap(kind: ControllerKind, seed: u64, tap: Option<FrameTap>) -> Self {
         let setup = Setup::thesis(kind, seed);
-        let ctx = PlanContext::new(setup.clone()).unwrap();
+        let ctx = PlanContext::new(setup.pass()).unwrap();
         let (loop_bus, plc_bus) = MemoryBus::pair();
         let machine = Excavator::new(
             setup.machine,
@@ -58,7 +58,7 @@ impl Manual {
             loop_bus,
             LoopConfig::default(),
             setup.controller,
-            setup.machine,
+            setup.machine.encoders(),
             ends,
         )
         .unwrap();

@@ -28,7 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{ParamError, finite, non_negative, positive};
+use control_core::error::{ParamError, finite, non_negative, positive};
 
 /// Standard gravity, m/s².
 pub const GRAVITY_M_PER_S2: f64 = 9.81;

@@ -5,11 +5,11 @@
 #![allow(clippy::unwrap_used)]
 
 use control_core::controller::ControllerKind;
-use control_core::sim::hydraulics::{ValveSpec, valve_flows};
-use control_core::sim::lockstep::{Lockstep, Setup};
-use control_core::sim::soil::SoilSpec;
-use control_core::sim::{Excavator, MachineSpec};
 use control_core::{CONTROL_PERIOD_S, Joint, JointModel};
+use excavator_sim::hydraulics::{ValveSpec, valve_flows};
+use excavator_sim::lockstep::{Lockstep, Setup};
+use excavator_sim::soil::SoilSpec;
+use excavator_sim::{Excavator, MachineSpec};
 
 const T: f64 = CONTROL_PERIOD_S;
 

@@ -8,15 +8,16 @@
 //! percentiles over every tick of the run.
 
 use control_core::controller::ControllerKind;
-use control_core::sim::lockstep::Setup;
+use excavator_sim::lockstep::Setup;
 use serde::Serialize;
 
-use super::control_loop::LoopEvent;
-use super::plan::Waypoint;
-use super::rig::{Rig, RigConfig, RigError};
-use super::runner::RunError;
-use super::sched::RtPolicy;
+use super::rig::{VirtualRig, virtual_setup};
 use crate::clock::RealClock;
+use crate::rt::LoopEvent;
+use crate::rt::plan::Waypoint;
+use crate::rt::rig::RigError;
+use crate::rt::runner::RunError;
+use crate::rt::sched::RtPolicy;
 
 /// Duration of each move of the benchmark, s.
 const MOVE_S: f64 = 2.0;
@@ -91,15 +92,15 @@ pub enum BenchError {
 /// Runs the loop on the real clock for `seconds` with `policy` (see the module doc).
 pub fn bench_loop(seconds: f64, policy: RtPolicy) -> Result<LoopBenchReport, BenchError> {
     let clock = RealClock::new()?;
-    let mut config = RigConfig::new(Setup::thesis(ControllerKind::PDob, 1));
+    let (mut config, mut machine) = virtual_setup(&Setup::thesis(ControllerKind::PDob, 1));
     config.loop_policy = policy;
-    config.plc_policy = if policy.fifo_priority.is_some() {
+    machine.plc_policy = if policy.fifo_priority.is_some() {
         RtPolicy::PLC
     } else {
         RtPolicy::NONE
     };
     let period_ns = config.loop_config.period_ns;
-    let mut rig = Rig::start_virtual(config, clock)?;
+    let mut rig = VirtualRig::start(config, machine, clock)?;
     let runner = rig.runner();
     runner.reset()?;
     runner.collect_lateness();
@@ -125,7 +126,7 @@ pub fn bench_loop(seconds: f64, policy: RtPolicy) -> Result<LoopBenchReport, Ben
     }
     let mut lateness = runner.take_lateness_ns();
     let report = rig.finish()?;
-    let summary = report.loop_summary;
+    let summary = report.rig.loop_summary;
     Ok(LoopBenchReport {
         period_s: period_ns as f64 / 1e9,
         ticks: lateness.len() as u64,

@@ -9,19 +9,22 @@
 //! A trench (section 6.2.4) repeats cuts until each reaches the RMS target or its pass
 //! limit, tramming back between cuts and resetting the ILC.
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
-use crate::controller::{
+use crate::soil::SoilSpec;
+use crate::{Excavator, MachineSpec, TruthState};
+use control_core::controller::{
     ArmController, ControllerConfig, ControllerKind, DobKind, PassPlan, TickStatus,
 };
-use crate::error::{ParamError, positive};
-use crate::ilc::{Ilc, QFilter};
-use crate::metrics::{PassMetrics, PassRecord, pass_metrics};
-use crate::sequence::{self, bus_command_ma};
-use crate::sim::soil::SoilSpec;
-use crate::sim::{Excavator, MachineSpec, TruthState};
-use crate::trajectory::{CutReference, CutSpec, JointReference};
-use crate::{CONTROL_PERIOD_S, VALVE_LIMIT_MA};
+use control_core::error::ParamError;
+use control_core::ilc::{Ilc, QFilter};
+use control_core::metrics::{PassRecord, pass_metrics};
+use control_core::sequence::{self, bus_command_ma};
+pub use control_core::sequence::{
+    MAX_CUTS, MAX_PASSES_PER_CUT, PassOutcome, PassSetup, TrenchSpec,
+};
+use control_core::trajectory::{CutReference, CutSpec, JointReference};
+use control_core::{CONTROL_PERIOD_S, VALVE_LIMIT_MA};
 
 /// Everything a lockstep experiment needs.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,14 +39,31 @@ pub struct Setup {
 }
 
 impl Setup {
+    /// The same soil, cut, filter and gains with controller `kind` on soil `seed`.
+    pub fn with_controller(&self, kind: ControllerKind, seed: u64) -> Self {
+        Self {
+            controller: ControllerConfig {
+                kind,
+                ..self.controller
+            },
+            seed,
+            ..self.clone()
+        }
+    }
+
+    /// What of it a real machine would know too: controller, filter, cut, geometry.
+    pub fn pass(&self) -> PassSetup {
+        PassSetup {
+            controller: self.controller,
+            q_filter: self.q_filter,
+            cut: self.cut,
+            geometry: self.machine.geometry,
+        }
+    }
+
     /// The cut's reference for this machine and controller model, at 100 Hz.
     pub fn reference(&self) -> Result<CutReference, ParamError> {
-        CutReference::generate(
-            &self.cut,
-            &self.machine.geometry,
-            &self.controller.models,
-            CONTROL_PERIOD_S,
-        )
+        self.pass().reference()
     }
 
     /// The thesis's cut in chapter 6's field.
@@ -57,16 +77,6 @@ impl Setup {
             seed,
         }
     }
-}
-
-/// One pass's results.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct PassOutcome {
-    pub metrics: PassMetrics,
-    /// Bank volume dumped during the pass, m³.
-    pub soil_removed_m3: f64,
-    /// The controller faulted during the pass (the pass was aborted).
-    pub faulted: bool,
 }
 
 /// A cut in progress on the simulated machine.
@@ -255,86 +265,16 @@ impl Lockstep {
     }
 }
 
+/// Longest trench the simulated ground strip holds, m (it spans 12 m behind the boom
+/// foot; the cut itself reaches 2.4 m in front of it).
+pub const MAX_TRENCH_LENGTH_M: f64 = 10.0;
+
 /// Outcome of one cut of a trench.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CutOutcome {
     pub passes: Vec<PassOutcome>,
     pub final_dxy_rms_m: f64,
     pub reached_target: bool,
-}
-
-/// Longest trench the simulated ground strip holds, m (it spans 12 m behind the boom
-/// foot; the cut itself reaches 2.4 m in front of it).
-pub const MAX_TRENCH_LENGTH_M: f64 = 10.0;
-/// Most passes allowed on one cut.
-pub const MAX_PASSES_PER_CUT: usize = 1000;
-/// Most cuts in one trench.
-pub const MAX_CUTS: usize = 100;
-
-/// Parameters of a trench (section 6.2.4).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TrenchSpec {
-    pub length_m: f64,
-    pub tram_m: f64,
-    pub rms_target_m: f64,
-    pub max_passes_per_cut: usize,
-}
-
-impl Default for TrenchSpec {
-    fn default() -> Self {
-        Self {
-            length_m: 3.6,
-            tram_m: 0.9,
-            rms_target_m: 0.05,
-            max_passes_per_cut: 12,
-        }
-    }
-}
-
-impl TrenchSpec {
-    pub fn validate(&self) -> Result<(), ParamError> {
-        positive("length_m", self.length_m)?;
-        positive("tram_m", self.tram_m)?;
-        positive("rms_target_m", self.rms_target_m)?;
-        if self.max_passes_per_cut == 0 || self.max_passes_per_cut > MAX_PASSES_PER_CUT {
-            return Err(ParamError::OutOfRange {
-                name: "max_passes_per_cut",
-                value: self.max_passes_per_cut as f64,
-                min: 1.0,
-                max: MAX_PASSES_PER_CUT as f64,
-            });
-        }
-        // The machine trams back over the modelled ground strip (see `Excavator::new`);
-        // a trench that would leave it is refused rather than dug in air.
-        if self.length_m > MAX_TRENCH_LENGTH_M {
-            return Err(ParamError::OutOfRange {
-                name: "length_m (the simulated ground strip)",
-                value: self.length_m,
-                min: 0.0,
-                max: MAX_TRENCH_LENGTH_M,
-            });
-        }
-        if self.cuts(1.2) > MAX_CUTS {
-            return Err(ParamError::OutOfRange {
-                name: "tram_m (too many cuts)",
-                value: self.tram_m,
-                min: self.length_m / MAX_CUTS as f64,
-                max: f64::INFINITY,
-            });
-        }
-        Ok(())
-    }
-
-    /// Number of cuts to cover the length with cuts of `cut_length_m`, trammed apart.
-    pub fn cuts(&self, cut_length_m: f64) -> usize {
-        if self.length_m <= cut_length_m {
-            1
-        } else {
-            // Saturating: a validated spec keeps this small; an absurd one stays finite.
-            let extra = ((self.length_m - cut_length_m) / self.tram_m - 1e-9).ceil();
-            1 + extra.min(1e9) as usize
-        }
-    }
 }
 
 /// Passes on one cut until d_xy RMS < target or the pass limit (the auto-cut rule).
@@ -364,7 +304,7 @@ pub fn auto_cut(
 
 /// A whole trench: auto cut, tram back, reset ILC, repeat.
 pub fn trench(setup: Setup, spec: &TrenchSpec) -> Result<Vec<CutOutcome>, ParamError> {
-    spec.validate()?;
+    spec.validate(MAX_TRENCH_LENGTH_M)?;
     let cuts = spec.cuts(setup.cut.length_m);
     let mut sim = Lockstep::new(setup)?;
     let mut out = Vec::with_capacity(cuts);
@@ -387,8 +327,8 @@ pub fn trench(setup: Setup, spec: &TrenchSpec) -> Result<Vec<CutOutcome>, ParamE
 /// Uses ground-truth joint velocity.
 pub fn step_identification(
     setup: &Setup,
-    joint: crate::Joint,
-) -> Result<crate::joint::Identification, ParamError> {
+    joint: control_core::Joint,
+) -> Result<control_core::joint::Identification, ParamError> {
     let reference = setup.reference()?;
     let q0 = reference.joints.angles(0);
     let mut machine = Excavator::new(
@@ -412,5 +352,5 @@ pub fn step_identification(
         velocity.push(machine.truth().joint_rate_rad_per_s[j]);
         machine.step(u, CONTROL_PERIOD_S);
     }
-    crate::joint::identify(&command, &velocity, CONTROL_PERIOD_S)
+    control_core::joint::identify(&command, &velocity, CONTROL_PERIOD_S)
 }

@@ -5,7 +5,7 @@
 use std::sync::OnceLock;
 
 use control_core::ParamError;
-use control_core::tillage::{
+use excavator_sim::tillage::{
     FieldGrid, FieldResult, KernelWidths, NoiseSheet, StictionField, Sweep, THESIS_FIELD_COUNT,
     THESIS_KP_N_PER_M, Tillage, TillageConfig, TillageController, pid_integral_gain_bound,
     summarize,
@@ -196,7 +196,7 @@ fn same_seed_same_result() {
     assert_ne!(a.rms_m, c.rms_m);
 }
 
-fn step_trace(controller: TillageController) -> control_core::tillage::PassTrace {
+fn step_trace(controller: TillageController) -> excavator_sim::tillage::PassTrace {
     let tillage = Tillage::new(TillageConfig::thesis()).unwrap();
     // A resisting step force of 200 N from t = 2 s, the tool moving along the pass.
     tillage.run_external_force(controller, |t_s| if t_s >= 2.0 { -200.0 } else { 0.0 })
@@ -269,7 +269,7 @@ fn pid_gain_is_bounded_by_the_compliance() {
     let e_end = pid.error_m.last().unwrap().abs();
     assert!(e_end < 1e-3, "PID error at the end of the pass {e_end} m");
     let iae =
-        |tr: &control_core::tillage::PassTrace| tr.error_m.iter().map(|e| e.abs()).sum::<f64>();
+        |tr: &excavator_sim::tillage::PassTrace| tr.error_m.iter().map(|e| e.abs()).sum::<f64>();
     let slow = Tillage::new(TillageConfig {
         ki_n_per_m_s: 1000.0,
         ..config

@@ -11,25 +11,27 @@
 //! semi-implicit Euler, and allocates nothing.
 
 pub mod arm;
+pub mod experiments;
 pub mod hydraulics;
 pub mod lockstep;
 pub mod soil;
+pub mod tillage;
+pub mod validation;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{ParamError, non_negative, positive};
-use crate::joint::{Joint, JointModel};
-use crate::kinematics::{ArmGeometry, JointAngles};
 use arm::{ArmInertia, solve3};
+use control_core::error::{ParamError, non_negative, positive};
+use control_core::joint::{Joint, JointModel};
+use control_core::kinematics::{ArmGeometry, JointAngles};
 use hydraulics::{CylinderSpec, SupplySpec, ValveSpec, valve_conductances, valve_flows};
 use soil::{CuttingTool, GRAVITY_M_PER_S2, Ground, SoilSpec};
 
-/// Encoder resolution: 12-bit absolute (Table A.2).
-pub const ENCODER_COUNTS: u16 = 4096;
-pub const ENCODER_RESOLUTION_RAD: f64 = 2.0 * std::f64::consts::PI / ENCODER_COUNTS as f64;
+use control_core::sensors::EncoderCalibration;
+pub use control_core::sensors::{ENCODER_COUNTS, ENCODER_RESOLUTION_RAD};
 
 /// The bucket.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -100,6 +102,15 @@ pub struct MachineSpec {
     pub substeps: usize,
 }
 
+impl MachineSpec {
+    /// How the controller reads this machine's encoders.
+    pub fn encoders(&self) -> EncoderCalibration {
+        EncoderCalibration {
+            offset_rad: self.encoder_offset_rad,
+        }
+    }
+}
+
 impl Default for MachineSpec {
     fn default() -> Self {
         let cylinders = Joint::ALL.map(CylinderSpec::pc05);
@@ -123,7 +134,7 @@ impl Default for MachineSpec {
             valves,
             supply,
             bucket: BucketSpec::default(),
-            encoder_offset_rad: [-2.0, -3.5, 2.0],
+            encoder_offset_rad: EncoderCalibration::default().offset_rad,
             pressure_noise_pa: 0.05e6,
             travel_speed_m_per_s: 0.5,
             substeps: 10,
@@ -325,14 +336,7 @@ impl Excavator {
 
     /// Encoder counts of a joint angle.
     pub fn encoder_counts(&self, joint: usize, angle_rad: f64) -> u16 {
-        let counts =
-            ((angle_rad - self.spec.encoder_offset_rad[joint]) / ENCODER_RESOLUTION_RAD).floor();
-        (counts.rem_euclid(ENCODER_COUNTS as f64)) as u16
-    }
-
-    /// The angle the controller reads from encoder counts (the centre of the count).
-    pub fn angle_from_counts(spec: &MachineSpec, joint: usize, counts: u16) -> f64 {
-        spec.encoder_offset_rad[joint] + (counts as f64 + 0.5) * ENCODER_RESOLUTION_RAD
+        self.spec.encoders().counts(joint, angle_rad)
     }
 
     /// Sample the sensors (encoders quantised to 12 bits, pressures with transducer noise).
@@ -352,9 +356,8 @@ impl Excavator {
 
     /// Joint angles as the controller sees them (through the encoders).
     pub fn measured_rad(&self) -> [f64; 3] {
-        std::array::from_fn(|j| {
-            Self::angle_from_counts(&self.spec, j, self.encoder_counts(j, self.q[j]))
-        })
+        let encoders = self.spec.encoders();
+        std::array::from_fn(|j| encoders.angle_rad(j, encoders.counts(j, self.q[j])))
     }
 
     /// Move the machine along the trench by `dx_m` (negative: backwards). The arm is

@@ -116,8 +116,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{ParamError, finite, non_negative, positive};
-use crate::filter::Butterworth;
+use control_core::error::{ParamError, finite, non_negative, positive};
+use control_core::filter::Butterworth;
 
 /// Tool mass of section 5.3, kg.
 pub const TOOL_MASS_KG: f64 = 50.0;
@@ -256,7 +256,7 @@ impl TillageConfig {
             pass_length_m: 3.0,
             pass_duration_s: 10.0,
             ramp_s: 1.0,
-            period_s: crate::CONTROL_PERIOD_S,
+            period_s: control_core::CONTROL_PERIOD_S,
             substeps: 2,
             cell_m: 0.01,
             iterations: THESIS_ITERATIONS,
@@ -383,8 +383,8 @@ impl FieldGrid {
 
     /// A custom grid; both axes non-empty, every width finite and > 0.
     pub fn new(sigma_x_m: Vec<f64>, sigma_y_passes: Vec<f64>) -> Result<Self, ParamError> {
-        crate::error::min_len("sigma_x_m", sigma_x_m.len(), 1)?;
-        crate::error::min_len("sigma_y_passes", sigma_y_passes.len(), 1)?;
+        control_core::error::min_len("sigma_x_m", sigma_x_m.len(), 1)?;
+        control_core::error::min_len("sigma_y_passes", sigma_y_passes.len(), 1)?;
         for &s in &sigma_x_m {
             positive("sigma_x_m", s)?;
         }
@@ -838,7 +838,7 @@ pub struct RmsRange {
 /// The range of each controller over `results` (Fig 5.8 f), in the order of
 /// [`TillageController::ALL`]. Errors: no results.
 pub fn summarize(results: &[FieldResult]) -> Result<[RmsRange; 5], ParamError> {
-    crate::error::min_len("results", results.len(), 1)?;
+    control_core::error::min_len("results", results.len(), 1)?;
     Ok(std::array::from_fn(|c| {
         let it = results.iter().map(|r| r.rms_m[c]);
         RmsRange {

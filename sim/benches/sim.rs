@@ -5,8 +5,8 @@
 //! the median.
 
 use control_core::controller::ControllerKind;
-use control_core::sim::lockstep::{Lockstep, Setup};
 use divan::{Bencher, black_box};
+use excavator_sim::lockstep::{Lockstep, Setup};
 
 fn main() {
     divan::main();

@@ -5,8 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::kinematics::{ArmGeometry, JointAngles};
-use crate::sim::soil::GRAVITY_M_PER_S2;
+use crate::soil::GRAVITY_M_PER_S2;
+use control_core::kinematics::{ArmGeometry, JointAngles};
 
 /// Inertial parameters of the links.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -3,8 +3,8 @@
 //! 4,112 of them), and the generation of one field. Run with
 //! `cargo bench -p excavator --bench tillage`.
 
-use control_core::tillage::{FieldGrid, Sweep, TillageConfig};
 use divan::{Bencher, black_box};
+use excavator_sim::tillage::{FieldGrid, Sweep, TillageConfig};
 
 fn main() {
     divan::main();

@@ -21,7 +21,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::joint::{Joint, JointModel};
+use control_core::joint::{Joint, JointModel};
 
 const LITRE_PER_MIN: f64 = 1e-3 / 60.0;
 

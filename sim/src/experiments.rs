@@ -1,0 +1,235 @@
+//! Experiments on the simulated machine that several tools share: the five controllers
+//! over a range of soil seeds (Figure 6.4 and the relative improvements of eq 6.1), and
+//! the identification of eq (3.1) from a P-controlled pass (section 3.1.4).
+
+use std::collections::BTreeMap;
+
+use control_core::controller::ControllerKind;
+use control_core::filter::Butterworth;
+use control_core::joint::{Joint, derivative, identify, rad_to_deg};
+use control_core::metrics::{PassRecord, relative_improvement};
+use control_core::{CONTROL_PERIOD_S, JointModel, ParamError};
+use serde::Serialize;
+
+use crate::lockstep::{Lockstep, PassOutcome, Setup};
+
+/// An experiment could not be run.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// A parameter is invalid or a cut infeasible.
+    #[error(transparent)]
+    Param(#[from] ParamError),
+    /// Nothing to run.
+    #[error("{0}")]
+    Empty(&'static str),
+    /// A pass recorded no samples.
+    #[error("the pass recorded nothing")]
+    NothingRecorded,
+}
+
+/// Runs `f` over `items` on all cores (bounded: one worker per core), in order.
+pub fn parallel_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(items.len().max(1));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut indexed: Vec<(usize, R)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if i >= items.len() {
+                            break done;
+                        }
+                        done.push((i, f(&items[i])));
+                    }
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| match h.join() {
+                Ok(done) => done,
+                Err(panic) => std::panic::resume_unwind(panic),
+            })
+            .collect()
+    });
+    indexed.sort_by_key(|(i, _)| *i);
+    indexed.into_iter().map(|(_, r)| r).collect()
+}
+
+/// One controller's mean curves over the seeds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ControllerCurves {
+    pub mean_dxy_rms_m_by_pass: Vec<f64>,
+    pub mean_theta_rms_rad_by_pass: Vec<f64>,
+    /// Extension: mean overshoot below the profile and boom saturation by pass.
+    pub mean_overshoot_m_by_pass: Vec<f64>,
+    pub mean_boom_saturation_by_pass: Vec<f64>,
+}
+
+/// The relative improvements of eq (6.1) the thesis reports.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RiJson {
+    #[serde(rename = "p-ilc_vs_p")]
+    pub p_ilc_vs_p: f64,
+    #[serde(rename = "p-dob-ilc_vs_p-dob")]
+    pub p_dob_ilc_vs_p_dob: f64,
+    #[serde(rename = "p-dob-ilc_vs_p-ilc")]
+    pub p_dob_ilc_vs_p_ilc: f64,
+}
+
+/// The comparison of the five controllers (`excavator compare --json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CompareJson {
+    pub controllers: BTreeMap<String, ControllerCurves>,
+    pub ri: RiJson,
+    pub seeds: Vec<u64>,
+    /// Set by the caller, which owns the clock.
+    pub wall_time_s: f64,
+}
+
+/// The five controllers on every seed of `base` (its soil, cut and filter), `passes`
+/// passes each, in parallel.
+pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson, ExperimentError> {
+    if passes == 0 || seeds.is_empty() {
+        return Err(ExperimentError::Empty(
+            "compare needs at least one seed and one pass",
+        ));
+    }
+    let jobs: Vec<(ControllerKind, u64)> = ControllerKind::ALL
+        .iter()
+        .flat_map(|&k| seeds.iter().map(move |&s| (k, s)))
+        .collect();
+    let results = parallel_map(
+        &jobs,
+        |&(kind, seed)| -> Result<Vec<PassOutcome>, ParamError> {
+            let mut sim = Lockstep::new(base.with_controller(kind, seed))?;
+            (0..passes).map(|_| sim.run_pass()).collect()
+        },
+    );
+    let mut controllers = BTreeMap::new();
+    for kind in ControllerKind::ALL {
+        let runs: Vec<&Vec<PassOutcome>> = jobs
+            .iter()
+            .zip(&results)
+            .filter(|((k, _), _)| *k == kind)
+            .map(|(_, r)| r.as_ref().map_err(Clone::clone))
+            .collect::<Result<_, ParamError>>()?;
+        let mean = |f: &dyn Fn(&PassOutcome) -> f64| -> Vec<f64> {
+            (0..passes)
+                .map(|p| runs.iter().map(|r| f(&r[p])).sum::<f64>() / runs.len() as f64)
+                .collect()
+        };
+        controllers.insert(
+            kind.to_string(),
+            ControllerCurves {
+                mean_dxy_rms_m_by_pass: mean(&|o| o.metrics.dxy_rms_m),
+                mean_theta_rms_rad_by_pass: mean(&|o| o.metrics.theta_rms_rad),
+                mean_overshoot_m_by_pass: mean(&|o| o.metrics.overshoot_m),
+                mean_boom_saturation_by_pass: mean(&|o| o.metrics.saturation[0]),
+            },
+        );
+    }
+    let curve = |k: &str| &controllers[k].mean_dxy_rms_m_by_pass;
+    let ri = |a: &str, b: &str| -> Result<f64, ParamError> {
+        if passes < 2 {
+            return Ok(f64::NAN);
+        }
+        relative_improvement(curve(a), curve(b))
+    };
+    Ok(CompareJson {
+        ri: RiJson {
+            p_ilc_vs_p: ri("p-ilc", "p")?,
+            p_dob_ilc_vs_p_dob: ri("p-dob-ilc", "p-dob")?,
+            p_dob_ilc_vs_p_ilc: ri("p-dob-ilc", "p-ilc")?,
+        },
+        controllers,
+        seeds: seeds.to_vec(),
+        wall_time_s: f64::NAN,
+    })
+}
+
+/// Eq (3.1) identified for one joint (`excavator identify --json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointId {
+    pub kv_deg_per_s_per_ma: f64,
+    pub tau_s: f64,
+    pub rms_error_deg_per_s: f64,
+    pub mean_speed_deg_per_s: f64,
+    /// Extension: the RMS error on this pass of the model identified in free motion
+    /// (the thesis's 4.1 → 18.9 deg/s comparison).
+    pub free_motion_model_rms_error_deg_per_s: f64,
+    /// Extension: Table 3.1's values for this joint.
+    pub thesis_kv_deg_per_s_per_ma: f64,
+    pub thesis_tau_s: f64,
+}
+
+/// One recorded pass of the P controller (free motion or in soil).
+fn recorded_pass(setup: Setup, free_motion: bool) -> Result<PassRecord, ExperimentError> {
+    let mut sim = if free_motion {
+        Lockstep::free_motion(setup)?
+    } else {
+        Lockstep::new(setup)?
+    };
+    sim.run_pass()?;
+    sim.last_record()
+        .cloned()
+        .ok_or(ExperimentError::NothingRecorded)
+}
+
+/// Section 3.1.4: eq (3.1) identified per joint from a P-controlled pass of the cut in
+/// free motion, or in soil (with the free-motion model's error on that pass).
+pub fn identify_joints(
+    setup: Setup,
+    in_soil: bool,
+) -> Result<BTreeMap<&'static str, JointId>, ExperimentError> {
+    let free = recorded_pass(setup.clone(), true)?;
+    let record = if in_soil {
+        recorded_pass(setup, false)?
+    } else {
+        free.clone()
+    };
+    let mut out = BTreeMap::new();
+    // Velocity from the 12-bit encoders by central differences; command and velocity
+    // both low-passed by the same zero-phase filter (5 Hz, well above the joints'
+    // bandwidth), which leaves the relation of eq (3.1) intact and removes the
+    // quantisation noise the feedback would otherwise correlate with the command.
+    let lowpass = Butterworth::lowpass(2, 5.0, 1.0 / CONTROL_PERIOD_S)?;
+    let smooth = |x: &[f64]| lowpass.filtfilt(x);
+    for joint in Joint::ALL {
+        let j = joint.index();
+        let velocity = |r: &PassRecord| smooth(&derivative(&r.measured_rad[j], CONTROL_PERIOD_S));
+        let (free_u, free_w) = (smooth(&free.valve_ma[j])?, velocity(&free)?);
+        let (u, measured) = (smooth(&record.valve_ma[j])?, velocity(&record)?);
+        let free_id = identify(&free_u, &free_w, CONTROL_PERIOD_S)?;
+        let id = identify(&u, &measured, CONTROL_PERIOD_S)?;
+        // The free-motion model predicting this pass.
+        let predicted = free_id
+            .model
+            .simulate_velocity(&u, CONTROL_PERIOD_S, measured[0]);
+        let free_rms = (predicted
+            .iter()
+            .zip(&measured)
+            .map(|(p, m)| (p - m).powi(2))
+            .sum::<f64>()
+            / measured.len().max(1) as f64)
+            .sqrt();
+        let thesis = JointModel::thesis(joint);
+        out.insert(
+            joint.name(),
+            JointId {
+                kv_deg_per_s_per_ma: rad_to_deg(id.model.kv_rad_per_s_per_ma),
+                tau_s: id.model.tau_s,
+                rms_error_deg_per_s: rad_to_deg(id.rms_error_rad_per_s),
+                mean_speed_deg_per_s: rad_to_deg(id.mean_speed_rad_per_s),
+                free_motion_model_rms_error_deg_per_s: rad_to_deg(free_rms),
+                thesis_kv_deg_per_s_per_ma: rad_to_deg(thesis.kv_rad_per_s_per_ma),
+                thesis_tau_s: thesis.tau_s,
+            },
+        );
+    }
+    Ok(out)
+}
