@@ -139,6 +139,11 @@ pub const APPROACH_ABOVE_MIN_S: f64 = 2.5;
 pub const APPROACH_P1_MIN_S: f64 = 1.5;
 /// Shortest move to raise the bucket clear before tramming, s.
 pub const RAISE_MIN_S: f64 = 2.0;
+/// Travel speed with both tracks at full command, m/s (Table A.2: 1.8 km/h).
+pub const TRAVEL_SPEED_M_PER_S: f64 = 0.5;
+/// Neutral ticks after tramming, letting the machine come to rest.
+pub const TRAM_SETTLE_TICKS: u32 = 30;
+
 /// Neutral ticks at start-up while the latched machine is reset (the realtime loop's
 /// reset handshake: the loop sees the reset, the PLC then enables the valves).
 pub const STARTUP_NEUTRAL_TICKS: u32 = 2;
@@ -173,6 +178,18 @@ pub fn transit_duration_s(
         let peak_rad_per_s = 0.5 * VALVE_LIMIT_MA * models[j].kv_rad_per_s_per_ma;
         t.max(1.875 * (to[j] - from[j]).abs() / peak_rad_per_s)
     })
+}
+
+/// Ticks of full track command that travel `dx_m` at [`TRAVEL_SPEED_M_PER_S`], and the
+/// command per track (sign: forward positive), mA.
+pub fn tram_ticks(dx_m: f64) -> (u32, f64) {
+    let ticks = (dx_m.abs() / TRAVEL_SPEED_M_PER_S / CONTROL_PERIOD_S).round();
+    let command_ma = if dx_m < 0.0 {
+        -VALVE_LIMIT_MA
+    } else {
+        VALVE_LIMIT_MA
+    };
+    (ticks.min(f64::from(u32::MAX)) as u32, command_ma)
 }
 
 /// The joint angles [`APPROACH_HEIGHT_M`] above p1, bucket as at p1.

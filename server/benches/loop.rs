@@ -111,6 +111,8 @@ fn tick_p_dob_ilc(bencher: Bencher) {
     tick(&mut lp, &mut plc_bus, &mut plc_tx);
     sup.plans
         .try_push(LoopPlan {
+            tracks_ma: [0.0; 2],
+            controller: None,
             id: 1,
             kind: PlanKind::Pass,
             settle_ticks: 0,

@@ -8,9 +8,16 @@
 //!   speed factor).
 //! - [`rt`]: the realtime control loop, its watchdogs and e-stop, the supervisor side
 //!   of a pass, recording and replay.
-//! - [`plc`]: the virtual PLC that runs the simulator behind the same frames.
+//! - [`plc`]: the virtual PLC that runs the simulator behind the same frames, and its
+//!   wiring to the loop.
+//! - [`store`]: the SQLite history (sqlx), its one writer and the access tokens.
+//! - [`supervisor`]: the state of the service, its pure transitions, and the machine
+//!   thread that drives the realtime path.
 
+pub mod api;
 pub mod can;
 pub mod clock;
 pub mod plc;
 pub mod rt;
+pub mod store;
+pub mod supervisor;

@@ -295,6 +295,8 @@ fn the_loop_thread_counts_late_wakeups_as_missed_deadlines() {
         from_tick: idle.tick,
     };
     let plan = LoopPlan {
+        tracks_ma: [0.0; 2],
+        controller: None,
         id: 1,
         kind: PlanKind::Transit,
         settle_ticks: 0,

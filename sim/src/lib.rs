@@ -136,7 +136,7 @@ impl Default for MachineSpec {
             bucket: BucketSpec::default(),
             encoder_offset_rad: EncoderCalibration::default().offset_rad,
             pressure_noise_pa: 0.05e6,
-            travel_speed_m_per_s: 0.5,
+            travel_speed_m_per_s: control_core::sequence::TRAVEL_SPEED_M_PER_S,
             substeps: 10,
         }
     }
@@ -368,6 +368,14 @@ impl Excavator {
         self.time_s += duration_s;
         self.qd = [0.0; 3];
         duration_s
+    }
+
+    /// Travel by `dx_m` during the current period (the tracks driven by the PLC); the
+    /// step that follows advances time. The terrain stays where it is in the world.
+    pub fn travel(&mut self, dx_m: f64) {
+        if dx_m.is_finite() {
+            self.base_x_m += dx_m;
+        }
     }
 
     /// Advance one control period `period_s` with valve commands (mA, clamped to the

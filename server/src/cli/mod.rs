@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 mod analyze;
 mod machine;
 mod plot;
+mod serve;
 mod sim;
 mod tillage;
 mod validate;
@@ -20,6 +21,11 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The service: supervisor, e-stop, SQLite history and the HTTP/WebSocket API on
+    /// the simulated machine (or real PLCs with --can).
+    Serve(serve::ServeArgs),
+    /// Access tokens of the service (create, list, revoke).
+    Token(serve::TokenArgs),
     /// Frequency-domain and information-theoretic analyses of the thesis.
     Analyze(analyze::AnalyzeArgs),
     /// Dig with a controller on the simulated excavator, in lockstep (one cut, or a
@@ -51,6 +57,8 @@ pub enum Command {
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Serve(args) => serve::run(args),
+        Command::Token(args) => serve::token(args),
         Command::Analyze(args) => analyze::run(args),
         Command::Tillage(args) => tillage::run(args),
         Command::Sim(args) => sim::run_sim(args),

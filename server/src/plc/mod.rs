@@ -392,6 +392,14 @@ impl<B: CanBus> VirtualPlc<B> {
             self.timeout_cycles += 1;
         }
         let period_s = self.config.period_ns as f64 / 1e9;
+        // The tracks: travel speed proportional to the mean track command (the
+        // simulator has no track hydraulics; Table A.2's 1.8 km/h at full command).
+        let track_ma = 0.5 * (self.applied.track_left_ma + self.applied.track_right_ma);
+        if track_ma != 0.0 {
+            let speed_m_per_s = self.machine.spec().travel_speed_m_per_s
+                * (track_ma / control_core::VALVE_LIMIT_MA).clamp(-1.0, 1.0);
+            self.machine.travel(speed_m_per_s * period_s);
+        }
         self.machine.step(
             [
                 self.applied.boom_ma,

@@ -490,6 +490,7 @@ struct Active {
     kind: PlanKind,
     settle_ticks: u32,
     finished_ticks: u32,
+    tracks_ma: [f64; 2],
 }
 
 /// The realtime loop over a bus `B` (see the module doc).
@@ -845,6 +846,18 @@ impl<B: CanBus> ControlLoop<B> {
             if self.active.is_none()
                 && let Some(plan) = self.ends.plans.pop()
             {
+                // Another controller for this pass: built here without allocating (its
+                // configuration was validated when the plan was built; an invalid one
+                // keeps the loop's).
+                if let Some(config) = plan.controller
+                    && plan.kind == PlanKind::Pass
+                    && *self.pass.config() != config
+                    && let Ok(controller) = ArmController::new(config)
+                {
+                    let old = self.pass.unload();
+                    self.retire(0, old);
+                    self.pass = controller;
+                }
                 let old = match plan.kind {
                     PlanKind::Transit => self.transit.load(plan.plan, measured),
                     PlanKind::Pass => self.pass.load(plan.plan, measured),
@@ -855,6 +868,7 @@ impl<B: CanBus> ControlLoop<B> {
                     kind: plan.kind,
                     settle_ticks: plan.settle_ticks,
                     finished_ticks: 0,
+                    tracks_ma: plan.tracks_ma,
                 });
                 self.state = LoopState::Running {
                     plan_id: plan.id,
@@ -896,10 +910,13 @@ impl<B: CanBus> ControlLoop<B> {
         // 4. write
         let valves =
             if matches!(command.status, TickStatus::Running { .. }) && !self.state.is_latched() {
+                let tracks_ma = self.active.map_or([0.0; 2], |a| a.tracks_ma);
                 ValveCommands {
                     boom_ma: command.valve_ma[0],
                     stick_ma: command.valve_ma[1],
                     bucket_ma: command.valve_ma[2],
+                    track_left_ma: tracks_ma[0],
+                    track_right_ma: tracks_ma[1],
                     ..ValveCommands::NEUTRAL
                 }
             } else {

@@ -8,7 +8,7 @@
 //! of the cut. The loop receives a [`LoopPlan`]: the built plan, which controller runs
 //! it, and how many neutral ticks follow it before the next plan may start.
 
-use control_core::controller::{ControllerKind, PassPlan};
+use control_core::controller::{ControllerConfig, ControllerKind, PassPlan};
 use control_core::ilc::Ilc;
 use control_core::kinematics::JointAngles;
 use control_core::metrics::{PassMetrics, PassRecord, pass_metrics};
@@ -65,14 +65,33 @@ pub enum PlanSpec {
         /// 1-based pass number.
         pass: u32,
     },
+    /// Travel by `dx_m` with both tracks at full command, the arm held at the
+    /// posture measured at `from_tick` (section 6.2.4: tram back between cuts).
+    Tram {
+        /// Distance, m (negative: backwards).
+        dx_m: f64,
+        /// The loop tick whose measurement is the posture held.
+        from_tick: u64,
+    },
 }
 
 impl PlanSpec {
     /// Which controller runs it.
     pub const fn kind(&self) -> PlanKind {
         match self {
-            PlanSpec::Transit { .. } => PlanKind::Transit,
+            PlanSpec::Transit { .. } | PlanSpec::Tram { .. } => PlanKind::Transit,
             PlanSpec::Pass { .. } => PlanKind::Pass,
+        }
+    }
+
+    /// The track commands while it runs, mA (left, right).
+    pub fn tracks_ma(&self) -> [f64; 2] {
+        match *self {
+            PlanSpec::Tram { dx_m, .. } => {
+                let (_, command_ma) = control_core::sequence::tram_ticks(dx_m);
+                [command_ma; 2]
+            }
+            PlanSpec::Transit { .. } | PlanSpec::Pass { .. } => [0.0; 2],
         }
     }
 
@@ -81,6 +100,7 @@ impl PlanSpec {
         match self {
             PlanSpec::Transit { .. } => TRANSIT_SETTLE_TICKS,
             PlanSpec::Pass { .. } => PASS_SETTLE_TICKS,
+            PlanSpec::Tram { .. } => control_core::sequence::TRAM_SETTLE_TICKS,
         }
     }
 }
@@ -96,6 +116,11 @@ pub struct LoopPlan {
     pub settle_ticks: u32,
     /// Reference, feedforward and ILC prediction.
     pub plan: PassPlan,
+    /// Track commands while its samples run, mA (left, right; zero but for a tram).
+    pub tracks_ma: [f64; 2],
+    /// The controller to run a pass with, when it differs from the loop's (the
+    /// operator chose another one); validated when the plan was built.
+    pub controller: Option<ControllerConfig>,
 }
 
 /// A plan could not be built.
@@ -171,6 +196,19 @@ impl PlanContext {
                     JointReference::transit(from_rad, to, duration_s, &models, CONTROL_PERIOD_S)?;
                 Ok(PassPlan::without_prediction(reference))
             }
+            PlanSpec::Tram { dx_m, .. } => {
+                let models = self.setup.controller.models;
+                let (ticks, _) = control_core::sequence::tram_ticks(dx_m);
+                let duration_s = f64::from(ticks.max(1)) * CONTROL_PERIOD_S;
+                let reference = JointReference::transit(
+                    from_rad,
+                    from_rad,
+                    duration_s,
+                    &models,
+                    CONTROL_PERIOD_S,
+                )?;
+                Ok(PassPlan::without_prediction(reference))
+            }
             PlanSpec::Pass { .. } => {
                 let n = self.reference.len();
                 Ok(PassPlan::with_prediction(
@@ -187,6 +225,16 @@ impl PlanContext {
             self.ilc.update(&record.measured_rad, &record.valve_ma)?;
         }
         Ok(())
+    }
+
+    /// Runs the next passes with `kind` (gains, observer and model unchanged).
+    pub fn set_controller(&mut self, kind: ControllerKind) {
+        self.setup.controller.kind = kind;
+    }
+
+    /// The controller of the recorded passes, in full.
+    pub fn controller(&self) -> ControllerConfig {
+        self.setup.controller
     }
 
     /// Forgets what the ILC learned (a new cut).

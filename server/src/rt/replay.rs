@@ -237,13 +237,15 @@ pub fn replay(records: &[LogRecord], meta: &RunMeta) -> Result<ReplayReport, Rep
             match *event {
                 MetaEvent::Plan { plan_id, plan, .. } => {
                     let from = match plan {
-                        PlanSpec::Transit { from_tick, .. } => *measured
-                            .get(usize::try_from(from_tick).unwrap_or(usize::MAX))
-                            .ok_or(ReplayError::BadFromTick {
-                                plan_id,
-                                from_tick,
-                                tick,
-                            })?,
+                        PlanSpec::Transit { from_tick, .. } | PlanSpec::Tram { from_tick, .. } => {
+                            *measured
+                                .get(usize::try_from(from_tick).unwrap_or(usize::MAX))
+                                .ok_or(ReplayError::BadFromTick {
+                                    plan_id,
+                                    from_tick,
+                                    tick,
+                                })?
+                        }
                         PlanSpec::Pass { .. } => [0.0; 3],
                     };
                     let built = context.build(&plan, from)?;
@@ -258,6 +260,9 @@ pub fn replay(records: &[LogRecord], meta: &RunMeta) -> Result<ReplayReport, Rep
                             id: plan_id,
                             kind: plan.kind(),
                             settle_ticks: plan.settle_ticks(),
+                            tracks_ma: plan.tracks_ma(),
+                            controller: matches!(plan, PlanSpec::Pass { .. })
+                                .then(|| context.controller()),
                             plan: built,
                         })
                         .map_err(|_| ReplayError::QueueFull(tick))?;

@@ -74,6 +74,9 @@ pub enum RunError {
     /// Telemetry was dropped during the pass, so its record is incomplete.
     #[error("{0} telemetry samples were lost during the pass")]
     TelemetryLost(u64),
+    /// The plan was aborted (an operator's controlled stop).
+    #[error("aborted during the {0}")]
+    Aborted(&'static str),
 }
 
 /// One pass through the realtime path.
@@ -116,6 +119,7 @@ pub struct PassRunner<C: Clock> {
     batch_pos: usize,
     lateness_ns: Option<Vec<u64>>,
     passes: u32,
+    last_record: Option<PassRecord>,
 }
 
 impl<C: Clock> PassRunner<C> {
@@ -144,6 +148,7 @@ impl<C: Clock> PassRunner<C> {
             batch_pos: 0,
             lateness_ns: None,
             passes: 0,
+            last_record: None,
         }
     }
 
@@ -288,6 +293,9 @@ impl<C: Clock> PassRunner<C> {
                 }) {
                     return Ok(Err(fault));
                 }
+                if t.events.iter().any(|e| *e == LoopEvent::Aborted) {
+                    return Err(RunError::Aborted(waiting_for));
+                }
             }
             if polls >= max_ticks {
                 break;
@@ -361,6 +369,8 @@ impl<C: Clock> PassRunner<C> {
             kind: spec.kind(),
             settle_ticks: spec.settle_ticks(),
             plan,
+            tracks_ma: spec.tracks_ma(),
+            controller: matches!(spec, PlanSpec::Pass { .. }).then(|| self.context.controller()),
         };
         self.ends
             .plans
@@ -475,6 +485,7 @@ impl<C: Clock> PassRunner<C> {
             self.context.learn(&record)?;
         }
         let metrics = self.context.metrics(&record);
+        self.last_record = Some(record);
         Ok(PassReport {
             pass,
             outcome: PassOutcome {
@@ -521,16 +532,65 @@ impl<C: Clock> PassRunner<C> {
         )
     }
 
+    /// Trams by `dx_m` (negative: backwards) between cuts (section 6.2.4): the bucket
+    /// raised clear above p1, then both tracks at full command for the distance, the arm
+    /// held. A latch or an abort ends it with an error.
+    pub fn tram(&mut self, dx_m: f64, mut observer: Option<Observer<'_>>) -> Result<(), RunError> {
+        let raised = self.transit_observed(
+            Waypoint::AboveP1,
+            control_core::sequence::RAISE_MIN_S,
+            &mut observer,
+        )?;
+        let (id, len) = self.push(
+            PlanSpec::Tram {
+                dx_m,
+                from_tick: raised.tick,
+            },
+            Self::measured(&raised),
+        )?;
+        self.wait_done(id, len, "the tram", &mut observer, |_| {})?
+            .map(|_| ())
+            .map_err(|fault| RunError::Latched {
+                during: "tram",
+                fault,
+            })
+    }
+
+    /// Runs the next passes with `kind`.
+    pub fn set_controller(&mut self, kind: control_core::controller::ControllerKind) {
+        self.context.set_controller(kind);
+    }
+
+    /// Forgets what the ILC learned (a new cut).
+    pub fn reset_learning(&mut self) {
+        self.context.reset_learning();
+    }
+
+    /// The record of the last pass run (complete or up to its fault).
+    pub fn last_record(&self) -> Option<&PassRecord> {
+        self.last_record.as_ref()
+    }
+
     /// Moves to `target` (a transit plan), for benchmarks and tests.
     pub fn transit(&mut self, target: Waypoint, min_duration_s: f64) -> Result<(), RunError> {
+        self.transit_observed(target, min_duration_s, &mut None)
+            .map(|_| ())
+    }
+
+    /// [`PassRunner::transit`] with an observer; returns the sample of its last tick.
+    fn transit_observed(
+        &mut self,
+        target: Waypoint,
+        min_duration_s: f64,
+        observer: &mut Option<Observer<'_>>,
+    ) -> Result<TickTelemetry, RunError> {
         let latest = match self.latest {
             Some(t) if t.state == LoopState::Idle => t,
             Some(t) => return Err(RunError::NotReady(t.state)),
             None => return Err(RunError::NotReady(LoopState::Latched { fault: None })),
         };
         let (id, len) = self.push_transit_from(&latest, target, min_duration_s)?;
-        self.wait_done(id, len, "the transit", &mut None, |_| {})?
-            .map(|_| ())
+        self.wait_done(id, len, "the transit", observer, |_| {})?
             .map_err(|fault| RunError::Latched {
                 during: "transit",
                 fault,

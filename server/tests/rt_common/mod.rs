@@ -151,6 +151,8 @@ impl Manual {
         self.sup
             .plans
             .try_push(LoopPlan {
+                tracks_ma: [0.0; 2],
+                controller: None,
                 id,
                 kind: spec.kind(),
                 settle_ticks: spec.settle_ticks(),

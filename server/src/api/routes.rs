@@ -1,0 +1,685 @@
+//! The routes of `/api/v1` (names are a contract: scripts depend on them).
+
+use axum::Json;
+use axum::extract::{ConnectInfo, Path, Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use control_core::controller::ControllerKind;
+use control_core::sequence::TrenchSpec;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use utoipa::{IntoParams, ToSchema};
+
+use super::AppState;
+use super::auth::{Manager, Operator, Require, Viewer};
+use super::error::{ApiError, ApiJson, ErrorBody, MaybeJson};
+use crate::store::Alarm;
+use crate::store::{
+    Alarms, CutView, EventView, Identity, PassView, Role, TokenView, TrenchSummary, TrenchView,
+};
+use crate::supervisor::actor::{Answer, StatusView, Who};
+use crate::supervisor::transitions::{Command, CutPlan, TrenchPlan};
+
+/// Most passes the API lets one cut take.
+pub const MAX_PASSES_API: u32 = 100;
+/// Most rows a list returns.
+pub const MAX_LIMIT: i64 = 500;
+
+fn who(identity: &Identity, peer: SocketAddr) -> Who {
+    Who {
+        name: identity.name.clone(),
+        role: identity.role.as_str().to_owned(),
+        peer: peer.to_string(),
+    }
+}
+
+fn parse_controller(
+    name: Option<&str>,
+    default: ControllerKind,
+) -> Result<ControllerKind, ApiError> {
+    match name {
+        None => Ok(default),
+        Some(s) => s.parse().map_err(|_| {
+            ApiError::invalid(format!(
+                "unknown controller {s:?}: expected one of p, pi, p-dob, p-ilc, p-dob-ilc"
+            ))
+        }),
+    }
+}
+
+fn in_range(name: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, ApiError> {
+    if v.is_finite() && v > lo && v <= hi {
+        Ok(v)
+    } else {
+        Err(ApiError::invalid(format!(
+            "{name} must be greater than {lo} and at most {hi} {unit}, got {v}"
+        )))
+    }
+}
+
+fn passes_in_range(name: &str, n: u32) -> Result<u32, ApiError> {
+    if (1..=MAX_PASSES_API).contains(&n) {
+        Ok(n)
+    } else {
+        Err(ApiError::invalid(format!(
+            "{name} must be between 1 and {MAX_PASSES_API}, got {n}"
+        )))
+    }
+}
+
+async fn run(app: &AppState, command: Command, who: Who) -> Result<Option<i64>, ApiError> {
+    match app.supervisor.command(command, who).await? {
+        Answer::Accepted { id } => Ok(id),
+        Answer::Refused { reason } => Err(ApiError::conflict(reason)),
+    }
+}
+
+/// Liveness (no token).
+#[utoipa::path(get, path = "/healthz", tag = "service",
+    responses((status = 200, description = "the service runs", body = String)))]
+pub async fn healthz() -> &'static str {
+    "ok"
+}
+
+/// The status: state, e-stop, activity, alarms.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct StatusResponse {
+    #[serde(flatten)]
+    pub status: StatusView,
+    pub alarms: Vec<AlarmView>,
+}
+
+/// An alarm.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct AlarmView {
+    pub code: String,
+    pub message: String,
+    pub since: String,
+}
+
+fn alarms(alarms: &Alarms) -> Vec<AlarmView> {
+    alarms
+        .list()
+        .into_iter()
+        .map(
+            |Alarm {
+                 code,
+                 message,
+                 since,
+             }| AlarmView {
+                code,
+                message,
+                since,
+            },
+        )
+        .collect()
+}
+
+/// The machine's state.
+#[utoipa::path(get, path = "/api/v1/status", tag = "status", security(("bearer" = [])),
+    responses((status = 200, body = StatusResponse), (status = 401, body = ErrorBody)))]
+pub async fn status(State(app): State<AppState>, _: Require<Viewer>) -> Json<StatusResponse> {
+    Json(StatusResponse {
+        status: app.supervisor.status(),
+        alarms: alarms(&app.alarms),
+    })
+}
+
+/// `POST /commands/dig-pass`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DigPassBody {
+    /// p, pi, p-dob, p-ilc or p-dob-ilc (default p-dob-ilc).
+    pub controller: Option<String>,
+}
+
+/// Answer to a dig pass.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct PassStarted {
+    pub pass_id: i64,
+}
+
+/// One pass with the chosen controller; the ILC learns from it.
+#[utoipa::path(post, path = "/api/v1/commands/dig-pass", tag = "commands", security(("bearer" = [])),
+    request_body(content = DigPassBody, description = "optional; `{}` digs with P-DOB-ILC"),
+    responses((status = 202, body = PassStarted), (status = 409, body = ErrorBody),
+        (status = 422, body = ErrorBody), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)))]
+pub async fn dig_pass(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Operator>,
+    MaybeJson(body): MaybeJson<DigPassBody>,
+) -> Result<(StatusCode, Json<PassStarted>), ApiError> {
+    let controller = parse_controller(
+        body.as_ref().and_then(|b| b.controller.as_deref()),
+        app.defaults.controller,
+    )?;
+    let id = run(&app, Command::DigPass { controller }, who(&identity, peer)).await?;
+    let pass_id = id.ok_or_else(|| ApiError::internal("no pass id"))?;
+    Ok((StatusCode::ACCEPTED, Json(PassStarted { pass_id })))
+}
+
+/// `POST /commands/auto-cut`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AutoCutBody {
+    pub controller: Option<String>,
+    /// Stop when a pass's d_xy RMS is under this, m (default 0.05).
+    pub rms_target_m: Option<f64>,
+    /// Most passes (default 12).
+    pub max_passes: Option<u32>,
+}
+
+/// Answer to an auto cut.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct CutStarted {
+    pub cut_id: i64,
+}
+
+/// Passes on the cut until d_xy RMS < target or the pass limit.
+#[utoipa::path(post, path = "/api/v1/commands/auto-cut", tag = "commands", security(("bearer" = [])),
+    request_body = AutoCutBody,
+    responses((status = 202, body = CutStarted), (status = 409, body = ErrorBody),
+        (status = 422, body = ErrorBody), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)))]
+pub async fn auto_cut(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Operator>,
+    MaybeJson(body): MaybeJson<AutoCutBody>,
+) -> Result<(StatusCode, Json<CutStarted>), ApiError> {
+    let body = body.unwrap_or(AutoCutBody {
+        controller: None,
+        rms_target_m: None,
+        max_passes: None,
+    });
+    let d = app.defaults;
+    let controller = parse_controller(body.controller.as_deref(), d.controller)?;
+    let plan = CutPlan {
+        rms_target_m: in_range(
+            "rms_target_m",
+            body.rms_target_m.unwrap_or(d.rms_target_m),
+            0.0,
+            1.0,
+            "m",
+        )?,
+        max_passes: passes_in_range("max_passes", body.max_passes.unwrap_or(d.max_passes))?,
+    };
+    let id = run(
+        &app,
+        Command::AutoCut { controller, plan },
+        who(&identity, peer),
+    )
+    .await?;
+    let cut_id = id.ok_or_else(|| ApiError::internal("no cut id"))?;
+    Ok((StatusCode::ACCEPTED, Json(CutStarted { cut_id })))
+}
+
+/// `POST /commands/auto-trench`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AutoTrenchBody {
+    pub controller: Option<String>,
+    /// Trench length, m (default 3.6).
+    pub length_m: Option<f64>,
+    /// Travel back between cuts, m (default 0.9).
+    pub tram_m: Option<f64>,
+    /// Per cut: stop when d_xy RMS is under this, m (default 0.05).
+    pub rms_target_m: Option<f64>,
+    /// Per cut: most passes (default 12).
+    pub max_passes_per_cut: Option<u32>,
+}
+
+/// Answer to an auto trench.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TrenchStarted {
+    pub trench_id: i64,
+    /// Cuts it takes.
+    pub cuts: u32,
+}
+
+/// Auto cut; tram back; reset the ILC; repeat until the length is covered (6.2.4).
+#[utoipa::path(post, path = "/api/v1/commands/auto-trench", tag = "commands", security(("bearer" = [])),
+    request_body = AutoTrenchBody,
+    responses((status = 202, body = TrenchStarted), (status = 409, body = ErrorBody),
+        (status = 422, body = ErrorBody), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)))]
+pub async fn auto_trench(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Operator>,
+    MaybeJson(body): MaybeJson<AutoTrenchBody>,
+) -> Result<(StatusCode, Json<TrenchStarted>), ApiError> {
+    let body = body.unwrap_or(AutoTrenchBody {
+        controller: None,
+        length_m: None,
+        tram_m: None,
+        rms_target_m: None,
+        max_passes_per_cut: None,
+    });
+    let d = app.defaults;
+    let controller = parse_controller(body.controller.as_deref(), d.controller)?;
+    let spec = TrenchSpec {
+        length_m: in_range(
+            "length_m",
+            body.length_m.unwrap_or(d.length_m),
+            0.0,
+            app.max_trench_length_m,
+            "m",
+        )?,
+        tram_m: in_range("tram_m", body.tram_m.unwrap_or(d.tram_m), 0.05, 5.0, "m")?,
+        rms_target_m: in_range(
+            "rms_target_m",
+            body.rms_target_m.unwrap_or(d.rms_target_m),
+            0.0,
+            1.0,
+            "m",
+        )?,
+        max_passes_per_cut: passes_in_range(
+            "max_passes_per_cut",
+            body.max_passes_per_cut.unwrap_or(d.max_passes),
+        )? as usize,
+    };
+    spec.validate(app.max_trench_length_m)
+        .map_err(|e| ApiError::invalid(e.to_string()))?;
+    let cuts = u32::try_from(spec.cuts(app.cut_length_m)).unwrap_or(u32::MAX);
+    let command = Command::AutoTrench {
+        controller,
+        plan: CutPlan {
+            rms_target_m: spec.rms_target_m,
+            max_passes: spec.max_passes_per_cut as u32,
+        },
+        trench: TrenchPlan {
+            length_m: spec.length_m,
+            tram_m: spec.tram_m,
+            cuts,
+        },
+    };
+    let id = run(&app, command, who(&identity, peer)).await?;
+    let trench_id = id.ok_or_else(|| ApiError::internal("no trench id"))?;
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(TrenchStarted { trench_id, cuts }),
+    ))
+}
+
+/// Answer to stop and abort.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Accepted {
+    pub accepted: bool,
+    /// The activity it applies to.
+    pub id: Option<i64>,
+}
+
+/// Stop after the current pass.
+#[utoipa::path(post, path = "/api/v1/commands/stop", tag = "commands", security(("bearer" = [])),
+    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody)))]
+pub async fn stop(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Operator>,
+    _body: MaybeJson<Empty>,
+) -> Result<(StatusCode, Json<Accepted>), ApiError> {
+    let id = run(&app, Command::Stop, who(&identity, peer)).await?;
+    Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: true, id })))
+}
+
+/// Abort now: a controlled stop to neutral (not an e-stop).
+#[utoipa::path(post, path = "/api/v1/commands/abort", tag = "commands", security(("bearer" = [])),
+    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody)))]
+pub async fn abort(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Operator>,
+    _body: MaybeJson<Empty>,
+) -> Result<(StatusCode, Json<Accepted>), ApiError> {
+    let id = run(&app, Command::Abort, who(&identity, peer)).await?;
+    Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: true, id })))
+}
+
+/// An empty object (no fields allowed).
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Empty {}
+
+/// `POST /estop`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct EStopBody {
+    /// Why (kept in the event log).
+    pub reason: Option<String>,
+}
+
+/// The e-stop state.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct EStopAnswer {
+    pub latched: bool,
+    /// `estopped`, `idle`, …
+    pub state: String,
+}
+
+/// Emergency stop: any role, never rate limited. The next control tick commands
+/// neutral and disables the valves; latched until an operator resets it.
+#[utoipa::path(post, path = "/api/v1/estop", tag = "estop", security(("bearer" = [])),
+    request_body(content = EStopBody, description = "optional"),
+    responses((status = 200, body = EStopAnswer), (status = 401, body = ErrorBody)))]
+pub async fn estop(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Viewer>,
+    body: Result<MaybeJson<EStopBody>, ApiError>,
+) -> Result<Json<EStopAnswer>, ApiError> {
+    // A malformed body never keeps the machine moving: stop first, then complain.
+    let reason = match &body {
+        Ok(MaybeJson(Some(EStopBody { reason: Some(r) }))) => r.chars().take(500).collect(),
+        _ => format!("API e-stop by {} ({})", identity.name, identity.role),
+    };
+    run(&app, Command::EStop { reason }, who(&identity, peer)).await?;
+    body?;
+    Ok(Json(EStopAnswer {
+        latched: true,
+        state: app.supervisor.status().state,
+    }))
+}
+
+/// Operator reset of the e-stop or fault latch: the machine comes back idle, never
+/// resuming what was interrupted. 409 with the reason when it is unsafe.
+#[utoipa::path(post, path = "/api/v1/estop/reset", tag = "estop", security(("bearer" = [])),
+    responses((status = 200, body = EStopAnswer), (status = 409, body = ErrorBody)))]
+pub async fn estop_reset(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Operator>,
+    _body: MaybeJson<Empty>,
+) -> Result<Json<EStopAnswer>, ApiError> {
+    run(&app, Command::Reset, who(&identity, peer)).await?;
+    let status = app.supervisor.status();
+    Ok(Json(EStopAnswer {
+        latched: status.estop.latched,
+        state: status.state,
+    }))
+}
+
+/// Paging of a list.
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct Page {
+    /// At most this many (default 50, at most 500).
+    pub limit: Option<i64>,
+    /// Only ids below this (the last id of the previous page).
+    pub before: Option<i64>,
+}
+
+fn limit(l: Option<i64>) -> Result<i64, ApiError> {
+    match l {
+        None => Ok(50),
+        Some(n) if (1..=MAX_LIMIT).contains(&n) => Ok(n),
+        Some(n) => Err(ApiError::invalid_query(format!(
+            "limit must be between 1 and {MAX_LIMIT}, got {n}"
+        ))),
+    }
+}
+
+fn query<T>(q: Result<Query<T>, axum::extract::rejection::QueryRejection>) -> Result<T, ApiError> {
+    q.map(|Query(t)| t)
+        .map_err(|e| ApiError::invalid_query(e.body_text()))
+}
+
+/// Trench history, newest first.
+#[utoipa::path(get, path = "/api/v1/trenches", tag = "history", security(("bearer" = [])),
+    params(Page), responses((status = 200, body = Vec<TrenchSummary>), (status = 400, body = ErrorBody)))]
+pub async fn trenches(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Vec<TrenchSummary>>, ApiError> {
+    let page = query(page)?;
+    Ok(Json(
+        app.store.trenches(limit(page.limit)?, page.before).await?,
+    ))
+}
+
+/// One trench with its cuts and passes.
+#[utoipa::path(get, path = "/api/v1/trenches/{id}", tag = "history", security(("bearer" = [])),
+    params(("id" = i64, Path)), responses((status = 200, body = TrenchView), (status = 404, body = ErrorBody)))]
+pub async fn trench(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+) -> Result<Json<TrenchView>, ApiError> {
+    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
+    app.store
+        .trench(id)
+        .await?
+        .map(Json)
+        .ok_or_else(|| ApiError::not_found(format!("no trench {id}")))
+}
+
+/// One cut with its passes.
+#[utoipa::path(get, path = "/api/v1/cuts/{id}", tag = "history", security(("bearer" = [])),
+    params(("id" = i64, Path)), responses((status = 200, body = CutView), (status = 404, body = ErrorBody)))]
+pub async fn cut(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+) -> Result<Json<CutView>, ApiError> {
+    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
+    app.store
+        .cut(id)
+        .await?
+        .map(Json)
+        .ok_or_else(|| ApiError::not_found(format!("no cut {id}")))
+}
+
+/// The newest passes.
+#[utoipa::path(get, path = "/api/v1/passes", tag = "history", security(("bearer" = [])),
+    params(Page), responses((status = 200, body = Vec<PassView>)))]
+pub async fn passes(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Vec<PassView>>, ApiError> {
+    let page = query(page)?;
+    Ok(Json(app.store.recent_passes(limit(page.limit)?).await?))
+}
+
+/// One pass.
+#[utoipa::path(get, path = "/api/v1/passes/{id}", tag = "history", security(("bearer" = [])),
+    params(("id" = i64, Path)), responses((status = 200, body = PassView), (status = 404, body = ErrorBody)))]
+pub async fn pass(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+) -> Result<Json<PassView>, ApiError> {
+    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
+    app.store
+        .pass(id)
+        .await?
+        .map(Json)
+        .ok_or_else(|| ApiError::not_found(format!("no pass {id}")))
+}
+
+/// The pass's 100 Hz samples as CSV: time, per joint reference, measured, command,
+/// DOB and ILC, then the desired and measured bucket tip.
+#[utoipa::path(get, path = "/api/v1/passes/{id}/samples.csv", tag = "history", security(("bearer" = [])),
+    params(("id" = i64, Path)),
+    responses((status = 200, content_type = "text/csv", body = String), (status = 404, body = ErrorBody)))]
+pub async fn samples_csv(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+) -> Result<Response, ApiError> {
+    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
+    let (columns, samples) = app
+        .store
+        .samples(id)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no samples for pass {id}")))?;
+    let csv = samples.to_csv(&columns);
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"pass-{id}-samples.csv\""),
+            ),
+        ],
+        csv,
+    )
+        .into_response())
+}
+
+/// `GET /events` filters.
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct EventQuery {
+    /// Only events of this kind (`estop`, `fault`, `reset`, …).
+    pub kind: Option<String>,
+    pub limit: Option<i64>,
+    pub before: Option<i64>,
+}
+
+/// Events, newest first (an e-stop carries `latency_ticks` and `latency_ms`).
+#[utoipa::path(get, path = "/api/v1/events", tag = "history", security(("bearer" = [])),
+    params(EventQuery), responses((status = 200, body = Vec<EventView>), (status = 400, body = ErrorBody)))]
+pub async fn events(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    q: Result<Query<EventQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Vec<EventView>>, ApiError> {
+    let q = query(q)?;
+    Ok(Json(
+        app.store
+            .events(q.kind.as_deref(), limit(q.limit)?, q.before)
+            .await?,
+    ))
+}
+
+/// `POST /tokens`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NewToken {
+    pub name: String,
+    pub role: Role,
+}
+
+/// A created token: the secret is shown this once.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct CreatedToken {
+    pub id: i64,
+    pub name: String,
+    pub role: Role,
+    pub token: String,
+}
+
+/// Every token (never their secrets).
+#[utoipa::path(get, path = "/api/v1/tokens", tag = "tokens", security(("bearer" = [])),
+    responses((status = 200, body = Vec<TokenView>), (status = 403, body = ErrorBody)))]
+pub async fn list_tokens(
+    State(app): State<AppState>,
+    _: Require<Manager>,
+) -> Result<Json<Vec<TokenView>>, ApiError> {
+    Ok(Json(app.store.list_tokens().await?))
+}
+
+/// Creates a token.
+#[utoipa::path(post, path = "/api/v1/tokens", tag = "tokens", security(("bearer" = [])),
+    request_body = NewToken,
+    responses((status = 201, body = CreatedToken), (status = 403, body = ErrorBody), (status = 422, body = ErrorBody)))]
+pub async fn create_token(
+    State(app): State<AppState>,
+    _: Require<Manager>,
+    ApiJson(body): ApiJson<NewToken>,
+) -> Result<(StatusCode, Json<CreatedToken>), ApiError> {
+    let (id, token) = app
+        .store
+        .create_token(&body.name, body.role)
+        .await
+        .map_err(|e| match e {
+            crate::store::StoreError::Invalid(m) => ApiError::invalid(m),
+            other => ApiError::from(other),
+        })?;
+    Ok((
+        StatusCode::CREATED,
+        Json(CreatedToken {
+            id,
+            name: body.name.trim().to_owned(),
+            role: body.role,
+            token,
+        }),
+    ))
+}
+
+/// Revokes a token.
+#[utoipa::path(delete, path = "/api/v1/tokens/{id}", tag = "tokens", security(("bearer" = [])),
+    params(("id" = i64, Path)),
+    responses((status = 204), (status = 404, body = ErrorBody), (status = 403, body = ErrorBody)))]
+pub async fn revoke_token(
+    State(app): State<AppState>,
+    _: Require<Manager>,
+    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+) -> Result<StatusCode, ApiError> {
+    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
+    if app.store.revoke_token(&id.to_string()).await? {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::not_found(format!("no active token {id}")))
+    }
+}
+
+/// Defaults of the commands and the machine's limits.
+#[derive(Clone, Copy, Debug, Serialize, ToSchema)]
+pub struct Defaults {
+    #[schema(value_type = String)]
+    #[serde(serialize_with = "serialize_kind")]
+    pub controller: ControllerKind,
+    pub rms_target_m: f64,
+    pub max_passes: u32,
+    pub length_m: f64,
+    pub tram_m: f64,
+}
+
+fn serialize_kind<S: serde::Serializer>(k: &ControllerKind, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(k.as_str())
+}
+
+impl Default for Defaults {
+    fn default() -> Self {
+        let t = TrenchSpec::default();
+        Self {
+            controller: ControllerKind::PDobIlc,
+            rms_target_m: t.rms_target_m,
+            max_passes: t.max_passes_per_cut as u32,
+            length_m: t.length_m,
+            tram_m: t.tram_m,
+        }
+    }
+}
+
+/// The service's configuration as a client needs it.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ConfigView {
+    pub defaults: Defaults,
+    /// Controllers a command may name.
+    pub controllers: Vec<String>,
+    /// The longest trench the machine may dig, m.
+    pub max_trench_length_m: f64,
+    /// One cut's length, m.
+    pub cut_length_m: f64,
+    /// Most passes on one cut.
+    pub max_passes: u32,
+}
+
+/// The configuration (defaults and limits of the commands).
+#[utoipa::path(get, path = "/api/v1/config", tag = "status", security(("bearer" = [])),
+    responses((status = 200, body = ConfigView)))]
+pub async fn config(State(app): State<AppState>, _: Require<Viewer>) -> Json<ConfigView> {
+    Json(ConfigView {
+        defaults: app.defaults,
+        controllers: ControllerKind::ALL
+            .iter()
+            .map(|k| k.as_str().to_owned())
+            .collect(),
+        max_trench_length_m: app.max_trench_length_m,
+        cut_length_m: app.cut_length_m,
+        max_passes: MAX_PASSES_API,
+    })
+}

@@ -1,0 +1,117 @@
+//! `GET /api/v1/stream`: the WebSocket of telemetry (25 Hz while the machine runs),
+//! events, state changes and finished passes, as JSON text messages with a `type`.
+//! Every client reads the same pre-serialised messages from one broadcast ring; a
+//! client that falls behind the ring, or takes longer than a second to accept a
+//! message, is dropped — never waited for (SERVICE.md).
+//!
+//! Programs authenticate with `Authorization: Bearer TOKEN`; browsers, which cannot
+//! set that header on a WebSocket, with `?token=TOKEN`. The Origin, when sent, must be
+//! the service's own (or one configured with `--allow-origin`).
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use axum::extract::State;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::http::{HeaderMap, header};
+use axum::response::Response;
+use tokio::sync::broadcast::error::RecvError;
+
+use super::AppState;
+use super::auth::{Require, Viewer};
+use super::error::ApiError;
+
+/// A message not accepted by a client within this is a slow client: dropped.
+pub const SEND_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// Clients of the stream.
+#[derive(Debug, Default)]
+pub struct StreamStats {
+    /// Connected now.
+    pub clients: AtomicU64,
+    /// Dropped for being slow.
+    pub dropped: AtomicU64,
+}
+
+fn origin_allowed(app: &AppState, headers: &HeaderMap) -> bool {
+    let Some(origin) = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok()) else {
+        // Not a browser: nothing to check.
+        return true;
+    };
+    if app.allowed_origins.iter().any(|o| o == origin) {
+        return true;
+    }
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok());
+    host.is_some_and(|host| {
+        origin == format!("http://{host}") || origin == format!("https://{host}")
+    })
+}
+
+/// The live stream.
+#[utoipa::path(get, path = "/api/v1/stream", tag = "stream", security(("bearer" = [])),
+    params(("token" = Option<String>, Query, description = "the access token, for browsers")),
+    responses((status = 101, description = "WebSocket of JSON messages: telemetry, event, state, pass_started, pass_finished, cut_finished, trench_finished"),
+        (status = 401, body = super::error::ErrorBody), (status = 403, body = super::error::ErrorBody)))]
+pub async fn stream(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    headers: HeaderMap,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
+) -> Result<Response, ApiError> {
+    if !origin_allowed(&app, &headers) {
+        return Err(ApiError::forbidden(
+            "this Origin may not open the stream (start the service with --allow-origin to add one)",
+        ));
+    }
+    let ws = ws.map_err(|e| {
+        ApiError::invalid_query(format!("not a WebSocket request: {}", e.body_text()))
+    })?;
+    Ok(ws.on_upgrade(move |socket| client(app, socket)))
+}
+
+async fn client(app: AppState, mut socket: WebSocket) {
+    let mut rx = app.stream.subscribe();
+    app.stream_stats.clients.fetch_add(1, Ordering::Relaxed);
+    // The state first, so a client never shows an empty screen as live.
+    let mut hello = serde_json::to_value(app.supervisor.status()).unwrap_or_default();
+    if let serde_json::Value::Object(map) = &mut hello {
+        map.insert("type".into(), "state".into());
+    }
+    let hello = hello.to_string();
+    let mut ok = socket.send(Message::Text(hello.into())).await.is_ok();
+    while ok {
+        tokio::select! {
+            msg = rx.recv() => match msg {
+                Ok(text) => {
+                    let send = socket.send(Message::Text(text.as_ref().into()));
+                    match tokio::time::timeout(SEND_TIMEOUT, send).await {
+                        Ok(Ok(())) => {}
+                        Ok(Err(_)) => ok = false,
+                        Err(_) => {
+                            app.stream_stats.dropped.fetch_add(1, Ordering::Relaxed);
+                            ok = false;
+                        }
+                    }
+                }
+                Err(RecvError::Lagged(n)) => {
+                    app.stream_stats.dropped.fetch_add(1, Ordering::Relaxed);
+                    let _ = tokio::time::timeout(
+                        SEND_TIMEOUT,
+                        socket.send(Message::Close(Some(axum::extract::ws::CloseFrame {
+                            code: 1008,
+                            reason: format!("too slow: {n} messages behind; reconnect").into(),
+                        }))),
+                    )
+                    .await;
+                    ok = false;
+                }
+                Err(RecvError::Closed) => ok = false,
+            },
+            incoming = socket.recv() => match incoming {
+                Some(Ok(Message::Close(_))) | None | Some(Err(_)) => ok = false,
+                Some(Ok(_)) => {}
+            },
+        }
+    }
+    app.stream_stats.clients.fetch_sub(1, Ordering::Relaxed);
+}

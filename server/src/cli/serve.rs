@@ -1,0 +1,494 @@
+//! `excavator serve`: the service — supervisor, e-stop, SQLite history and the
+//! HTTP/WebSocket API — on the simulated machine behind the virtual PLC (default) or
+//! on real PLCs over SocketCAN (`--can`). And `excavator token`: access tokens.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use control_core::controller::ControllerKind;
+use excavator::api::{self, AppState, routes::Defaults};
+use excavator::plc::VirtualMachine;
+use excavator::store::{Alarms, Role, Store, Writer};
+use excavator::supervisor::actor::{self, SupervisorParts};
+use excavator::supervisor::machine::{self, LIVE_CAPACITY, MachineKind, REPORT_QUEUE_CAPACITY};
+use excavator::supervisor::transitions::NextIds;
+use excavator_sim::lockstep::{MAX_TRENCH_LENGTH_M, Setup};
+use serde::Deserialize;
+use tokio::sync::{broadcast, mpsc};
+
+use super::sim::load_soil;
+
+/// Messages the stream's ring holds before a slow client is dropped.
+const STREAM_CAPACITY: usize = 1024;
+
+#[derive(Debug, Args)]
+#[command(allow_negative_numbers = true)]
+pub struct ServeArgs {
+    /// Address to listen on (port 0: any free port, printed at start).
+    #[arg(long)]
+    listen: Option<SocketAddr>,
+    /// The SQLite database (created and migrated on start).
+    #[arg(long)]
+    db: Option<PathBuf>,
+    /// A TOML file with any of these options (the command line wins).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Real PLCs on this SocketCAN interface (e.g. can0) instead of the simulated machine.
+    #[arg(long)]
+    can: Option<String>,
+    /// Simulated time at X times real time (0: as fast as possible); without it the
+    /// simulated machine runs on the real clock.
+    #[arg(long, value_parser = parse_speed)]
+    sim_speed: Option<f64>,
+    /// The simulated soil's seed.
+    #[arg(long)]
+    sim_seed: Option<u64>,
+    /// The simulated soil: marulan, clay, rocky, homogeneous, or a TOML file.
+    #[arg(long)]
+    soil: Option<String>,
+    /// Another Origin allowed to open the stream (repeatable), e.g. http://tablet:5173.
+    #[arg(long = "allow-origin")]
+    allow_origins: Vec<String>,
+    /// The dashboard's files (default: web/dist when it exists).
+    #[arg(long)]
+    web: Option<PathBuf>,
+}
+
+fn parse_speed(s: &str) -> Result<f64, String> {
+    let x: f64 = s
+        .parse()
+        .map_err(|_| format!("--sim-speed expects a number, got {s:?}"))?;
+    if x.is_finite() && (0.0..=10_000.0).contains(&x) {
+        Ok(x)
+    } else {
+        Err(format!(
+            "--sim-speed must be between 0 (as fast as possible) and 10000, got {s}"
+        ))
+    }
+}
+
+/// The config file (every field optional; the command line wins).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ConfigFile {
+    listen: Option<SocketAddr>,
+    db: Option<PathBuf>,
+    can: Option<String>,
+    sim_speed: Option<f64>,
+    sim_seed: Option<u64>,
+    soil: Option<String>,
+    #[serde(default)]
+    allow_origins: Vec<String>,
+    web: Option<PathBuf>,
+    #[serde(default)]
+    defaults: DefaultsFile,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DefaultsFile {
+    controller: Option<String>,
+    rms_target_m: Option<f64>,
+    max_passes: Option<u32>,
+    length_m: Option<f64>,
+    tram_m: Option<f64>,
+}
+
+fn read_config(path: &Path) -> anyhow::Result<ConfigFile> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the config file {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("parsing the config file {}", path.display()))
+}
+
+fn defaults(file: &DefaultsFile) -> anyhow::Result<Defaults> {
+    let mut d = Defaults::default();
+    if let Some(c) = &file.controller {
+        d.controller = c
+            .parse::<ControllerKind>()
+            .map_err(|e| anyhow::anyhow!("config defaults.controller: {e}"))?;
+    }
+    let positive = |name: &str, v: Option<f64>, current: f64| -> anyhow::Result<f64> {
+        match v {
+            None => Ok(current),
+            Some(x) if x.is_finite() && x > 0.0 => Ok(x),
+            Some(x) => bail!("config defaults.{name} must be a positive number, got {x}"),
+        }
+    };
+    d.rms_target_m = positive("rms_target_m", file.rms_target_m, d.rms_target_m)?;
+    d.length_m = positive("length_m", file.length_m, d.length_m)?;
+    d.tram_m = positive("tram_m", file.tram_m, d.tram_m)?;
+    if let Some(n) = file.max_passes {
+        if !(1..=api::routes::MAX_PASSES_API).contains(&n) {
+            bail!("config defaults.max_passes must be between 1 and 100, got {n}");
+        }
+        d.max_passes = n;
+    }
+    Ok(d)
+}
+
+pub fn run(args: ServeArgs) -> anyhow::Result<()> {
+    let file = match &args.config {
+        Some(path) => read_config(path)?,
+        None => ConfigFile::default(),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .thread_name("service")
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(serve(args, file))
+}
+
+async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
+    let listen = args
+        .listen
+        .or(file.listen)
+        .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], 8080)));
+    let db = args
+        .db
+        .clone()
+        .or(file.db.clone())
+        .unwrap_or_else(|| PathBuf::from("excavator.db"));
+    if let Some(dir) = db.parent().filter(|d| !d.as_os_str().is_empty())
+        && !dir.is_dir()
+    {
+        bail!(
+            "--db {}: directory {} does not exist",
+            db.display(),
+            dir.display()
+        );
+    }
+    let can = args.can.clone().or(file.can.clone());
+    let sim_speed = match args.sim_speed.or(file.sim_speed) {
+        Some(x) => Some(parse_speed(&x.to_string()).map_err(anyhow::Error::msg)?),
+        None => None,
+    };
+    if can.is_some() && sim_speed.is_some() {
+        bail!("--sim-speed runs the simulated machine; it cannot be used with --can");
+    }
+    let seed = args.sim_seed.or(file.sim_seed).unwrap_or(1);
+    let soil_name = args
+        .soil
+        .clone()
+        .or(file.soil.clone())
+        .unwrap_or_else(|| "marulan".to_owned());
+    let defaults = defaults(&file.defaults)?;
+    let mut allowed_origins = file.allow_origins.clone();
+    allowed_origins.extend(args.allow_origins.iter().cloned());
+
+    // The history: open, migrate, repair what a killed process left.
+    let store = Store::open(&db)
+        .await
+        .with_context(|| format!("opening the database {}", db.display()))?;
+    let recovery = store.recover().await?;
+    let max = store.max_ids().await?;
+    let alarms = Alarms::default();
+    let (writer, writes) = Writer::new(store.clone(), alarms.clone());
+    let writer_task = tokio::spawn(writer.run());
+    if recovery.passes + recovery.cuts + recovery.trenches > 0 {
+        writes.push(excavator::store::WriteOp::Event {
+            kind: "restart".into(),
+            message: format!(
+                "the previous run ended without a shutdown: {} passes, {} cuts and {} trenches marked aborted (restart)",
+                recovery.passes, recovery.cuts, recovery.trenches
+            ),
+            details: serde_json::json!({"passes": recovery.passes, "cuts": recovery.cuts, "trenches": recovery.trenches}),
+            trench_id: None,
+            cut_id: None,
+            pass_id: None,
+        });
+    }
+    let first_token = if store.has_tokens().await? {
+        None
+    } else {
+        Some(
+            store
+                .create_token("first operator", Role::Operator)
+                .await?
+                .1,
+        )
+    };
+
+    // The machine.
+    let mut setup = Setup::thesis(defaults.controller, seed);
+    setup.soil = load_soil(&soil_name)?;
+    let cut_length_m = setup.cut.length_m;
+    let (kind, config) = match &can {
+        Some(iface) => {
+            let config = excavator::rt::RigConfig::new(
+                setup.pass(),
+                control_core::sensors::EncoderCalibration::default(),
+            );
+            (
+                MachineKind::Can {
+                    iface: iface.clone(),
+                },
+                config,
+            )
+        }
+        None => {
+            let machine = VirtualMachine::of(&setup, &soil_name);
+            let config = machine.rig_config(&setup);
+            (
+                MachineKind::Virtual {
+                    machine: Box::new(machine),
+                    speed: sim_speed,
+                },
+                config,
+            )
+        }
+    };
+    let geometry = config.pass.geometry;
+    let (reports_tx, reports_rx) = mpsc::channel(REPORT_QUEUE_CAPACITY);
+    let (live_tx, mut live_rx) = broadcast::channel(LIVE_CAPACITY);
+    let machine = machine::start(kind, config, reports_tx, live_tx).await?;
+    let transport = machine.transport.clone();
+
+    let (stream_tx, _) = broadcast::channel(STREAM_CAPACITY);
+    let (supervisor, supervisor_task) = actor::spawn(SupervisorParts {
+        machine,
+        reports: reports_rx,
+        writes: writes.clone(),
+        alarms: alarms.clone(),
+        stream: stream_tx.clone(),
+        geometry,
+        ids: NextIds {
+            trench: max.trench,
+            cut: max.cut,
+            pass: max.pass,
+        },
+    });
+    // Live frames to the stream, serialised once.
+    {
+        let stream = stream_tx.clone();
+        tokio::spawn(async move {
+            loop {
+                match live_rx.recv().await {
+                    Ok(frame) => {
+                        let mut v = serde_json::to_value(&*frame).unwrap_or_default();
+                        if let serde_json::Value::Object(m) = &mut v {
+                            m.insert("type".into(), "telemetry".into());
+                        }
+                        let _ = stream.send(Arc::from(v.to_string()));
+                    }
+                    Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                    Err(broadcast::error::RecvError::Closed) => break,
+                }
+            }
+        });
+    }
+
+    let state = AppState {
+        store: store.clone(),
+        writes: writes.clone(),
+        supervisor: supervisor.clone(),
+        alarms,
+        stream: stream_tx.clone(),
+        stream_stats: Arc::default(),
+        defaults,
+        max_trench_length_m: if can.is_some() {
+            MAX_TRENCH_LENGTH_M.max(100.0)
+        } else {
+            MAX_TRENCH_LENGTH_M
+        },
+        cut_length_m,
+        allowed_origins: Arc::new(allowed_origins),
+    };
+    let (api_router, _) = api::router(state);
+    let web = args
+        .web
+        .clone()
+        .or(file.web.clone())
+        .or_else(|| Some(PathBuf::from("web/dist")).filter(|p| p.is_dir()));
+    let app = match &web {
+        Some(dir) => api_router.fallback_service(
+            tower_http::services::ServeDir::new(dir)
+                .fallback(tower_http::services::ServeFile::new(dir.join("index.html"))),
+        ),
+        None => api_router.route("/", axum::routing::get(no_dashboard)),
+    };
+    let listener = tokio::net::TcpListener::bind(listen)
+        .await
+        .with_context(|| format!("listening on {listen}"))?;
+    let addr = listener.local_addr()?;
+    eprintln!(
+        "excavator serve: listening on http://{addr} ({transport}{}; database {}); the machine is latched until an operator resets it",
+        match sim_speed {
+            Some(0.0) => ", simulated time as fast as possible".to_owned(),
+            Some(x) => format!(", simulated time at {x}x"),
+            None => String::new(),
+        },
+        db.display()
+    );
+    println!("listening on http://{addr}");
+    if let Some(token) = first_token {
+        let host = if addr.ip().is_unspecified() {
+            "localhost".to_owned()
+        } else {
+            addr.ip().to_string()
+        };
+        println!(
+            "first start: an operator token was created; open the dashboard with\nhttp://{host}:{}/?token={token}",
+            addr.port()
+        );
+    }
+
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = axum::serve(
+        listener,
+        app.into_make_service_with_connect_info::<SocketAddr>(),
+    )
+    .with_graceful_shutdown(async move {
+        let _ = stop_rx.await;
+    });
+    let server = tokio::spawn(async move { server.await });
+    shutdown_signal().await;
+    eprintln!("excavator serve: shutting down (e-stop, valves neutral, records closed)");
+    supervisor.shutdown().await;
+    let _ = stream_tx.send(Arc::from(r#"{"type":"shutdown"}"#));
+    let _ = stop_tx.send(());
+    // WebSocket clients may hold the server open: give them a moment, not forever.
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(2), server).await;
+    let _ = supervisor_task.await;
+    writes.flush().await;
+    drop(writes);
+    drop(supervisor);
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(2), writer_task).await;
+    store.close().await;
+    eprintln!("excavator serve: stopped");
+    Ok(())
+}
+
+async fn no_dashboard() -> axum::response::Html<&'static str> {
+    axum::response::Html(
+        "<!doctype html><html lang=\"en\"><meta charset=\"utf-8\"><title>excavator</title>\
+         <body><h1>excavator service</h1><p>The dashboard is not built here: \
+         <code>./deploy/run.sh</code> builds it into <code>web/dist</code>. \
+         The API is under <a href=\"/api/openapi.json\">/api/v1 (OpenAPI)</a>.</p>\
+         <p><strong>Safety:</strong> any software stop is an addition to, never a replacement \
+         for, the machine's hardwired emergency stop.</p></body></html>",
+    )
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = term => {},
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct TokenArgs {
+    #[command(subcommand)]
+    command: TokenCommand,
+}
+
+#[derive(Debug, Subcommand)]
+enum TokenCommand {
+    /// Creates a token and prints it as the last line (shown once; stored hashed).
+    Create {
+        /// The service's database.
+        #[arg(long)]
+        db: PathBuf,
+        /// viewer (read, stream, e-stop), operator (+ commands, reset) or manager
+        /// (+ tokens, configuration).
+        #[arg(long, value_parser = parse_role)]
+        role: Role,
+        /// A name for the audit log (who holds it).
+        #[arg(long, default_value = "unnamed")]
+        name: String,
+    },
+    /// Lists the tokens (never their secrets).
+    List {
+        #[arg(long)]
+        db: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Revokes a token by id or name.
+    Revoke {
+        #[arg(long)]
+        db: PathBuf,
+        /// The token's id or name.
+        token: String,
+    },
+}
+
+fn parse_role(s: &str) -> Result<Role, String> {
+    s.parse()
+        .map_err(|e: excavator::store::StoreError| e.to_string())
+}
+
+pub fn token(args: TokenArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    runtime.block_on(async move {
+        let db = match &args.command {
+            TokenCommand::Create { db, .. }
+            | TokenCommand::List { db, .. }
+            | TokenCommand::Revoke { db, .. } => db.clone(),
+        };
+        if !db.exists() {
+            bail!(
+                "no database at {} (start `excavator serve --db {}` once to create it)",
+                db.display(),
+                db.display()
+            );
+        }
+        let store = Store::open(&db)
+            .await
+            .with_context(|| format!("opening {}", db.display()))?;
+        match args.command {
+            TokenCommand::Create { role, name, .. } => {
+                let (id, token) = store.create_token(&name, role).await?;
+                eprintln!("created {role} token {id} ({name}); it is shown only once:");
+                println!("{token}");
+            }
+            TokenCommand::List { json, .. } => {
+                let tokens = store.list_tokens().await?;
+                if json {
+                    super::print_json(&tokens)?;
+                } else {
+                    for t in tokens {
+                        println!(
+                            "{:>4}  {:<8}  {:<24}  created {}{}",
+                            t.id,
+                            t.role.as_str(),
+                            t.name,
+                            t.created_at,
+                            t.revoked_at
+                                .map_or(String::new(), |r| format!(", revoked {r}"))
+                        );
+                    }
+                }
+            }
+            TokenCommand::Revoke { token, .. } => {
+                if !store.revoke_token(&token).await? {
+                    bail!("no active token with id or name {token:?}");
+                }
+                println!("revoked {token}");
+            }
+        }
+        store.close().await;
+        Ok(())
+    })
+}

@@ -1,0 +1,168 @@
+//! The service's history in SQLite (sqlx, WAL): trenches → cuts → passes with their
+//! metrics, each pass's 100 Hz samples, events, the audit log and access tokens
+//! (SERVICE.md "Persistence"; schema in `migrations/`).
+//!
+//! Writes go through one [`Writer`] task fed by a bounded queue ([`WriteQueue`]):
+//! nothing on the control side ever waits for the disk. A failing write (full disk,
+//! locked file) raises an alarm and is retried, a bounded number of times, a second
+//! apart; control and e-stop go on. A pass is announced as finished only once its row
+//! is committed (the writer acknowledges it), so what the API or the stream reported
+//! is never lost. At start-up, whatever a killed process left unfinished is marked
+//! aborted with reason `restart`.
+
+mod read;
+mod samples;
+mod tokens;
+mod write;
+
+use std::path::Path;
+use std::str::FromStr;
+use std::time::Duration;
+
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+use thiserror::Error;
+
+pub use read::{CutView, EventView, PassView, Saturation, TrenchSummary, TrenchView};
+pub use samples::{SAMPLE_COLUMNS, Samples};
+pub use tokens::{Identity, Role, TokenView};
+pub use write::{Alarm, Alarms, PassRow, WriteOp, WriteQueue, Writer, WriterStats};
+
+/// A database operation failed.
+#[derive(Debug, Error)]
+pub enum StoreError {
+    /// SQLite or sqlx reported an error.
+    #[error("database error: {0}")]
+    Sql(#[from] sqlx::Error),
+    /// The schema could not be migrated.
+    #[error("migrating the database: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    /// A stored value is not what the schema says.
+    #[error("corrupt record: {0}")]
+    Corrupt(String),
+    /// An argument is invalid.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// The current time as stored: RFC 3339, UTC, millisecond precision.
+pub fn now_rfc3339() -> String {
+    let now = time::OffsetDateTime::now_utc();
+    let now = now.replace_millisecond(now.millisecond()).unwrap_or(now);
+    now.format(&time::format_description::well_known::Rfc3339)
+        .unwrap_or_else(|_| now.unix_timestamp().to_string())
+}
+
+/// The database: a pool for reads and for the writer.
+#[derive(Clone, Debug)]
+pub struct Store {
+    pool: SqlitePool,
+}
+
+/// What start-up found and repaired.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Recovery {
+    /// Passes left unfinished by a killed process, now aborted (`restart`).
+    pub passes: u64,
+    /// Cuts likewise.
+    pub cuts: u64,
+    /// Trenches likewise.
+    pub trenches: u64,
+}
+
+/// The highest ids in use.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MaxIds {
+    pub trench: i64,
+    pub cut: i64,
+    pub pass: i64,
+}
+
+impl Store {
+    /// Opens (creating it if needed) and migrates the database at `path`, in WAL mode.
+    pub async fn open(path: &Path) -> Result<Self, StoreError> {
+        let options = SqliteConnectOptions::from_str("sqlite://")?
+            .filename(path)
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            // FULL: a transaction the writer acknowledged survives a power cut, not
+            // only a killed process.
+            .synchronous(SqliteSynchronous::Full)
+            .foreign_keys(true)
+            .busy_timeout(Duration::from_secs(2));
+        let pool = SqlitePoolOptions::new()
+            .max_connections(4)
+            .acquire_timeout(Duration::from_secs(5))
+            .connect_with(options)
+            .await?;
+        sqlx::migrate!("../migrations").run(&pool).await?;
+        Ok(Self { pool })
+    }
+
+    /// The pool (for the writer and tests).
+    pub fn pool(&self) -> &SqlitePool {
+        &self.pool
+    }
+
+    /// Marks whatever a killed process left running as aborted (`restart`).
+    pub async fn recover(&self) -> Result<Recovery, StoreError> {
+        let now = now_rfc3339();
+        let mut tx = self.pool.begin().await?;
+        let passes = sqlx::query(
+            "UPDATE passes SET outcome = 'aborted', abort_reason = 'restart', finished_at = ?1
+             WHERE outcome IS NULL",
+        )
+        .bind(&now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        let cuts = sqlx::query(
+            "UPDATE cuts SET status = 'aborted', abort_reason = 'restart', finished_at = ?1
+             WHERE status = 'running'",
+        )
+        .bind(&now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        let trenches = sqlx::query(
+            "UPDATE trenches SET status = 'aborted', abort_reason = 'restart', finished_at = ?1
+             WHERE status = 'running'",
+        )
+        .bind(&now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        Ok(Recovery {
+            passes,
+            cuts,
+            trenches,
+        })
+    }
+
+    /// The highest ids in use (the supervisor continues from them).
+    pub async fn max_ids(&self) -> Result<MaxIds, StoreError> {
+        let (trench, cut, pass): (i64, i64, i64) = sqlx::query_as(
+            "SELECT (SELECT COALESCE(MAX(id), 0) FROM trenches),
+                    (SELECT COALESCE(MAX(id), 0) FROM cuts),
+                    (SELECT COALESCE(MAX(id), 0) FROM passes)",
+        )
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(MaxIds { trench, cut, pass })
+    }
+
+    /// `PRAGMA integrity_check`: `ok` for a sound file.
+    pub async fn integrity_check(&self) -> Result<String, StoreError> {
+        let (result,): (String,) = sqlx::query_as("PRAGMA integrity_check")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok(result)
+    }
+
+    /// Closes the pool (after the writer has drained).
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+}

@@ -1,0 +1,384 @@
+//! Reads for the API: trench history, one trench with its cuts and passes, cuts,
+//! passes, samples, events. The shapes here are the API's JSON (field names are a
+//! contract for scripts: extended, never renamed).
+
+use serde::Serialize;
+use sqlx::Row;
+use sqlx::sqlite::SqliteRow;
+use utoipa::ToSchema;
+
+use super::{Samples, Store, StoreError};
+
+/// Per-joint fraction of the pass's ticks with the valve saturated.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema)]
+pub struct Saturation {
+    pub boom: Option<f64>,
+    pub stick: Option<f64>,
+    pub bucket: Option<f64>,
+}
+
+/// One pass.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct PassView {
+    pub id: i64,
+    /// 1-based index on its cut.
+    pub index: i64,
+    pub cut_id: Option<i64>,
+    pub trench_id: Option<i64>,
+    pub controller: String,
+    /// Bucket-tip distance RMS error (eq 3.3), m.
+    pub dxy_rms_m: Option<f64>,
+    /// Bucket orientation RMS error (eq 3.4), rad.
+    pub theta_rms_rad: Option<f64>,
+    /// Deepest overshoot below the desired profile, m.
+    pub overshoot_m: Option<f64>,
+    pub saturation: Saturation,
+    pub duration_s: Option<f64>,
+    /// Bank volume removed (simulated machine only), m³.
+    pub soil_removed_m3: Option<f64>,
+    /// The ILC was reset before this pass (the first of a cut).
+    pub ilc_reset: bool,
+    /// `completed` or `aborted`; null while it runs.
+    pub outcome: Option<String>,
+    /// `estop`, `fault`, `operator`, `shutdown` or `restart`.
+    pub abort_reason: Option<String>,
+    pub started_at: String,
+    pub finished_at: Option<String>,
+}
+
+/// One cut with its passes.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct CutView {
+    pub id: i64,
+    /// 1-based index in its trench (1 for a lone auto cut).
+    pub index: i64,
+    pub trench_id: Option<i64>,
+    pub controller: String,
+    pub rms_target_m: f64,
+    pub max_passes: i64,
+    /// `running`, `reached_target`, `pass_limit`, `stopped` or `aborted`.
+    pub status: String,
+    pub final_dxy_rms_m: Option<f64>,
+    pub abort_reason: Option<String>,
+    pub started_at: String,
+    pub finished_at: Option<String>,
+    pub passes: Vec<PassView>,
+}
+
+/// One trench with its cuts.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct TrenchView {
+    pub id: i64,
+    /// `running`, `completed`, `stopped` or `aborted`.
+    pub status: String,
+    pub controller: String,
+    pub length_m: f64,
+    pub tram_m: f64,
+    pub rms_target_m: f64,
+    pub max_passes_per_cut: i64,
+    pub cuts_planned: i64,
+    pub abort_reason: Option<String>,
+    pub started_at: String,
+    pub finished_at: Option<String>,
+    pub cuts: Vec<CutView>,
+}
+
+/// A trench in the history list.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct TrenchSummary {
+    pub id: i64,
+    pub status: String,
+    pub controller: String,
+    pub length_m: f64,
+    pub cuts: i64,
+    pub cuts_planned: i64,
+    pub passes: i64,
+    /// The last cut's final d_xy RMS, m.
+    pub final_dxy_rms_m: Option<f64>,
+    /// Machine time spent in passes, s.
+    pub passes_duration_s: Option<f64>,
+    pub estops: i64,
+    pub abort_reason: Option<String>,
+    pub started_at: String,
+    pub finished_at: Option<String>,
+}
+
+/// An event (state changes, e-stops, faults, alarms).
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct EventView {
+    pub id: i64,
+    pub at: String,
+    pub kind: String,
+    pub message: String,
+    pub trench_id: Option<i64>,
+    pub cut_id: Option<i64>,
+    pub pass_id: Option<i64>,
+    /// Kind-specific fields (an e-stop's `latency_ticks`, `latency_ms`, `source`).
+    #[serde(flatten)]
+    #[schema(value_type = Object)]
+    pub details: serde_json::Map<String, serde_json::Value>,
+}
+
+/// `SELECT <every pass column> FROM passes <tail>` as one static string.
+macro_rules! select_passes {
+    ($tail:literal) => {
+        concat!(
+            "SELECT id, idx, cut_id, trench_id, controller, dxy_rms_m, theta_rms_rad,
+                overshoot_m, saturation_boom, saturation_stick, saturation_bucket, duration_s,
+                soil_removed_m3, ilc_reset, outcome, abort_reason, started_at, finished_at
+             FROM passes ",
+            $tail
+        )
+    };
+}
+
+fn pass_view(r: &SqliteRow) -> Result<PassView, StoreError> {
+    Ok(PassView {
+        id: r.try_get("id")?,
+        index: r.try_get("idx")?,
+        cut_id: r.try_get("cut_id")?,
+        trench_id: r.try_get("trench_id")?,
+        controller: r.try_get("controller")?,
+        dxy_rms_m: r.try_get("dxy_rms_m")?,
+        theta_rms_rad: r.try_get("theta_rms_rad")?,
+        overshoot_m: r.try_get("overshoot_m")?,
+        saturation: Saturation {
+            boom: r.try_get("saturation_boom")?,
+            stick: r.try_get("saturation_stick")?,
+            bucket: r.try_get("saturation_bucket")?,
+        },
+        duration_s: r.try_get("duration_s")?,
+        soil_removed_m3: r.try_get("soil_removed_m3")?,
+        ilc_reset: r.try_get("ilc_reset")?,
+        outcome: r.try_get("outcome")?,
+        abort_reason: r.try_get("abort_reason")?,
+        started_at: r.try_get("started_at")?,
+        finished_at: r.try_get("finished_at")?,
+    })
+}
+
+/// `SELECT <every cut column> FROM cuts <tail>` as one static string.
+macro_rules! select_cuts {
+    ($tail:literal) => {
+        concat!(
+            "SELECT id, idx, trench_id, controller, rms_target_m, max_passes, status,
+                final_dxy_rms_m, abort_reason, started_at, finished_at
+             FROM cuts ",
+            $tail
+        )
+    };
+}
+
+fn cut_view(r: &SqliteRow) -> Result<CutView, StoreError> {
+    Ok(CutView {
+        id: r.try_get("id")?,
+        index: r.try_get("idx")?,
+        trench_id: r.try_get("trench_id")?,
+        controller: r.try_get("controller")?,
+        rms_target_m: r.try_get("rms_target_m")?,
+        max_passes: r.try_get("max_passes")?,
+        status: r.try_get("status")?,
+        final_dxy_rms_m: r.try_get("final_dxy_rms_m")?,
+        abort_reason: r.try_get("abort_reason")?,
+        started_at: r.try_get("started_at")?,
+        finished_at: r.try_get("finished_at")?,
+        passes: Vec::new(),
+    })
+}
+
+impl Store {
+    /// Trenches, newest first: at most `limit`, with ids below `before`.
+    pub async fn trenches(
+        &self,
+        limit: i64,
+        before: Option<i64>,
+    ) -> Result<Vec<TrenchSummary>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT t.id, t.status, t.controller, t.length_m, t.cuts_planned, t.abort_reason,
+                    t.started_at, t.finished_at,
+                    (SELECT COUNT(*) FROM cuts c WHERE c.trench_id = t.id) AS cuts,
+                    (SELECT COUNT(*) FROM passes p WHERE p.trench_id = t.id) AS passes,
+                    (SELECT SUM(p.duration_s) FROM passes p WHERE p.trench_id = t.id) AS passes_duration_s,
+                    (SELECT c.final_dxy_rms_m FROM cuts c WHERE c.trench_id = t.id
+                        ORDER BY c.idx DESC LIMIT 1) AS final_dxy_rms_m,
+                    (SELECT COUNT(*) FROM events e WHERE e.trench_id = t.id AND e.kind = 'estop') AS estops
+             FROM trenches t
+             WHERE t.id < ?1
+             ORDER BY t.id DESC
+             LIMIT ?2",
+        )
+        .bind(before.unwrap_or(i64::MAX))
+        .bind(limit)
+        .fetch_all(self.pool())
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(TrenchSummary {
+                    id: r.try_get("id")?,
+                    status: r.try_get("status")?,
+                    controller: r.try_get("controller")?,
+                    length_m: r.try_get("length_m")?,
+                    cuts: r.try_get("cuts")?,
+                    cuts_planned: r.try_get("cuts_planned")?,
+                    passes: r.try_get("passes")?,
+                    final_dxy_rms_m: r.try_get("final_dxy_rms_m")?,
+                    passes_duration_s: r.try_get("passes_duration_s")?,
+                    estops: r.try_get("estops")?,
+                    abort_reason: r.try_get("abort_reason")?,
+                    started_at: r.try_get("started_at")?,
+                    finished_at: r.try_get("finished_at")?,
+                })
+            })
+            .collect()
+    }
+
+    /// One trench with its cuts and their passes.
+    pub async fn trench(&self, id: i64) -> Result<Option<TrenchView>, StoreError> {
+        let Some(r) = sqlx::query(
+            "SELECT id, status, controller, length_m, tram_m, rms_target_m, max_passes_per_cut,
+                    cuts_planned, abort_reason, started_at, finished_at
+             FROM trenches WHERE id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(self.pool())
+        .await?
+        else {
+            return Ok(None);
+        };
+        let mut trench = TrenchView {
+            id: r.try_get("id")?,
+            status: r.try_get("status")?,
+            controller: r.try_get("controller")?,
+            length_m: r.try_get("length_m")?,
+            tram_m: r.try_get("tram_m")?,
+            rms_target_m: r.try_get("rms_target_m")?,
+            max_passes_per_cut: r.try_get("max_passes_per_cut")?,
+            cuts_planned: r.try_get("cuts_planned")?,
+            abort_reason: r.try_get("abort_reason")?,
+            started_at: r.try_get("started_at")?,
+            finished_at: r.try_get("finished_at")?,
+            cuts: Vec::new(),
+        };
+        let cuts = sqlx::query(select_cuts!("WHERE trench_id = ?1 ORDER BY idx, id"))
+            .bind(id)
+            .fetch_all(self.pool())
+            .await?;
+        let passes = sqlx::query(select_passes!("WHERE trench_id = ?1 ORDER BY id"))
+            .bind(id)
+            .fetch_all(self.pool())
+            .await?;
+        let passes = passes
+            .iter()
+            .map(pass_view)
+            .collect::<Result<Vec<_>, _>>()?;
+        for c in &cuts {
+            let mut cut = cut_view(c)?;
+            cut.passes = passes
+                .iter()
+                .filter(|p| p.cut_id == Some(cut.id))
+                .cloned()
+                .collect();
+            trench.cuts.push(cut);
+        }
+        Ok(Some(trench))
+    }
+
+    /// One cut with its passes.
+    pub async fn cut(&self, id: i64) -> Result<Option<CutView>, StoreError> {
+        let Some(r) = sqlx::query(select_cuts!("WHERE id = ?1"))
+            .bind(id)
+            .fetch_optional(self.pool())
+            .await?
+        else {
+            return Ok(None);
+        };
+        let mut cut = cut_view(&r)?;
+        let passes = sqlx::query(select_passes!("WHERE cut_id = ?1 ORDER BY idx, id"))
+            .bind(id)
+            .fetch_all(self.pool())
+            .await?;
+        cut.passes = passes.iter().map(pass_view).collect::<Result<_, _>>()?;
+        Ok(Some(cut))
+    }
+
+    /// One pass.
+    pub async fn pass(&self, id: i64) -> Result<Option<PassView>, StoreError> {
+        sqlx::query(select_passes!("WHERE id = ?1"))
+            .bind(id)
+            .fetch_optional(self.pool())
+            .await?
+            .as_ref()
+            .map(pass_view)
+            .transpose()
+    }
+
+    /// The newest passes (any trench), newest first.
+    pub async fn recent_passes(&self, limit: i64) -> Result<Vec<PassView>, StoreError> {
+        let rows = sqlx::query(select_passes!("ORDER BY id DESC LIMIT ?1"))
+            .bind(limit)
+            .fetch_all(self.pool())
+            .await?;
+        rows.iter().map(pass_view).collect()
+    }
+
+    /// A pass's samples and their column names.
+    pub async fn samples(&self, pass_id: i64) -> Result<Option<(String, Samples)>, StoreError> {
+        let Some(r) = sqlx::query(
+            "SELECT period_s, columns, rows, data FROM pass_samples WHERE pass_id = ?1",
+        )
+        .bind(pass_id)
+        .fetch_optional(self.pool())
+        .await?
+        else {
+            return Ok(None);
+        };
+        let columns: String = r.try_get("columns")?;
+        let rows: i64 = r.try_get("rows")?;
+        let data: Vec<u8> = r.try_get("data")?;
+        let samples = Samples::from_blob(
+            r.try_get("period_s")?,
+            &columns,
+            usize::try_from(rows).map_err(|_| StoreError::Corrupt("negative rows".into()))?,
+            &data,
+        )?;
+        Ok(Some((columns, samples)))
+    }
+
+    /// Events, newest first, optionally of one kind.
+    pub async fn events(
+        &self,
+        kind: Option<&str>,
+        limit: i64,
+        before: Option<i64>,
+    ) -> Result<Vec<EventView>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT id, at, kind, message, details, trench_id, cut_id, pass_id FROM events
+             WHERE (?1 IS NULL OR kind = ?1) AND id < ?2
+             ORDER BY id DESC LIMIT ?3",
+        )
+        .bind(kind)
+        .bind(before.unwrap_or(i64::MAX))
+        .bind(limit)
+        .fetch_all(self.pool())
+        .await?;
+        rows.iter()
+            .map(|r| {
+                let details: String = r.try_get("details")?;
+                let details = match serde_json::from_str(&details) {
+                    Ok(serde_json::Value::Object(map)) => map,
+                    _ => serde_json::Map::new(),
+                };
+                Ok(EventView {
+                    id: r.try_get("id")?,
+                    at: r.try_get("at")?,
+                    kind: r.try_get("kind")?,
+                    message: r.try_get("message")?,
+                    trench_id: r.try_get("trench_id")?,
+                    cut_id: r.try_get("cut_id")?,
+                    pass_id: r.try_get("pass_id")?,
+                    details,
+                })
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,196 @@
+//! Access tokens: random bearer secrets with a role, stored only as their SHA-256
+//! (tokens carry 256 bits of randomness, so a fast hash is enough: nothing to guess).
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use sqlx::Row;
+
+use super::{Store, StoreError, now_rfc3339};
+
+/// Prefix of every token (so a leaked one is recognisable).
+pub const TOKEN_PREFIX: &str = "exc_";
+
+/// What a token may do (SERVICE.md): each role includes the ones before it.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    PartialOrd,
+    Ord,
+    Hash,
+    Serialize,
+    Deserialize,
+    utoipa::ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Read, stream, e-stop.
+    Viewer,
+    /// + commands and reset.
+    Operator,
+    /// + tokens and configuration.
+    Manager,
+}
+
+impl Role {
+    /// The role's name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Viewer => "viewer",
+            Role::Operator => "operator",
+            Role::Manager => "manager",
+        }
+    }
+}
+
+impl fmt::Display for Role {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Role {
+    type Err = StoreError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "viewer" => Ok(Role::Viewer),
+            "operator" => Ok(Role::Operator),
+            "manager" => Ok(Role::Manager),
+            other => Err(StoreError::Invalid(format!(
+                "unknown role {other:?}: expected viewer, operator or manager"
+            ))),
+        }
+    }
+}
+
+/// Who a valid token belongs to.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct Identity {
+    pub token_id: i64,
+    pub name: String,
+    pub role: Role,
+}
+
+/// A token as listed (never the secret).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+pub struct TokenView {
+    pub id: i64,
+    pub name: String,
+    pub role: Role,
+    pub created_at: String,
+    pub revoked_at: Option<String>,
+}
+
+fn hash(token: &str) -> String {
+    let digest = Sha256::digest(token.as_bytes());
+    digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn new_secret() -> Result<String, StoreError> {
+    let mut bytes = [0u8; 32];
+    getrandom::fill(&mut bytes)
+        .map_err(|e| StoreError::Invalid(format!("no randomness for a token: {e}")))?;
+    let body: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    Ok(format!("{TOKEN_PREFIX}{body}"))
+}
+
+impl Store {
+    /// Creates a token; returns its id and the secret (shown once, stored hashed).
+    pub async fn create_token(&self, name: &str, role: Role) -> Result<(i64, String), StoreError> {
+        let name = name.trim();
+        if name.is_empty() || name.len() > 100 {
+            return Err(StoreError::Invalid(
+                "a token name must have 1 to 100 characters".into(),
+            ));
+        }
+        let secret = new_secret()?;
+        let id = sqlx::query(
+            "INSERT INTO tokens (name, role, hash, created_at) VALUES (?1, ?2, ?3, ?4)",
+        )
+        .bind(name)
+        .bind(role.as_str())
+        .bind(hash(&secret))
+        .bind(now_rfc3339())
+        .execute(self.pool())
+        .await?
+        .last_insert_rowid();
+        Ok((id, secret))
+    }
+
+    /// Every token, oldest first.
+    pub async fn list_tokens(&self) -> Result<Vec<TokenView>, StoreError> {
+        let rows =
+            sqlx::query("SELECT id, name, role, created_at, revoked_at FROM tokens ORDER BY id")
+                .fetch_all(self.pool())
+                .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(TokenView {
+                    id: r.try_get("id")?,
+                    name: r.try_get("name")?,
+                    role: r.try_get::<String, _>("role")?.parse()?,
+                    created_at: r.try_get("created_at")?,
+                    revoked_at: r.try_get("revoked_at")?,
+                })
+            })
+            .collect()
+    }
+
+    /// Whether any token (revoked or not) exists.
+    pub async fn has_tokens(&self) -> Result<bool, StoreError> {
+        let (n,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM tokens")
+            .fetch_one(self.pool())
+            .await?;
+        Ok(n > 0)
+    }
+
+    /// Revokes the token with this id or name; false if there is none (or it already is).
+    pub async fn revoke_token(&self, id_or_name: &str) -> Result<bool, StoreError> {
+        let now = now_rfc3339();
+        let affected = match id_or_name.parse::<i64>() {
+            Ok(id) => sqlx::query(
+                "UPDATE tokens SET revoked_at = ?2 WHERE id = ?1 AND revoked_at IS NULL",
+            )
+            .bind(id)
+            .bind(&now)
+            .execute(self.pool())
+            .await?
+            .rows_affected(),
+            Err(_) => sqlx::query(
+                "UPDATE tokens SET revoked_at = ?2 WHERE name = ?1 AND revoked_at IS NULL",
+            )
+            .bind(id_or_name)
+            .bind(&now)
+            .execute(self.pool())
+            .await?
+            .rows_affected(),
+        };
+        Ok(affected > 0)
+    }
+
+    /// The identity of a valid, unrevoked token.
+    pub async fn verify_token(&self, token: &str) -> Result<Option<Identity>, StoreError> {
+        if !token.starts_with(TOKEN_PREFIX) || token.len() > 200 {
+            return Ok(None);
+        }
+        let row =
+            sqlx::query("SELECT id, name, role FROM tokens WHERE hash = ?1 AND revoked_at IS NULL")
+                .bind(hash(token))
+                .fetch_optional(self.pool())
+                .await?;
+        match row {
+            None => Ok(None),
+            Some(r) => Ok(Some(Identity {
+                token_id: r.try_get("id")?,
+                name: r.try_get("name")?,
+                role: r.try_get::<String, _>("role")?.parse()?,
+            })),
+        }
+    }
+}

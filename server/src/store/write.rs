@@ -1,0 +1,512 @@
+//! The one writer: a task that applies [`WriteOp`]s in order from a bounded queue,
+//! retrying a failed one (full disk, locked file) a second apart for a bounded time
+//! while an alarm says so, and acknowledging the ops that asked.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use serde::Serialize;
+use tokio::sync::{mpsc, oneshot};
+
+use super::{Store, StoreError, now_rfc3339};
+
+/// Ops the queue holds before new ones are refused (and counted).
+pub const WRITE_QUEUE_CAPACITY: usize = 1024;
+/// Attempts at one op before it is given up (a second apart: ten minutes).
+pub const MAX_ATTEMPTS: u32 = 600;
+
+/// A pass's finished row.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PassRow {
+    pub id: i64,
+    pub outcome: &'static str,
+    pub abort_reason: Option<&'static str>,
+    pub dxy_rms_m: f64,
+    pub theta_rms_rad: f64,
+    pub overshoot_m: f64,
+    pub saturation: [f64; 3],
+    pub duration_s: f64,
+    pub soil_removed_m3: Option<f64>,
+}
+
+/// One write.
+#[derive(Debug)]
+pub enum WriteOp {
+    TrenchStarted {
+        id: i64,
+        controller: String,
+        length_m: f64,
+        tram_m: f64,
+        rms_target_m: f64,
+        max_passes_per_cut: u32,
+        cuts_planned: u32,
+    },
+    CutStarted {
+        id: i64,
+        trench_id: Option<i64>,
+        index: u32,
+        controller: String,
+        rms_target_m: f64,
+        max_passes: u32,
+    },
+    PassStarted {
+        id: i64,
+        cut_id: Option<i64>,
+        trench_id: Option<i64>,
+        index: u32,
+        controller: String,
+        ilc_reset: bool,
+    },
+    /// The pass's metrics and samples in one transaction; `ack` hears the commit.
+    PassFinished {
+        row: PassRow,
+        samples: Option<super::Samples>,
+        final_dxy_for_cut: Option<i64>,
+        ack: Option<oneshot::Sender<Result<(), String>>>,
+    },
+    CutEnded {
+        id: i64,
+        status: &'static str,
+        abort_reason: Option<&'static str>,
+    },
+    TrenchEnded {
+        id: i64,
+        status: &'static str,
+        abort_reason: Option<&'static str>,
+    },
+    Event {
+        kind: String,
+        message: String,
+        details: serde_json::Value,
+        trench_id: Option<i64>,
+        cut_id: Option<i64>,
+        pass_id: Option<i64>,
+    },
+    Audit {
+        token_id: Option<i64>,
+        token_name: Option<String>,
+        role: Option<String>,
+        peer: Option<String>,
+        method: String,
+        route: String,
+        status: u16,
+        message: Option<String>,
+    },
+    /// Answers when everything queued before it is written (shutdown, tests).
+    Flush(oneshot::Sender<()>),
+}
+
+/// An alarm shown in the status until it clears.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct Alarm {
+    /// Stable code.
+    pub code: String,
+    /// What is wrong.
+    pub message: String,
+    /// Since when.
+    pub since: String,
+}
+
+/// The active alarms, shared by everything that raises or shows them.
+#[derive(Clone, Debug, Default)]
+pub struct Alarms {
+    inner: Arc<Mutex<BTreeMap<String, Alarm>>>,
+}
+
+impl Alarms {
+    /// Raises (or updates the message of) alarm `code`; true if it is new.
+    pub fn raise(&self, code: &str, message: impl Into<String>) -> bool {
+        let Ok(mut map) = self.inner.lock() else {
+            return false;
+        };
+        let message = message.into();
+        match map.get_mut(code) {
+            Some(a) => {
+                a.message = message;
+                false
+            }
+            None => {
+                map.insert(
+                    code.to_owned(),
+                    Alarm {
+                        code: code.to_owned(),
+                        message,
+                        since: now_rfc3339(),
+                    },
+                );
+                true
+            }
+        }
+    }
+
+    /// Clears alarm `code`; true if it was raised.
+    pub fn clear(&self, code: &str) -> bool {
+        self.inner
+            .lock()
+            .map(|mut m| m.remove(code).is_some())
+            .unwrap_or(false)
+    }
+
+    /// The active alarms, by code.
+    pub fn list(&self) -> Vec<Alarm> {
+        self.inner
+            .lock()
+            .map(|m| m.values().cloned().collect())
+            .unwrap_or_default()
+    }
+}
+
+/// Counters of the writer.
+#[derive(Debug, Default)]
+pub struct WriterStats {
+    /// Ops written.
+    pub written: AtomicU64,
+    /// Ops refused because the queue was full.
+    pub refused: AtomicU64,
+    /// Failed attempts (each retried).
+    pub errors: AtomicU64,
+    /// Ops given up after [`MAX_ATTEMPTS`].
+    pub lost: AtomicU64,
+}
+
+/// The sending side of the writer's queue (cheap to clone).
+#[derive(Clone, Debug)]
+pub struct WriteQueue {
+    tx: mpsc::Sender<WriteOp>,
+    stats: Arc<WriterStats>,
+    alarms: Alarms,
+}
+
+impl WriteQueue {
+    /// Queues `op` without waiting; a full queue refuses it (counted, alarmed).
+    pub fn push(&self, op: WriteOp) {
+        match self.tx.try_send(op) {
+            Ok(()) => {}
+            Err(mpsc::error::TrySendError::Full(op) | mpsc::error::TrySendError::Closed(op)) => {
+                self.stats.refused.fetch_add(1, Ordering::Relaxed);
+                self.alarms.raise(
+                    "db_queue_full",
+                    format!(
+                        "the database write queue is full; {} records were not stored",
+                        self.stats.refused.load(Ordering::Relaxed)
+                    ),
+                );
+                if let WriteOp::PassFinished { ack: Some(ack), .. } = op {
+                    let _ = ack.send(Err("the database write queue is full".into()));
+                }
+            }
+        }
+    }
+
+    /// Ops waiting.
+    pub fn depth(&self) -> usize {
+        self.tx.max_capacity() - self.tx.capacity()
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> &WriterStats {
+        &self.stats
+    }
+
+    /// Waits until everything queued so far is written (or given up).
+    pub async fn flush(&self) {
+        let (tx, rx) = oneshot::channel();
+        if self.tx.send(WriteOp::Flush(tx)).await.is_ok() {
+            let _ = rx.await;
+        }
+    }
+}
+
+/// The writer task.
+#[derive(Debug)]
+pub struct Writer {
+    store: Store,
+    rx: mpsc::Receiver<WriteOp>,
+    stats: Arc<WriterStats>,
+    alarms: Alarms,
+    retry_delay: Duration,
+}
+
+impl Writer {
+    /// A writer on `store` and its queue.
+    pub fn new(store: Store, alarms: Alarms) -> (Self, WriteQueue) {
+        let (tx, rx) = mpsc::channel(WRITE_QUEUE_CAPACITY);
+        let stats = Arc::new(WriterStats::default());
+        (
+            Self {
+                store,
+                rx,
+                stats: Arc::clone(&stats),
+                alarms: alarms.clone(),
+                retry_delay: Duration::from_secs(1),
+            },
+            WriteQueue { tx, stats, alarms },
+        )
+    }
+
+    /// Applies ops until every sender is gone.
+    pub async fn run(mut self) {
+        while let Some(op) = self.rx.recv().await {
+            if let WriteOp::Flush(done) = op {
+                let _ = done.send(());
+                continue;
+            }
+            self.apply_with_retry(op).await;
+        }
+    }
+
+    async fn apply_with_retry(&mut self, mut op: WriteOp) {
+        let ack = match &mut op {
+            WriteOp::PassFinished { ack, .. } => ack.take(),
+            _ => None,
+        };
+        let mut attempt = 0;
+        loop {
+            attempt += 1;
+            match apply(&self.store, &op).await {
+                Ok(()) => {
+                    self.stats.written.fetch_add(1, Ordering::Relaxed);
+                    if self.alarms.clear("db_write_failed") {
+                        tracing::info!("database writes resumed");
+                    }
+                    if let Some(ack) = ack {
+                        let _ = ack.send(Ok(()));
+                    }
+                    return;
+                }
+                Err(err) => {
+                    self.stats.errors.fetch_add(1, Ordering::Relaxed);
+                    if self.alarms.raise(
+                        "db_write_failed",
+                        format!("database writes are failing (retrying): {err}"),
+                    ) {
+                        tracing::error!(%err, "database write failed; retrying");
+                    }
+                    if attempt >= MAX_ATTEMPTS {
+                        self.stats.lost.fetch_add(1, Ordering::Relaxed);
+                        tracing::error!(%err, "database write given up after {attempt} attempts");
+                        if let Some(ack) = ack {
+                            let _ = ack.send(Err(err.to_string()));
+                        }
+                        return;
+                    }
+                    tokio::time::sleep(self.retry_delay).await;
+                }
+            }
+        }
+    }
+}
+
+fn opt_u(v: Option<&'static str>) -> Option<&'static str> {
+    v
+}
+
+async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
+    let pool = store.pool();
+    let now = now_rfc3339();
+    match op {
+        WriteOp::TrenchStarted {
+            id,
+            controller,
+            length_m,
+            tram_m,
+            rms_target_m,
+            max_passes_per_cut,
+            cuts_planned,
+        } => {
+            sqlx::query(
+                "INSERT INTO trenches (id, status, controller, length_m, tram_m, rms_target_m,
+                     max_passes_per_cut, cuts_planned, started_at)
+                 VALUES (?1, 'running', ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+            )
+            .bind(id)
+            .bind(controller)
+            .bind(length_m)
+            .bind(tram_m)
+            .bind(rms_target_m)
+            .bind(max_passes_per_cut)
+            .bind(cuts_planned)
+            .bind(&now)
+            .execute(pool)
+            .await?;
+        }
+        WriteOp::CutStarted {
+            id,
+            trench_id,
+            index,
+            controller,
+            rms_target_m,
+            max_passes,
+        } => {
+            sqlx::query(
+                "INSERT INTO cuts (id, trench_id, idx, controller, rms_target_m, max_passes,
+                     status, started_at)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, 'running', ?7)",
+            )
+            .bind(id)
+            .bind(trench_id)
+            .bind(index)
+            .bind(controller)
+            .bind(rms_target_m)
+            .bind(max_passes)
+            .bind(&now)
+            .execute(pool)
+            .await?;
+        }
+        WriteOp::PassStarted {
+            id,
+            cut_id,
+            trench_id,
+            index,
+            controller,
+            ilc_reset,
+        } => {
+            sqlx::query(
+                "INSERT INTO passes (id, cut_id, trench_id, idx, controller, ilc_reset, started_at)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            )
+            .bind(id)
+            .bind(cut_id)
+            .bind(trench_id)
+            .bind(index)
+            .bind(controller)
+            .bind(ilc_reset)
+            .bind(&now)
+            .execute(pool)
+            .await?;
+        }
+        WriteOp::PassFinished {
+            row,
+            samples,
+            final_dxy_for_cut,
+            ..
+        } => {
+            let mut tx = pool.begin().await?;
+            let finite = |x: f64| x.is_finite().then_some(x);
+            sqlx::query(
+                "UPDATE passes SET outcome = ?2, abort_reason = ?3, dxy_rms_m = ?4,
+                     theta_rms_rad = ?5, overshoot_m = ?6, saturation_boom = ?7,
+                     saturation_stick = ?8, saturation_bucket = ?9, duration_s = ?10,
+                     soil_removed_m3 = ?11, finished_at = ?12
+                 WHERE id = ?1",
+            )
+            .bind(row.id)
+            .bind(row.outcome)
+            .bind(opt_u(row.abort_reason))
+            .bind(finite(row.dxy_rms_m))
+            .bind(finite(row.theta_rms_rad))
+            .bind(finite(row.overshoot_m))
+            .bind(finite(row.saturation[0]))
+            .bind(finite(row.saturation[1]))
+            .bind(finite(row.saturation[2]))
+            .bind(finite(row.duration_s))
+            .bind(row.soil_removed_m3.and_then(finite))
+            .bind(&now)
+            .execute(&mut *tx)
+            .await?;
+            if let Some(samples) = samples {
+                sqlx::query(
+                    "INSERT OR REPLACE INTO pass_samples (pass_id, period_s, columns, rows, data)
+                     VALUES (?1, ?2, ?3, ?4, ?5)",
+                )
+                .bind(row.id)
+                .bind(samples.period_s)
+                .bind(samples.columns_text())
+                .bind(samples.rows as i64)
+                .bind(samples.to_blob())
+                .execute(&mut *tx)
+                .await?;
+            }
+            if let Some(cut_id) = final_dxy_for_cut {
+                sqlx::query("UPDATE cuts SET final_dxy_rms_m = ?2 WHERE id = ?1")
+                    .bind(cut_id)
+                    .bind(finite(row.dxy_rms_m))
+                    .execute(&mut *tx)
+                    .await?;
+            }
+            tx.commit().await?;
+        }
+        WriteOp::CutEnded {
+            id,
+            status,
+            abort_reason,
+        } => {
+            sqlx::query(
+                "UPDATE cuts SET status = ?2, abort_reason = ?3, finished_at = ?4 WHERE id = ?1",
+            )
+            .bind(id)
+            .bind(*status)
+            .bind(*abort_reason)
+            .bind(&now)
+            .execute(pool)
+            .await?;
+        }
+        WriteOp::TrenchEnded {
+            id,
+            status,
+            abort_reason,
+        } => {
+            sqlx::query(
+                "UPDATE trenches SET status = ?2, abort_reason = ?3, finished_at = ?4 WHERE id = ?1",
+            )
+            .bind(id)
+            .bind(*status)
+            .bind(*abort_reason)
+            .bind(&now)
+            .execute(pool)
+            .await?;
+        }
+        WriteOp::Event {
+            kind,
+            message,
+            details,
+            trench_id,
+            cut_id,
+            pass_id,
+        } => {
+            sqlx::query(
+                "INSERT INTO events (at, kind, message, details, trench_id, cut_id, pass_id)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            )
+            .bind(&now)
+            .bind(kind)
+            .bind(message)
+            .bind(details.to_string())
+            .bind(trench_id)
+            .bind(cut_id)
+            .bind(pass_id)
+            .execute(pool)
+            .await?;
+        }
+        WriteOp::Audit {
+            token_id,
+            token_name,
+            role,
+            peer,
+            method,
+            route,
+            status,
+            message,
+        } => {
+            sqlx::query(
+                "INSERT INTO audit (at, token_id, token_name, role, peer, method, route, status, message)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+            )
+            .bind(&now)
+            .bind(token_id)
+            .bind(token_name)
+            .bind(role)
+            .bind(peer)
+            .bind(method)
+            .bind(route)
+            .bind(status)
+            .bind(message)
+            .execute(pool)
+            .await?;
+        }
+        WriteOp::Flush(_) => {}
+    }
+    Ok(())
+}

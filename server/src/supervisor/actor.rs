@@ -1,0 +1,819 @@
+//! The supervisor actor: one tokio task owns the [`State`]; commands arrive on a
+//! bounded channel, each with a reply; the machine thread's reports arrive on
+//! another. Every input goes through [`step`]; the actor carries out the effects —
+//! jobs for the machine, rows for the writer, messages for the stream — and publishes
+//! the status snapshot the API reads without a round trip.
+
+use std::sync::Arc;
+
+use control_core::kinematics::ArmGeometry;
+use serde::Serialize;
+use serde_json::json;
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
+use utoipa::ToSchema;
+
+use super::machine::{Job, MachineHandle, PassDone, Report};
+use super::transitions::{
+    AbortReason, Activity, ActivityKind, Command, Effect, Input, Latch, Mode, NextIds, PassEnd,
+    Reply, State, step,
+};
+use crate::rt::{EStopSource, LoopFault};
+use crate::store::{
+    Alarms, PassRow, PassView, Samples, Saturation, WriteOp, WriteQueue, now_rfc3339,
+};
+
+/// Commands the supervisor's queue holds; senders wait (never long: it only decides).
+pub const COMMAND_QUEUE_CAPACITY: usize = 64;
+
+/// Who sent a command (for the event log).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Who {
+    pub name: String,
+    pub role: String,
+    pub peer: String,
+}
+
+/// The answer to a command, once it is known.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Answer {
+    /// Accepted; the id of what it started.
+    Accepted { id: Option<i64> },
+    /// Refused by the state (HTTP 409).
+    Refused { reason: String },
+}
+
+enum Msg {
+    Command {
+        command: Command,
+        who: Who,
+        reply: oneshot::Sender<Answer>,
+    },
+    Shutdown {
+        done: oneshot::Sender<()>,
+    },
+}
+
+/// The activity in the status.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct ActiveView {
+    /// `pass`, `cut` or `trench`.
+    pub kind: String,
+    /// Its id (pass, cut or trench by kind).
+    pub id: i64,
+    pub controller: String,
+    pub trench_id: Option<i64>,
+    pub cut_id: Option<i64>,
+    pub pass_id: Option<i64>,
+    /// 1-based index of the pass on its cut.
+    pub pass_index: u32,
+    /// 1-based index of the cut in the trench.
+    pub cut_index: u32,
+    /// Cuts the trench takes.
+    pub cuts_total: Option<u32>,
+    /// Passes finished in the activity.
+    pub passes_done: u32,
+    pub rms_target_m: Option<f64>,
+    pub max_passes: Option<u32>,
+    pub length_m: Option<f64>,
+    pub tram_m: Option<f64>,
+    /// Will stop after the current pass.
+    pub stop_requested: bool,
+}
+
+/// The e-stop part of the status.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct EStopView {
+    pub latched: bool,
+    pub reason: Option<String>,
+}
+
+/// What the machine is behind the bus.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct MachineView {
+    pub transport: String,
+    pub sim_speed: Option<f64>,
+}
+
+/// `GET /api/v1/status` (without the alarms, which the API adds).
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct StatusView {
+    /// `estopped`, `idle`, `digging`, `tramming` or `fault`.
+    pub state: String,
+    pub estop: EStopView,
+    pub active: Option<ActiveView>,
+    /// A reset is being handled.
+    pub reset_pending: bool,
+    pub machine: MachineView,
+}
+
+fn active_view(a: &Activity) -> ActiveView {
+    ActiveView {
+        kind: match a.kind {
+            ActivityKind::Pass => "pass",
+            ActivityKind::Cut => "cut",
+            ActivityKind::Trench => "trench",
+        }
+        .to_owned(),
+        id: a.id,
+        controller: a.controller.to_string(),
+        trench_id: a.trench_id,
+        cut_id: a.cut_id,
+        pass_id: a.pass_id,
+        pass_index: a.pass_index,
+        cut_index: a.cut_index,
+        cuts_total: a.trench.map(|t| t.cuts),
+        passes_done: a.passes_done,
+        rms_target_m: a.cut_plan.map(|p| p.rms_target_m),
+        max_passes: a.cut_plan.map(|p| p.max_passes),
+        length_m: a.trench.map(|t| t.length_m),
+        tram_m: a.trench.map(|t| t.tram_m),
+        stop_requested: a.stop_requested,
+    }
+}
+
+/// The API's handle on the supervisor (cheap to clone).
+#[derive(Clone)]
+pub struct SupervisorHandle {
+    tx: mpsc::Sender<Msg>,
+    status: watch::Receiver<StatusView>,
+    control: Arc<crate::rt::LoopControl>,
+    estop: Arc<dyn Fn() + Send + Sync>,
+}
+
+impl std::fmt::Debug for SupervisorHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SupervisorHandle").finish_non_exhaustive()
+    }
+}
+
+impl std::fmt::Debug for Msg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Msg::Command { .. } => "Command",
+            Msg::Shutdown { .. } => "Shutdown",
+        })
+    }
+}
+
+/// The supervisor is gone (shutting down).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("the supervisor has stopped")]
+pub struct Gone;
+
+impl SupervisorHandle {
+    /// Sends a command and waits for its answer. An e-stop sets the loop's flag before
+    /// anything is queued (the next tick is neutral whatever the queue holds).
+    pub async fn command(&self, command: Command, who: Who) -> Result<Answer, Gone> {
+        if matches!(command, Command::EStop { .. }) {
+            (self.estop)();
+        } else if matches!(command, Command::Abort) {
+            // Controlled stop at the next tick; the supervisor records it.
+            self.control.abort();
+        }
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .send(Msg::Command {
+                command,
+                who,
+                reply,
+            })
+            .await
+            .map_err(|_| Gone)?;
+        rx.await.map_err(|_| Gone)
+    }
+
+    /// The latest status.
+    pub fn status(&self) -> StatusView {
+        self.status.borrow().clone()
+    }
+
+    /// A receiver of status changes.
+    pub fn watch(&self) -> watch::Receiver<StatusView> {
+        self.status.clone()
+    }
+
+    /// Shuts down: e-stop, records closed with reason `shutdown`, machine stopped.
+    pub async fn shutdown(&self) {
+        (self.estop)();
+        let (done, rx) = oneshot::channel();
+        if self.tx.send(Msg::Shutdown { done }).await.is_ok() {
+            let _ = rx.await;
+        }
+    }
+}
+
+/// A message on the stream, pre-serialised once for every client.
+pub type StreamText = Arc<str>;
+
+fn stream_json(kind: &str, body: serde_json::Value) -> StreamText {
+    let mut obj = match body {
+        serde_json::Value::Object(map) => map,
+        other => {
+            let mut m = serde_json::Map::new();
+            m.insert("data".into(), other);
+            m
+        }
+    };
+    obj.insert("type".into(), json!(kind));
+    Arc::from(serde_json::Value::Object(obj).to_string())
+}
+
+/// Everything the actor needs.
+#[derive(Debug)]
+pub struct SupervisorParts {
+    pub machine: MachineHandle,
+    pub reports: mpsc::Receiver<Report>,
+    pub writes: WriteQueue,
+    pub alarms: Alarms,
+    pub stream: broadcast::Sender<StreamText>,
+    pub geometry: ArmGeometry,
+    pub ids: NextIds,
+}
+
+struct Actor {
+    state: State,
+    machine: Option<MachineHandle>,
+    writes: WriteQueue,
+    alarms: Alarms,
+    stream: broadcast::Sender<StreamText>,
+    status: watch::Sender<StatusView>,
+    geometry: ArmGeometry,
+    pending_reset: Option<oneshot::Sender<Answer>>,
+    shutting_down: bool,
+    machine_view: MachineView,
+}
+
+/// Starts the actor task; returns its handle and the task.
+pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHandle<()>) {
+    let SupervisorParts {
+        machine,
+        mut reports,
+        writes,
+        alarms,
+        stream,
+        geometry,
+        ids,
+    } = parts;
+    let (tx, mut rx) = mpsc::channel(COMMAND_QUEUE_CAPACITY);
+    let state = State::start(ids);
+    let machine_view = MachineView {
+        transport: machine.transport.clone(),
+        sim_speed: machine.sim_speed,
+    };
+    let control = Arc::clone(machine.control());
+    let (status_tx, status_rx) = watch::channel(status_of(&state, &machine_view));
+    let estop_machine = machine.estop_fn();
+    let mut actor = Actor {
+        state,
+        machine: Some(machine),
+        writes,
+        alarms,
+        stream,
+        status: status_tx,
+        geometry,
+        pending_reset: None,
+        shutting_down: false,
+        machine_view,
+    };
+    let task = tokio::spawn(async move {
+        actor.event(
+            "startup",
+            "service started; the machine is latched until an operator resets it".into(),
+            json!({}),
+            (None, None, None),
+        );
+        loop {
+            tokio::select! {
+                msg = rx.recv() => match msg {
+                    Some(Msg::Command { command, who, reply }) => actor.command(command, who, reply),
+                    Some(Msg::Shutdown { done }) => {
+                        actor.shutdown(&mut reports).await;
+                        let _ = done.send(());
+                        break;
+                    }
+                    None => break,
+                },
+                report = reports.recv() => match report {
+                    Some(report) => actor.report(report),
+                    None => {
+                        actor.report(Report::Stopped("the machine thread ended".into()));
+                        // Keep serving commands (refused) until shutdown.
+                        while let Some(msg) = rx.recv().await {
+                            match msg {
+                                Msg::Command { command, who, reply } => actor.command(command, who, reply),
+                                Msg::Shutdown { done } => {
+                                    actor.shutdown(&mut reports).await;
+                                    let _ = done.send(());
+                                    return;
+                                }
+                            }
+                        }
+                        return;
+                    }
+                },
+            }
+        }
+    });
+    (
+        SupervisorHandle {
+            tx,
+            status: status_rx,
+            control,
+            estop: estop_machine,
+        },
+        task,
+    )
+}
+
+fn status_of(state: &State, machine: &MachineView) -> StatusView {
+    StatusView {
+        state: state.mode.as_str().to_owned(),
+        estop: EStopView {
+            latched: state.mode.is_latched(),
+            reason: state.latch_reason.clone(),
+        },
+        active: state.activity.as_ref().map(active_view),
+        reset_pending: state.reset_pending,
+        machine: machine.clone(),
+    }
+}
+
+type Ids = (Option<i64>, Option<i64>, Option<i64>);
+
+fn ids_of(a: Option<&Activity>) -> Ids {
+    match a {
+        Some(a) => (a.trench_id, a.cut_id, a.pass_id),
+        None => (None, None, None),
+    }
+}
+
+impl Actor {
+    fn event(&self, kind: &str, message: String, details: serde_json::Value, ids: Ids) {
+        let at = now_rfc3339();
+        let _ = self.stream.send(stream_json(
+            "event",
+            json!({
+                "kind": kind, "message": message, "at": at, "details": details,
+                "trench_id": ids.0, "cut_id": ids.1, "pass_id": ids.2,
+            }),
+        ));
+        tracing::info!(
+            kind,
+            trench_id = ids.0,
+            cut_id = ids.1,
+            pass_id = ids.2,
+            "{message}"
+        );
+        self.writes.push(WriteOp::Event {
+            kind: kind.to_owned(),
+            message,
+            details,
+            trench_id: ids.0,
+            cut_id: ids.1,
+            pass_id: ids.2,
+        });
+    }
+
+    fn publish_status(&self) {
+        let status = status_of(&self.state, &self.machine_view);
+        let changed = *self.status.borrow() != status;
+        if changed {
+            let _ = self.stream.send(stream_json(
+                "state",
+                serde_json::to_value(&status).unwrap_or_default(),
+            ));
+            self.status.send_replace(status);
+        }
+    }
+
+    /// Runs one input through the transition function and carries out the effects;
+    /// `details` go with the events it produces.
+    fn apply(&mut self, input: Input, details: serde_json::Value) -> Option<Reply> {
+        let before_ids = ids_of(self.state.activity.as_ref());
+        let result = step(&self.state, input);
+        self.state = result.state;
+        for effect in result.effects {
+            self.effect(effect, &details, before_ids);
+        }
+        self.publish_status();
+        result.reply
+    }
+
+    fn effect(&mut self, effect: Effect, details: &serde_json::Value, ids: Ids) {
+        match effect {
+            Effect::EStopMachine => {
+                if let Some(m) = &self.machine {
+                    m.estop();
+                }
+            }
+            Effect::AbortMotion => {
+                if let Some(m) = &self.machine {
+                    m.abort();
+                }
+            }
+            Effect::ResetMachine => {
+                if !self.machine.as_ref().is_some_and(|m| m.submit(Job::Reset)) {
+                    let _ = self.apply(
+                        Input::ResetAnswered(Err("the machine is not running".into())),
+                        json!({}),
+                    );
+                }
+            }
+            Effect::StartPass {
+                pass_id,
+                cut_id,
+                trench_id,
+                index,
+                controller,
+                ilc_reset,
+            } => {
+                self.writes.push(WriteOp::PassStarted {
+                    id: pass_id,
+                    cut_id,
+                    trench_id,
+                    index,
+                    controller: controller.to_string(),
+                    ilc_reset,
+                });
+                let _ = self.stream.send(stream_json(
+                    "pass_started",
+                    json!({"pass_id": pass_id, "cut_id": cut_id, "trench_id": trench_id,
+                           "index": index, "controller": controller.to_string(), "ilc_reset": ilc_reset}),
+                ));
+                let job = Job::Pass {
+                    pass_id,
+                    controller,
+                    ilc_reset,
+                };
+                if !self.machine.as_ref().is_some_and(|m| m.submit(job)) {
+                    let _ = self.apply(
+                        Input::PassEnded {
+                            pass_id,
+                            end: PassEnd::Aborted {
+                                reason: AbortReason::Fault,
+                            },
+                        },
+                        json!({}),
+                    );
+                }
+            }
+            Effect::Tram { dx_m } => {
+                if !self
+                    .machine
+                    .as_ref()
+                    .is_some_and(|m| m.submit(Job::Tram { dx_m }))
+                {
+                    let _ = self.apply(Input::TramEnded { ok: false }, json!({}));
+                }
+                self.event(
+                    "tram",
+                    format!("tramming {dx_m:.2} m to the next cut"),
+                    json!({"dx_m": dx_m}),
+                    ids,
+                );
+            }
+            Effect::TrenchStarted {
+                id,
+                controller,
+                plan,
+                trench,
+            } => {
+                self.writes.push(WriteOp::TrenchStarted {
+                    id,
+                    controller: controller.to_string(),
+                    length_m: trench.length_m,
+                    tram_m: trench.tram_m,
+                    rms_target_m: plan.rms_target_m,
+                    max_passes_per_cut: plan.max_passes,
+                    cuts_planned: trench.cuts,
+                });
+                self.event(
+                    "trench_started",
+                    format!(
+                        "auto trench {id}: {:.2} m in {} cuts with {controller}",
+                        trench.length_m, trench.cuts
+                    ),
+                    json!({"trench_id": id}),
+                    (Some(id), None, None),
+                );
+            }
+            Effect::CutStarted {
+                id,
+                trench_id,
+                index,
+                controller,
+                plan,
+            } => {
+                self.writes.push(WriteOp::CutStarted {
+                    id,
+                    trench_id,
+                    index,
+                    controller: controller.to_string(),
+                    rms_target_m: plan.rms_target_m,
+                    max_passes: plan.max_passes,
+                });
+                self.event(
+                    "cut_started",
+                    format!("cut {id} (cut {index} of its trench): passes until d_xy RMS < {:.3} m or {} passes", plan.rms_target_m, plan.max_passes),
+                    json!({}),
+                    (trench_id, Some(id), None),
+                );
+            }
+            Effect::CutEnded { id, end, reason } => {
+                self.writes.push(WriteOp::CutEnded {
+                    id,
+                    status: end.as_str(),
+                    abort_reason: reason.map(AbortReason::as_str),
+                });
+                let _ = self.stream.send(stream_json(
+                    "cut_finished",
+                    json!({"cut_id": id, "status": end.as_str(), "abort_reason": reason.map(AbortReason::as_str)}),
+                ));
+                self.event(
+                    "cut_finished",
+                    format!("cut {id}: {}", end.as_str()),
+                    json!({"status": end.as_str()}),
+                    (ids.0, Some(id), None),
+                );
+            }
+            Effect::TrenchEnded { id, end, reason } => {
+                let reason = if self.shutting_down && reason.is_some() {
+                    Some(AbortReason::Shutdown)
+                } else {
+                    reason
+                };
+                self.writes.push(WriteOp::TrenchEnded {
+                    id,
+                    status: end.as_str(),
+                    abort_reason: reason.map(AbortReason::as_str),
+                });
+                let _ = self.stream.send(stream_json(
+                    "trench_finished",
+                    json!({"trench_id": id, "status": end.as_str(), "abort_reason": reason.map(AbortReason::as_str)}),
+                ));
+                self.event(
+                    "trench_finished",
+                    format!("trench {id}: {}", end.as_str()),
+                    json!({"status": end.as_str()}),
+                    (Some(id), None, None),
+                );
+            }
+            Effect::Event { kind, message } => {
+                self.event(kind, message, details.clone(), ids);
+            }
+        }
+    }
+
+    fn command(&mut self, command: Command, who: Who, reply: oneshot::Sender<Answer>) {
+        if self.shutting_down && !matches!(command, Command::EStop { .. }) {
+            let _ = reply.send(Answer::Refused {
+                reason: "the service is shutting down".into(),
+            });
+            return;
+        }
+        let details = json!({"by": who.name, "role": who.role, "peer": who.peer});
+        let is_reset = matches!(command, Command::Reset);
+        match self.apply(Input::Command(command), details) {
+            Some(Reply::Accepted { id }) => {
+                let _ = reply.send(Answer::Accepted { id });
+            }
+            Some(Reply::Refused { reason }) => {
+                let _ = reply.send(Answer::Refused { reason });
+            }
+            Some(Reply::Deferred) if is_reset => {
+                if let Some(old) = self.pending_reset.replace(reply) {
+                    let _ = old.send(Answer::Refused {
+                        reason: "superseded by another reset".into(),
+                    });
+                }
+            }
+            Some(Reply::Deferred) | None => {
+                let _ = reply.send(Answer::Accepted { id: None });
+            }
+        }
+    }
+
+    fn report(&mut self, report: Report) {
+        match report {
+            Report::ResetAnswered(answer) => {
+                let reply = self.pending_reset.take();
+                let answer_for_api = match &answer {
+                    Ok(()) => Answer::Accepted { id: None },
+                    Err(reason) => Answer::Refused {
+                        reason: format!("reset refused: {reason}"),
+                    },
+                };
+                self.apply(Input::ResetAnswered(answer), json!({}));
+                if let Some(reply) = reply {
+                    let _ = reply.send(answer_for_api);
+                }
+            }
+            Report::Latched {
+                fault,
+                tick,
+                time_us,
+            } => {
+                let (latch, details) = match fault {
+                    LoopFault::EStop {
+                        origin,
+                        requested_tick,
+                        latched_tick,
+                    } => {
+                        let latency_ticks = latched_tick.saturating_sub(requested_tick);
+                        let requested_us = match origin {
+                            EStopSource::Api => {
+                                self.machine.as_ref().and_then(|m| m.estop_requested_us())
+                            }
+                            EStopSource::Radio => None,
+                        };
+                        let latency_ms = match requested_us {
+                            Some(us) if us <= time_us => (time_us - us) as f64 / 1000.0,
+                            _ => latency_ticks as f64 * control_core::CONTROL_PERIOD_S * 1000.0,
+                        };
+                        (
+                            Latch::EStop {
+                                message: format!(
+                                    "e-stop from the {origin}: neutral at tick {latched_tick}, {latency_ticks} tick(s) after the request"
+                                ),
+                            },
+                            json!({
+                                "source": match origin { EStopSource::Api => "api", EStopSource::Radio => "radio" },
+                                "latency_ticks": latency_ticks,
+                                "latency_ms": latency_ms,
+                                "requested_tick": requested_tick,
+                                "latched_tick": latched_tick,
+                                "clock": if requested_us.is_some() { "measured" } else { "ticks" },
+                            }),
+                        )
+                    }
+                    other => (
+                        Latch::Fault {
+                            message: other.to_string(),
+                        },
+                        json!({"fault": other, "tick": tick}),
+                    ),
+                };
+                self.apply(Input::Latched(latch), details);
+            }
+            Report::PassDone(done) => self.pass_done(*done),
+            Report::TramDone(result) => {
+                if let Err(err) = &result {
+                    self.event(
+                        "tram_failed",
+                        format!("tram did not complete: {err}"),
+                        json!({}),
+                        ids_of(self.state.activity.as_ref()),
+                    );
+                }
+                self.apply(Input::TramEnded { ok: result.is_ok() }, json!({}));
+            }
+            Report::Stopped(reason) => {
+                self.alarms.raise(
+                    "machine_stopped",
+                    format!("the machine interface stopped: {reason}"),
+                );
+                self.machine = None;
+                self.apply(
+                    Input::Latched(Latch::Fault {
+                        message: format!("the machine interface stopped: {reason}"),
+                    }),
+                    json!({}),
+                );
+            }
+        }
+    }
+
+    fn pass_done(&mut self, done: PassDone) {
+        let activity = self.state.activity;
+        let in_cut = activity
+            .filter(|a| a.pass_id == Some(done.pass_id))
+            .and_then(|a| a.cut_id);
+        let reason = match done.aborted {
+            Some(_) if self.shutting_down => Some(AbortReason::Shutdown),
+            other => other,
+        };
+        let metrics = done.outcome.as_ref().map(|o| o.metrics);
+        let row = PassRow {
+            id: done.pass_id,
+            outcome: if reason.is_some() {
+                "aborted"
+            } else {
+                "completed"
+            },
+            abort_reason: reason.map(AbortReason::as_str),
+            dxy_rms_m: metrics.map_or(f64::NAN, |m| m.dxy_rms_m),
+            theta_rms_rad: metrics.map_or(f64::NAN, |m| m.theta_rms_rad),
+            overshoot_m: metrics.map_or(f64::NAN, |m| m.overshoot_m),
+            saturation: metrics.map_or([f64::NAN; 3], |m| m.saturation),
+            duration_s: metrics.map_or(f64::NAN, |m| m.duration_s),
+            soil_removed_m3: done
+                .outcome
+                .as_ref()
+                .map(|o| o.soil_removed_m3)
+                .filter(|v| v.is_finite()),
+        };
+        let samples = done
+            .record
+            .as_ref()
+            .map(|r| Samples::from_record(r, &self.geometry));
+        let finite = |x: f64| x.is_finite().then_some(x);
+        let view = PassView {
+            id: row.id,
+            index: i64::from(
+                activity
+                    .filter(|a| a.pass_id == Some(done.pass_id))
+                    .map_or(1, |a| a.pass_index),
+            ),
+            cut_id: in_cut,
+            trench_id: activity.and_then(|a| a.trench_id),
+            controller: activity.map_or_else(String::new, |a| a.controller.to_string()),
+            dxy_rms_m: finite(row.dxy_rms_m),
+            theta_rms_rad: finite(row.theta_rms_rad),
+            overshoot_m: finite(row.overshoot_m),
+            saturation: Saturation {
+                boom: finite(row.saturation[0]),
+                stick: finite(row.saturation[1]),
+                bucket: finite(row.saturation[2]),
+            },
+            duration_s: finite(row.duration_s),
+            soil_removed_m3: row.soil_removed_m3,
+            ilc_reset: false,
+            outcome: Some(row.outcome.to_owned()),
+            abort_reason: row.abort_reason.map(str::to_owned),
+            started_at: String::new(),
+            finished_at: Some(now_rfc3339()),
+        };
+        let (ack, acked) = oneshot::channel();
+        self.writes.push(WriteOp::PassFinished {
+            row: row.clone(),
+            samples,
+            final_dxy_for_cut: in_cut.filter(|_| reason.is_none()),
+            ack: Some(ack),
+        });
+        // Announced only once stored: a pass the stream reported is never lost.
+        let stream = self.stream.clone();
+        let (trench_id, pass_id) = (view.trench_id, view.id);
+        tokio::spawn(async move {
+            let stored = matches!(acked.await, Ok(Ok(())));
+            let mut body = serde_json::to_value(&view).unwrap_or_default();
+            if let serde_json::Value::Object(map) = &mut body {
+                map.insert("stored".into(), json!(stored));
+            }
+            let _ = stream.send(stream_json("pass_finished", json!({"pass": body})));
+        });
+        if let Some(err) = &done.error {
+            let kind = if reason == Some(AbortReason::Operator) {
+                "pass_aborted"
+            } else {
+                "pass_error"
+            };
+            self.event(
+                kind,
+                format!("pass {pass_id}: {err}"),
+                json!({}),
+                (trench_id, in_cut, Some(pass_id)),
+            );
+        }
+        let end = match reason {
+            None => PassEnd::Completed {
+                dxy_rms_m: row.dxy_rms_m,
+            },
+            Some(reason) => PassEnd::Aborted { reason },
+        };
+        self.apply(
+            Input::PassEnded {
+                pass_id: done.pass_id,
+                end,
+            },
+            json!({}),
+        );
+    }
+
+    async fn shutdown(&mut self, reports: &mut mpsc::Receiver<Report>) {
+        self.shutting_down = true;
+        let busy = self.state.activity.and_then(|a| a.pass_id);
+        let mode = self.state.mode;
+        self.apply(Input::Shutdown, json!({}));
+        // Let the running pass report its end (it ends at the next tick: e-stopped).
+        if busy.is_some() || matches!(mode, Mode::Tramming) {
+            let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(5);
+            while let Ok(Some(report)) = tokio::time::timeout_at(deadline, reports.recv()).await {
+                let is_end = matches!(report, Report::PassDone(_) | Report::TramDone(_));
+                self.report(report);
+                if is_end {
+                    break;
+                }
+            }
+        }
+        self.event(
+            "shutdown",
+            "service shutting down: e-stopped, valves neutral".into(),
+            json!({}),
+            (None, None, None),
+        );
+        if let Some(machine) = self.machine.take() {
+            let _ = tokio::task::spawn_blocking(move || machine.shutdown()).await;
+        }
+        self.writes.flush().await;
+    }
+}

@@ -1,0 +1,478 @@
+//! The machine thread: owns the rig (the control loop thread, the virtual PLC or the
+//! CAN bus, the pass runner) and runs the supervisor's jobs on it, one at a time,
+//! through the realtime path only. Between jobs it keeps draining the loop's
+//! telemetry. It publishes live frames (decimated to 25 Hz) for the stream and
+//! reports what the supervisor must know: a job's end, and every latch of the loop.
+//!
+//! E-stop and abort never wait for this thread: the API sets the loop's atomic flags
+//! directly ([`MachineHandle::estop`], [`MachineHandle::abort`]); the next control
+//! tick acts on them.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::thread::JoinHandle;
+
+use control_core::controller::{ControllerKind, TickStatus};
+use control_core::kinematics::ArmGeometry;
+use control_core::metrics::PassRecord;
+use control_core::sequence::PassOutcome;
+use serde::Serialize;
+use tokio::sync::{broadcast, mpsc, oneshot};
+
+use super::transitions::AbortReason;
+use crate::can::SocketCanBus;
+use crate::clock::{Clock, RealClock, SimClock};
+use crate::plc::{VirtualMachine, VirtualRig};
+use crate::rt::{
+    LoopControl, LoopEvent, LoopFault, LoopState, PassRunner, Rig, RigConfig, RunError,
+    TickTelemetry,
+};
+
+/// Jobs the machine queue holds (the supervisor runs one activity at a time).
+pub const JOB_QUEUE_CAPACITY: usize = 8;
+/// Reports the supervisor's queue holds.
+pub const REPORT_QUEUE_CAPACITY: usize = 64;
+/// Live frames the stream's ring holds (slow clients lag behind and are dropped).
+pub const LIVE_CAPACITY: usize = 256;
+/// One live frame every this many ticks (25 Hz at 100 Hz).
+pub const LIVE_EVERY_TICKS: u64 = 4;
+
+/// What the machine is asked to do.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Job {
+    /// Operator reset of the latched loop.
+    Reset,
+    /// One pass with `controller`, after forgetting what the ILC learned if `ilc_reset`.
+    Pass {
+        pass_id: i64,
+        controller: ControllerKind,
+        ilc_reset: bool,
+    },
+    /// Tram by `dx_m` (negative: backwards).
+    Tram { dx_m: f64 },
+}
+
+/// How a pass job ended.
+#[derive(Clone, Debug)]
+pub struct PassDone {
+    pub pass_id: i64,
+    /// Metrics (complete pass, or up to a latch); `None` when it never started.
+    pub outcome: Option<PassOutcome>,
+    /// The samples (when it ran).
+    pub record: Option<PassRecord>,
+    /// Why it stopped early.
+    pub aborted: Option<AbortReason>,
+    /// What went wrong, for the event log.
+    pub error: Option<String>,
+}
+
+/// What the machine thread tells the supervisor.
+#[derive(Clone, Debug)]
+pub enum Report {
+    /// A reset was answered.
+    ResetAnswered(Result<(), String>),
+    /// A pass job ended.
+    PassDone(Box<PassDone>),
+    /// A tram job ended.
+    TramDone(Result<(), String>),
+    /// The loop latched (any cause), at loop tick `tick`, time `time_us`.
+    Latched {
+        fault: LoopFault,
+        tick: u64,
+        time_us: u64,
+    },
+    /// The machine thread stopped (the rig failed); the loop is gone.
+    Stopped(String),
+}
+
+/// One joint in a live frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct LiveJoint {
+    pub reference_rad: f64,
+    pub measured_rad: f64,
+    pub command_ma: f64,
+    pub dob_ma: f64,
+    pub ilc_ma: f64,
+    pub saturated: bool,
+}
+
+/// A live sample of the machine for the stream (`{"type": "telemetry", …}`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LiveFrame {
+    /// Loop tick.
+    pub tick: u64,
+    /// Machine time, s.
+    pub time_s: f64,
+    /// `latched`, `idle` or `running`.
+    pub loop_state: &'static str,
+    /// The plan running: `transit`, `pass` or none.
+    pub plan: Option<&'static str>,
+    /// Sample index of the pass running.
+    pub sample: Option<usize>,
+    pub joints: [LiveJoint; 3],
+    /// Bucket tip, machine frame (x forward of the boom foot, y up), m.
+    pub tip_m: [f64; 2],
+    /// The desired tip (while a plan runs), m.
+    pub tip_desired_m: Option<[f64; 2]>,
+    /// Distance trammed since start-up, m (negative: backwards).
+    pub odometer_m: f64,
+    /// Track commands, mA (left, right).
+    pub tracks_ma: [f64; 2],
+    pub lateness_us: f64,
+    pub missed_deadlines: u32,
+}
+
+/// How to run the machine.
+#[derive(Clone, Debug)]
+pub enum MachineKind {
+    /// The simulated excavator behind the virtual PLC, at `speed`× real time on
+    /// simulated time (0: as fast as possible), or on the real clock (`None`).
+    Virtual {
+        machine: Box<VirtualMachine>,
+        speed: Option<f64>,
+    },
+    /// Real PLCs on a SocketCAN interface, on the real clock.
+    Can { iface: String },
+}
+
+/// The async side's handle on the machine thread.
+#[derive(Debug)]
+pub struct MachineHandle {
+    jobs: SyncSender<Job>,
+    control: Arc<LoopControl>,
+    /// When the last API e-stop was requested, µs on the loop clock (real clock only).
+    estop_requested_us: Arc<AtomicU64>,
+    realtime: Option<RealClock>,
+    thread: Option<JoinHandle<()>>,
+    /// Human description of what is behind the bus.
+    pub transport: String,
+    /// Simulated-time speed factor, if any.
+    pub sim_speed: Option<f64>,
+}
+
+impl MachineHandle {
+    /// Emergency stop now: the loop's next tick commands neutral (no queue between).
+    pub fn estop(&self) {
+        (self.estop_fn())();
+    }
+
+    /// [`MachineHandle::estop`] as a function any thread may call.
+    pub fn estop_fn(&self) -> Arc<dyn Fn() + Send + Sync> {
+        let control = Arc::clone(&self.control);
+        let stamp = Arc::clone(&self.estop_requested_us);
+        let clock = self.realtime;
+        Arc::new(move || {
+            if let Some(clock) = &clock {
+                stamp.store(clock.now_ns() / 1000, Ordering::Release);
+            }
+            control.estop();
+        })
+    }
+
+    /// Abort the running plan now (controlled stop).
+    pub fn abort(&self) {
+        self.control.abort();
+    }
+
+    /// The loop's flags.
+    pub fn control(&self) -> &Arc<LoopControl> {
+        &self.control
+    }
+
+    /// When the last API e-stop was requested on the loop clock, µs (real clock).
+    pub fn estop_requested_us(&self) -> Option<u64> {
+        self.realtime
+            .map(|_| self.estop_requested_us.load(Ordering::Acquire))
+    }
+
+    /// Queues a job; false if the machine thread is gone or its queue is full.
+    pub fn submit(&self, job: Job) -> bool {
+        self.jobs.try_send(job).is_ok()
+    }
+
+    /// Stops the machine thread (after its current job) and joins it.
+    pub fn shutdown(mut self) {
+        self.control.estop();
+        self.control.shutdown();
+        drop(self.jobs);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Starts the machine thread; returns when the rig is running (or failed to start).
+pub async fn start(
+    kind: MachineKind,
+    config: RigConfig,
+    reports: mpsc::Sender<Report>,
+    live: broadcast::Sender<Arc<LiveFrame>>,
+) -> anyhow::Result<MachineHandle> {
+    let (jobs_tx, jobs_rx) = sync_channel(JOB_QUEUE_CAPACITY);
+    let (ready_tx, ready_rx) = oneshot::channel();
+    let estop_requested_us = Arc::new(AtomicU64::new(0));
+    let geometry = config.pass.geometry;
+    let (transport, sim_speed, realtime) = match &kind {
+        MachineKind::Virtual { speed, .. } => (
+            "virtual PLC".to_owned(),
+            *speed,
+            if speed.is_none() {
+                Some(RealClock::new()?)
+            } else {
+                None
+            },
+        ),
+        MachineKind::Can { iface } => (format!("SocketCAN {iface}"), None, Some(RealClock::new()?)),
+    };
+    let clock = realtime;
+    let thread = std::thread::Builder::new()
+        .name("machine".into())
+        .spawn(move || {
+            let worker = |control: Arc<LoopControl>| Worker {
+                jobs: jobs_rx,
+                reports,
+                live,
+                geometry,
+                odometer_m: 0.0,
+                ready: Some((ready_tx, control)),
+            };
+            let result: anyhow::Result<()> = (|| {
+                match kind {
+                    MachineKind::Virtual { machine, speed } => match (speed, clock) {
+                        (Some(speed), _) => {
+                            let rig = VirtualRig::start(config, *machine, SimClock::new(speed)?)?;
+                            let control = Arc::clone(rig.control());
+                            worker(control).run(
+                                rig,
+                                |r| r.runner(),
+                                |r| {
+                                    let _ = r.finish();
+                                },
+                            );
+                        }
+                        (None, Some(clock)) => {
+                            let rig = VirtualRig::start(config, *machine, clock)?;
+                            let control = Arc::clone(rig.control());
+                            worker(control).run(
+                                rig,
+                                |r| r.runner(),
+                                |r| {
+                                    let _ = r.finish();
+                                },
+                            );
+                        }
+                        (None, None) => anyhow::bail!("no clock"),
+                    },
+                    MachineKind::Can { iface } => {
+                        let bus = SocketCanBus::open(&iface)
+                            .map_err(|e| anyhow::anyhow!("--can {iface}: {e}"))?;
+                        let clock = clock.ok_or_else(|| anyhow::anyhow!("no clock"))?;
+                        let rig = Rig::start(config, clock, bus, None)?;
+                        let control = Arc::clone(rig.control());
+                        worker(control).run(
+                            rig,
+                            |r| r.runner(),
+                            |r| {
+                                let _ = r.finish();
+                            },
+                        );
+                    }
+                }
+                Ok(())
+            })();
+            if let Err(err) = result {
+                tracing::error!("machine thread: {err:#}");
+            }
+        })?;
+    let control = ready_rx
+        .await
+        .map_err(|_| anyhow::anyhow!("the machine could not start (see the log)"))?;
+    Ok(MachineHandle {
+        jobs: jobs_tx,
+        control,
+        estop_requested_us,
+        realtime,
+        thread: Some(thread),
+        transport,
+        sim_speed,
+    })
+}
+
+struct Worker {
+    jobs: Receiver<Job>,
+    reports: mpsc::Sender<Report>,
+    live: broadcast::Sender<Arc<LiveFrame>>,
+    geometry: ArmGeometry,
+    odometer_m: f64,
+    ready: Option<(oneshot::Sender<Arc<LoopControl>>, Arc<LoopControl>)>,
+}
+
+impl Worker {
+    fn report(&self, report: Report) {
+        // The supervisor drains its queue continuously; waiting here is bounded by it.
+        let _ = self.reports.blocking_send(report);
+    }
+
+    /// Looks at one telemetry sample: live frame, latch report.
+    fn observe(&mut self, t: &TickTelemetry) {
+        for event in t.events.iter() {
+            if let LoopEvent::Latched { fault } = event {
+                self.report(Report::Latched {
+                    fault: *fault,
+                    tick: t.tick,
+                    time_us: t.time_us,
+                });
+            }
+        }
+        let dt = t.period_s;
+        let tracks = [t.valves.track_left_ma, t.valves.track_right_ma];
+        let track = 0.5 * (tracks[0] + tracks[1]);
+        if track != 0.0 {
+            self.odometer_m += control_core::sequence::TRAVEL_SPEED_M_PER_S
+                * (track / control_core::VALVE_LIMIT_MA)
+                * dt;
+        }
+        if !t.tick.is_multiple_of(LIVE_EVERY_TICKS) && t.events.is_empty() {
+            return;
+        }
+        let j = t.command.joints;
+        let measured = j.map(|s| s.measured_rad);
+        let tip = self.geometry.forward(&measured);
+        let running = matches!(t.command.status, TickStatus::Running { .. });
+        let tip_desired = running.then(|| {
+            let p = self.geometry.forward(&j.map(|s| s.reference_rad));
+            [p.x_m, p.y_m]
+        });
+        let frame = LiveFrame {
+            tick: t.tick,
+            time_s: t.time_us as f64 * 1e-6,
+            loop_state: match t.state {
+                LoopState::Latched { .. } => "latched",
+                LoopState::Idle => "idle",
+                LoopState::Running { .. } => "running",
+            },
+            plan: match t.state {
+                LoopState::Running { kind, .. } => Some(match kind {
+                    crate::rt::PlanKind::Transit => "transit",
+                    crate::rt::PlanKind::Pass => "pass",
+                }),
+                _ => None,
+            },
+            sample: match t.command.status {
+                TickStatus::Running { sample } => Some(sample),
+                _ => None,
+            },
+            joints: j.map(|s| LiveJoint {
+                reference_rad: s.reference_rad,
+                measured_rad: s.measured_rad,
+                command_ma: s.valve_ma,
+                dob_ma: s.dob_ma,
+                ilc_ma: s.ilc_ma,
+                saturated: s.saturated,
+            }),
+            tip_m: [tip.x_m, tip.y_m],
+            tip_desired_m: tip_desired,
+            odometer_m: self.odometer_m,
+            tracks_ma: tracks,
+            lateness_us: t.lateness_ns as f64 * 1e-3,
+            missed_deadlines: t.missed_deadlines,
+        };
+        // No receiver is fine (nobody watching).
+        let _ = self.live.send(Arc::new(frame));
+    }
+
+    /// The thread's body over a started rig.
+    fn run<R, C: Clock>(
+        mut self,
+        mut rig: R,
+        runner: impl Fn(&mut R) -> &mut PassRunner<C>,
+        finish: impl FnOnce(R),
+    ) {
+        if let Some((ready, control)) = self.ready.take() {
+            let _ = ready.send(control);
+        }
+        loop {
+            match self.jobs.try_recv() {
+                Ok(job) => self.job(runner(&mut rig), job),
+                Err(TryRecvError::Empty) => {
+                    let r = runner(&mut rig);
+                    if r.control().is_shutdown() {
+                        break;
+                    }
+                    match r.poll_batch() {
+                        Ok(batch) => {
+                            let batch: Vec<TickTelemetry> = batch.to_vec();
+                            for t in &batch {
+                                self.observe(t);
+                            }
+                        }
+                        Err(err) => {
+                            self.report(Report::Stopped(err.to_string()));
+                            break;
+                        }
+                    }
+                }
+                Err(TryRecvError::Disconnected) => break,
+            }
+        }
+        finish(rig);
+    }
+
+    fn job<C: Clock>(&mut self, runner: &mut PassRunner<C>, job: Job) {
+        match job {
+            Job::Reset => {
+                let answer = runner.reset().map_err(|e| e.to_string());
+                self.report(Report::ResetAnswered(answer));
+            }
+            Job::Pass {
+                pass_id,
+                controller,
+                ilc_reset,
+            } => {
+                if ilc_reset {
+                    runner.reset_learning();
+                }
+                runner.set_controller(controller);
+                let result = runner.run_pass_observed(Some(&mut |t, _| self.observe(t)));
+                let done = match result {
+                    Ok(report) => PassDone {
+                        pass_id,
+                        aborted: report.fault.map(|f| abort_reason(&f)),
+                        error: report.fault.map(|f| f.to_string()),
+                        record: runner.last_record().cloned(),
+                        outcome: Some(report.outcome),
+                    },
+                    Err(err) => PassDone {
+                        pass_id,
+                        outcome: None,
+                        record: None,
+                        aborted: Some(match &err {
+                            RunError::Latched { fault, .. } => abort_reason(fault),
+                            RunError::Aborted(_) => AbortReason::Operator,
+                            _ => AbortReason::Fault,
+                        }),
+                        error: Some(err.to_string()),
+                    },
+                };
+                self.report(Report::PassDone(Box::new(done)));
+            }
+            Job::Tram { dx_m } => {
+                let mut result = runner
+                    .tram(dx_m, Some(&mut |t, _| self.observe(t)))
+                    .map_err(|e| e.to_string());
+                if result.is_ok() && runner.control().is_estopped() {
+                    result = Err("e-stopped".into());
+                }
+                self.report(Report::TramDone(result));
+            }
+        }
+    }
+}
+
+fn abort_reason(fault: &LoopFault) -> AbortReason {
+    match fault {
+        LoopFault::EStop { .. } => AbortReason::Estop,
+        _ => AbortReason::Fault,
+    }
+}

@@ -1,0 +1,1198 @@
+//! The supervisor's decisions as a pure function: `(state, input) → (state, effects)`,
+//! tested without tokio, threads or a machine (SERVICE.md "Supervisor").
+//!
+//! The state says what the machine is doing (`estopped`, `idle`, `digging`,
+//! `tramming`, `fault`) and which activity (a lone pass, an auto cut, an auto trench)
+//! is in progress. Inputs are the operator's commands and what the machine reports
+//! (a pass ended, a tram ended, a reset was answered, the loop latched). Effects are
+//! what the actor must do: move the machine, record history, publish events.
+//!
+//! Invariants (property-tested in `tests`): nothing moves while latched; at most one
+//! activity; a reset never resumes an activity — the machine comes back idle.
+
+use control_core::controller::ControllerKind;
+use serde::Serialize;
+
+/// What the machine is doing, as the API reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Latched by an e-stop (API, radio, start-up, shutdown): neutral until reset.
+    Estopped,
+    /// Ready for a command.
+    Idle,
+    /// A pass is running (approach, pass, dump).
+    Digging,
+    /// Travelling to the next cut of a trench.
+    Tramming,
+    /// Latched by a loop fault (watchdog, bus, controller): neutral until reset.
+    Fault,
+}
+
+impl Mode {
+    /// Latched: nothing may move.
+    pub fn is_latched(self) -> bool {
+        matches!(self, Mode::Estopped | Mode::Fault)
+    }
+
+    /// The name of the state in the API.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Estopped => "estopped",
+            Mode::Idle => "idle",
+            Mode::Digging => "digging",
+            Mode::Tramming => "tramming",
+            Mode::Fault => "fault",
+        }
+    }
+}
+
+/// Why a pass, cut or trench ended early (the API's `abort_reason`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AbortReason {
+    /// An e-stop (API or radio).
+    Estop,
+    /// A loop fault or a machine error.
+    Fault,
+    /// The operator's abort.
+    Operator,
+    /// The service shut down.
+    Shutdown,
+    /// The service died and restarted (found unfinished at start-up).
+    Restart,
+}
+
+impl AbortReason {
+    /// The reason as stored and reported.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AbortReason::Estop => "estop",
+            AbortReason::Fault => "fault",
+            AbortReason::Operator => "operator",
+            AbortReason::Shutdown => "shutdown",
+            AbortReason::Restart => "restart",
+        }
+    }
+}
+
+/// What kind of activity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActivityKind {
+    /// One dig pass.
+    Pass,
+    /// Passes on one cut until the RMS target or the pass limit.
+    Cut,
+    /// Cuts, tramming back between them, until the length is covered.
+    Trench,
+}
+
+/// Parameters of an auto cut (also of each cut of a trench).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CutPlan {
+    /// Stop when a pass's d_xy RMS is under this, m.
+    pub rms_target_m: f64,
+    /// Most passes on the cut.
+    pub max_passes: u32,
+}
+
+/// Parameters of an auto trench.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct TrenchPlan {
+    /// Length to cover, m.
+    pub length_m: f64,
+    /// Travel between cuts, m (backwards).
+    pub tram_m: f64,
+    /// Cuts it takes.
+    pub cuts: u32,
+}
+
+/// How a cut ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CutEnd {
+    /// A pass reached the RMS target.
+    ReachedTarget,
+    /// The pass limit came first.
+    PassLimit,
+    /// The operator asked to stop after the pass.
+    Stopped,
+    /// Aborted (see the reason).
+    Aborted,
+}
+
+impl CutEnd {
+    /// As stored.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CutEnd::ReachedTarget => "reached_target",
+            CutEnd::PassLimit => "pass_limit",
+            CutEnd::Stopped => "stopped",
+            CutEnd::Aborted => "aborted",
+        }
+    }
+}
+
+/// How a trench ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrenchEnd {
+    /// Every cut dug.
+    Completed,
+    /// Stopped by the operator between passes.
+    Stopped,
+    /// Aborted (see the reason).
+    Aborted,
+}
+
+impl TrenchEnd {
+    /// As stored.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TrenchEnd::Completed => "completed",
+            TrenchEnd::Stopped => "stopped",
+            TrenchEnd::Aborted => "aborted",
+        }
+    }
+}
+
+/// The activity in progress.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Activity {
+    /// Pass, cut or trench.
+    pub kind: ActivityKind,
+    /// The id of the pass, cut or trench (by kind).
+    pub id: i64,
+    /// The controller of its passes.
+    pub controller: ControllerKind,
+    /// The trench, if it is one.
+    pub trench_id: Option<i64>,
+    /// Its trench plan.
+    pub trench: Option<TrenchPlan>,
+    /// The cut plan (auto cut and trench).
+    pub cut_plan: Option<CutPlan>,
+    /// The cut being dug (auto cut and trench).
+    pub cut_id: Option<i64>,
+    /// 1-based index of that cut in the trench.
+    pub cut_index: u32,
+    /// Passes finished on the cut.
+    pub cut_passes: u32,
+    /// The pass running (while digging).
+    pub pass_id: Option<i64>,
+    /// 1-based index of that pass on its cut.
+    pub pass_index: u32,
+    /// Passes finished in the whole activity.
+    pub passes_done: u32,
+    /// The operator asked to stop after the current pass.
+    pub stop_requested: bool,
+}
+
+/// Ids the supervisor hands out (continuing from the database's highest).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct NextIds {
+    pub trench: i64,
+    pub cut: i64,
+    pub pass: i64,
+}
+
+impl NextIds {
+    fn trench(&mut self) -> i64 {
+        self.trench += 1;
+        self.trench
+    }
+    fn cut(&mut self) -> i64 {
+        self.cut += 1;
+        self.cut
+    }
+    fn pass(&mut self) -> i64 {
+        self.pass += 1;
+        self.pass
+    }
+}
+
+/// The supervisor's state.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct State {
+    /// What the machine is doing.
+    pub mode: Mode,
+    /// Why it is latched (estopped or fault).
+    pub latch_reason: Option<String>,
+    /// A reset has been sent to the machine and not answered yet.
+    pub reset_pending: bool,
+    /// The activity in progress.
+    pub activity: Option<Activity>,
+    /// Ids used so far.
+    pub ids: NextIds,
+}
+
+impl State {
+    /// At start-up: latched until an operator resets it (SERVICE.md).
+    pub fn start(ids: NextIds) -> Self {
+        Self {
+            mode: Mode::Estopped,
+            latch_reason: Some(
+                "start-up: the machine is latched until an operator resets it".into(),
+            ),
+            reset_pending: false,
+            activity: None,
+            ids,
+        }
+    }
+}
+
+/// What a command asks.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Command {
+    /// One pass with `controller`.
+    DigPass { controller: ControllerKind },
+    /// Passes until the target or the limit.
+    AutoCut {
+        controller: ControllerKind,
+        plan: CutPlan,
+    },
+    /// Cuts until the length is covered.
+    AutoTrench {
+        controller: ControllerKind,
+        plan: CutPlan,
+        trench: TrenchPlan,
+    },
+    /// Stop after the current pass.
+    Stop,
+    /// Abort now (controlled stop to neutral).
+    Abort,
+    /// Emergency stop.
+    EStop { reason: String },
+    /// Operator reset of a latched machine.
+    Reset,
+}
+
+/// Why the loop latched, as the machine reports it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Latch {
+    /// An e-stop (API or radio) took effect.
+    EStop { message: String },
+    /// A fault (watchdog, bus, controller).
+    Fault { message: String },
+}
+
+/// How a pass ended, as the machine reports it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PassEnd {
+    /// Every sample ran; its d_xy RMS.
+    Completed { dxy_rms_m: f64 },
+    /// It stopped early.
+    Aborted { reason: AbortReason },
+}
+
+/// Everything the supervisor reacts to.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Input {
+    /// An operator's (or any role's, for e-stop) command.
+    Command(Command),
+    /// The machine finished a pass job.
+    PassEnded { pass_id: i64, end: PassEnd },
+    /// The machine finished a tram job (`Err`: it did not complete).
+    TramEnded { ok: bool },
+    /// The machine answered a reset (`Err`: refused, with the reason).
+    ResetAnswered(Result<(), String>),
+    /// The loop latched on its own (radio e-stop, watchdog, fault) or for our e-stop.
+    Latched(Latch),
+    /// The service is shutting down.
+    Shutdown,
+}
+
+/// What the actor must do.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Effect {
+    /// Set the loop's e-stop flag (idempotent; the API sets it before asking).
+    EStopMachine,
+    /// Ask the loop for an operator reset.
+    ResetMachine,
+    /// Abort the running plan (controlled stop).
+    AbortMotion,
+    /// Run a pass.
+    StartPass {
+        pass_id: i64,
+        cut_id: Option<i64>,
+        trench_id: Option<i64>,
+        index: u32,
+        controller: ControllerKind,
+        ilc_reset: bool,
+    },
+    /// Travel by `dx_m` (negative: backwards).
+    Tram { dx_m: f64 },
+    /// Record a new trench.
+    TrenchStarted {
+        id: i64,
+        controller: ControllerKind,
+        plan: CutPlan,
+        trench: TrenchPlan,
+    },
+    /// Record a new cut.
+    CutStarted {
+        id: i64,
+        trench_id: Option<i64>,
+        index: u32,
+        controller: ControllerKind,
+        plan: CutPlan,
+    },
+    /// Record the end of a cut.
+    CutEnded {
+        id: i64,
+        end: CutEnd,
+        reason: Option<AbortReason>,
+    },
+    /// Record the end of a trench.
+    TrenchEnded {
+        id: i64,
+        end: TrenchEnd,
+        reason: Option<AbortReason>,
+    },
+    /// Record and publish an event.
+    Event { kind: &'static str, message: String },
+}
+
+/// The answer to a command.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Reply {
+    /// Accepted; the id of what it started (pass, cut or trench), if anything.
+    Accepted { id: Option<i64> },
+    /// Accepted; the answer comes when the machine has answered (a reset).
+    Deferred,
+    /// Refused by the state, with the reason (HTTP 409).
+    Refused { reason: String },
+}
+
+fn refuse(reason: impl Into<String>) -> Reply {
+    Reply::Refused {
+        reason: reason.into(),
+    }
+}
+
+/// The result of one transition.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    pub state: State,
+    pub effects: Vec<Effect>,
+    /// For a command input.
+    pub reply: Option<Reply>,
+}
+
+fn busy_reason(state: &State) -> String {
+    match (state.mode, &state.activity) {
+        (Mode::Estopped | Mode::Fault, _) => format!(
+            "the machine is {}: {}; an operator must reset it first",
+            if state.mode == Mode::Estopped {
+                "e-stopped"
+            } else {
+                "latched by a fault"
+            },
+            state.latch_reason.as_deref().unwrap_or("latched")
+        ),
+        (_, Some(a)) => format!(
+            "busy: a {} is in progress (id {}); stop or abort it first",
+            match a.kind {
+                ActivityKind::Pass => "dig pass",
+                ActivityKind::Cut => "auto cut",
+                ActivityKind::Trench => "auto trench",
+            },
+            a.id
+        ),
+        _ => "the machine is busy".to_owned(),
+    }
+}
+
+/// The transition function (see the module doc).
+pub fn step(state: &State, input: Input) -> Step {
+    let mut s = state.clone();
+    let mut fx = Vec::new();
+    let reply = match input {
+        Input::Command(cmd) => Some(command(&mut s, &mut fx, cmd)),
+        Input::PassEnded { pass_id, end } => {
+            pass_ended(&mut s, &mut fx, pass_id, end);
+            None
+        }
+        Input::TramEnded { ok } => {
+            tram_ended(&mut s, &mut fx, ok);
+            None
+        }
+        Input::ResetAnswered(answer) => {
+            s.reset_pending = false;
+            match answer {
+                Ok(()) if s.mode.is_latched() => {
+                    s.mode = Mode::Idle;
+                    s.latch_reason = None;
+                    fx.push(Effect::Event {
+                        kind: "reset",
+                        message: "operator reset: the machine is idle".into(),
+                    });
+                }
+                Ok(()) => {}
+                Err(reason) => fx.push(Effect::Event {
+                    kind: "reset_refused",
+                    message: format!("reset refused: {reason}"),
+                }),
+            }
+            None
+        }
+        Input::Latched(latch) => {
+            latched(&mut s, &mut fx, latch);
+            None
+        }
+        Input::Shutdown => {
+            latch_now(
+                &mut s,
+                &mut fx,
+                Mode::Estopped,
+                "shutdown".into(),
+                AbortReason::Shutdown,
+            );
+            None
+        }
+    };
+    Step {
+        state: s,
+        effects: fx,
+        reply,
+    }
+}
+
+fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
+    match cmd {
+        Command::EStop { reason } => {
+            fx.push(Effect::EStopMachine);
+            let was = s.mode;
+            latch_now(s, fx, Mode::Estopped, reason.clone(), AbortReason::Estop);
+            fx.push(Effect::Event {
+                kind: "estop_requested",
+                message: if was.is_latched() {
+                    format!("e-stop pressed while latched: {reason}")
+                } else {
+                    format!("e-stop: {reason}")
+                },
+            });
+            Reply::Accepted { id: None }
+        }
+        Command::Reset => {
+            if !s.mode.is_latched() {
+                return refuse(format!(
+                    "nothing to reset: the machine is {}",
+                    s.mode.as_str()
+                ));
+            }
+            if s.reset_pending {
+                return refuse("a reset is already being handled");
+            }
+            s.reset_pending = true;
+            fx.push(Effect::ResetMachine);
+            Reply::Deferred
+        }
+        Command::Stop => match &mut s.activity {
+            Some(a) if a.kind != ActivityKind::Pass || s.mode == Mode::Digging => {
+                a.stop_requested = true;
+                fx.push(Effect::Event {
+                    kind: "stop_requested",
+                    message: "the operator asked to stop after the current pass".into(),
+                });
+                Reply::Accepted { id: Some(a.id) }
+            }
+            _ => refuse(format!(
+                "nothing to stop: the machine is {}",
+                s.mode.as_str()
+            )),
+        },
+        Command::Abort => match s.activity {
+            Some(a) if !s.mode.is_latched() => {
+                fx.push(Effect::AbortMotion);
+                fx.push(Effect::Event {
+                    kind: "abort",
+                    message: "the operator aborted: controlled stop to neutral".into(),
+                });
+                Reply::Accepted { id: Some(a.id) }
+            }
+            _ => refuse(format!(
+                "nothing to abort: the machine is {}",
+                s.mode.as_str()
+            )),
+        },
+        Command::DigPass { controller } => {
+            if s.mode != Mode::Idle || s.activity.is_some() {
+                return refuse(busy_reason(s));
+            }
+            let pass_id = s.ids.pass();
+            s.activity = Some(Activity {
+                kind: ActivityKind::Pass,
+                id: pass_id,
+                controller,
+                trench_id: None,
+                trench: None,
+                cut_plan: None,
+                cut_id: None,
+                cut_index: 0,
+                cut_passes: 0,
+                pass_id: Some(pass_id),
+                pass_index: 1,
+                passes_done: 0,
+                stop_requested: false,
+            });
+            s.mode = Mode::Digging;
+            fx.push(Effect::StartPass {
+                pass_id,
+                cut_id: None,
+                trench_id: None,
+                index: 1,
+                controller,
+                ilc_reset: false,
+            });
+            Reply::Accepted { id: Some(pass_id) }
+        }
+        Command::AutoCut { controller, plan } => {
+            if s.mode != Mode::Idle || s.activity.is_some() {
+                return refuse(busy_reason(s));
+            }
+            let cut_id = s.ids.cut();
+            s.activity = Some(Activity {
+                kind: ActivityKind::Cut,
+                id: cut_id,
+                controller,
+                trench_id: None,
+                trench: None,
+                cut_plan: Some(plan),
+                cut_id: Some(cut_id),
+                cut_index: 1,
+                cut_passes: 0,
+                pass_id: None,
+                pass_index: 0,
+                passes_done: 0,
+                stop_requested: false,
+            });
+            fx.push(Effect::CutStarted {
+                id: cut_id,
+                trench_id: None,
+                index: 1,
+                controller,
+                plan,
+            });
+            start_next_pass(s, fx, true);
+            Reply::Accepted { id: Some(cut_id) }
+        }
+        Command::AutoTrench {
+            controller,
+            plan,
+            trench,
+        } => {
+            if s.mode != Mode::Idle || s.activity.is_some() {
+                return refuse(busy_reason(s));
+            }
+            let trench_id = s.ids.trench();
+            let cut_id = s.ids.cut();
+            s.activity = Some(Activity {
+                kind: ActivityKind::Trench,
+                id: trench_id,
+                controller,
+                trench_id: Some(trench_id),
+                trench: Some(trench),
+                cut_plan: Some(plan),
+                cut_id: Some(cut_id),
+                cut_index: 1,
+                cut_passes: 0,
+                pass_id: None,
+                pass_index: 0,
+                passes_done: 0,
+                stop_requested: false,
+            });
+            fx.push(Effect::TrenchStarted {
+                id: trench_id,
+                controller,
+                plan,
+                trench,
+            });
+            fx.push(Effect::CutStarted {
+                id: cut_id,
+                trench_id: Some(trench_id),
+                index: 1,
+                controller,
+                plan,
+            });
+            start_next_pass(s, fx, true);
+            Reply::Accepted {
+                id: Some(trench_id),
+            }
+        }
+    }
+}
+
+/// Starts the next pass of the activity's cut (`first`: the cut's first, which resets
+/// the ILC: a new cut learns from nothing, section 6.2.4).
+fn start_next_pass(s: &mut State, fx: &mut Vec<Effect>, first: bool) {
+    let pass_id = s.ids.pass();
+    let Some(a) = s.activity.as_mut() else {
+        return;
+    };
+    a.pass_id = Some(pass_id);
+    a.pass_index = a.cut_passes + 1;
+    s.mode = Mode::Digging;
+    fx.push(Effect::StartPass {
+        pass_id,
+        cut_id: a.cut_id,
+        trench_id: a.trench_id,
+        index: a.pass_index,
+        controller: a.controller,
+        ilc_reset: first,
+    });
+}
+
+fn pass_ended(s: &mut State, fx: &mut Vec<Effect>, pass_id: i64, end: PassEnd) {
+    let Some(mut a) = s.activity else {
+        // The activity already ended (the loop latched first); the pass's own record
+        // is written by the actor from the report.
+        return;
+    };
+    if a.pass_id != Some(pass_id) {
+        return;
+    }
+    a.pass_id = None;
+    match end {
+        PassEnd::Aborted { reason } => {
+            end_activity(s, fx, &a, CutEnd::Aborted, Some(reason));
+            if !s.mode.is_latched() {
+                s.mode = Mode::Idle;
+            }
+        }
+        PassEnd::Completed { dxy_rms_m } => {
+            a.cut_passes += 1;
+            a.passes_done += 1;
+            match (a.kind, a.cut_plan) {
+                (ActivityKind::Pass, _) | (_, None) => {
+                    s.activity = None;
+                    s.mode = Mode::Idle;
+                }
+                (_, Some(plan)) => {
+                    let reached = dxy_rms_m < plan.rms_target_m;
+                    let cut_end = if reached {
+                        Some(CutEnd::ReachedTarget)
+                    } else if a.cut_passes >= plan.max_passes {
+                        Some(CutEnd::PassLimit)
+                    } else if a.stop_requested {
+                        Some(CutEnd::Stopped)
+                    } else {
+                        None
+                    };
+                    match cut_end {
+                        None => {
+                            s.activity = Some(a);
+                            start_next_pass(s, fx, false);
+                        }
+                        Some(end) => {
+                            if let Some(cut_id) = a.cut_id {
+                                fx.push(Effect::CutEnded {
+                                    id: cut_id,
+                                    end,
+                                    reason: None,
+                                });
+                            }
+                            let more_cuts = a.trench.is_some_and(|t| {
+                                a.cut_index < t.cuts && a.kind == ActivityKind::Trench
+                            });
+                            if more_cuts && !a.stop_requested {
+                                let tram = a.trench.map_or(0.0, |t| t.tram_m);
+                                a.cut_id = None;
+                                s.activity = Some(a);
+                                s.mode = Mode::Tramming;
+                                fx.push(Effect::Tram { dx_m: -tram });
+                            } else {
+                                if let Some(trench_id) = a.trench_id {
+                                    fx.push(Effect::TrenchEnded {
+                                        id: trench_id,
+                                        end: if more_cuts {
+                                            TrenchEnd::Stopped
+                                        } else {
+                                            TrenchEnd::Completed
+                                        },
+                                        reason: None,
+                                    });
+                                }
+                                s.activity = None;
+                                s.mode = Mode::Idle;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn tram_ended(s: &mut State, fx: &mut Vec<Effect>, ok: bool) {
+    let Some(mut a) = s.activity else {
+        return;
+    };
+    if s.mode != Mode::Tramming {
+        return;
+    }
+    if !ok {
+        // The loop latched or the move was aborted; a latch arrives on its own.
+        if let Some(trench_id) = a.trench_id {
+            let reason = if s.mode.is_latched() {
+                AbortReason::Estop
+            } else {
+                AbortReason::Operator
+            };
+            fx.push(Effect::TrenchEnded {
+                id: trench_id,
+                end: TrenchEnd::Aborted,
+                reason: Some(reason),
+            });
+        }
+        s.activity = None;
+        s.mode = Mode::Idle;
+        return;
+    }
+    if a.stop_requested {
+        if let Some(trench_id) = a.trench_id {
+            fx.push(Effect::TrenchEnded {
+                id: trench_id,
+                end: TrenchEnd::Stopped,
+                reason: None,
+            });
+        }
+        s.activity = None;
+        s.mode = Mode::Idle;
+        return;
+    }
+    let cut_id = s.ids.cut();
+    a.cut_id = Some(cut_id);
+    a.cut_index += 1;
+    a.cut_passes = 0;
+    if let Some(plan) = a.cut_plan {
+        fx.push(Effect::CutStarted {
+            id: cut_id,
+            trench_id: a.trench_id,
+            index: a.cut_index,
+            controller: a.controller,
+            plan,
+        });
+    }
+    s.activity = Some(a);
+    start_next_pass(s, fx, true);
+}
+
+/// Ends the activity early: its cut and trench are recorded aborted (or stopped).
+fn end_activity(
+    s: &mut State,
+    fx: &mut Vec<Effect>,
+    a: &Activity,
+    cut_end: CutEnd,
+    reason: Option<AbortReason>,
+) {
+    if let Some(cut_id) = a.cut_id {
+        fx.push(Effect::CutEnded {
+            id: cut_id,
+            end: cut_end,
+            reason,
+        });
+    }
+    if let Some(trench_id) = a.trench_id {
+        fx.push(Effect::TrenchEnded {
+            id: trench_id,
+            end: TrenchEnd::Aborted,
+            reason,
+        });
+    }
+    s.activity = None;
+}
+
+fn latch_now(s: &mut State, fx: &mut Vec<Effect>, mode: Mode, reason: String, abort: AbortReason) {
+    if let Some(a) = s.activity {
+        end_activity(s, fx, &a, CutEnd::Aborted, Some(abort));
+    }
+    // An e-stop wins over a fault: once e-stopped, a later fault report does not
+    // downgrade the state (and the reason stays the first one).
+    if !(s.mode == Mode::Estopped && mode == Mode::Fault) {
+        if !s.mode.is_latched() || s.mode != mode {
+            s.latch_reason = Some(reason);
+        }
+        s.mode = mode;
+    }
+}
+
+fn latched(s: &mut State, fx: &mut Vec<Effect>, latch: Latch) {
+    // The loop latches once per latch, so each report is one event: `estop` (the
+    // actor adds the measured latency) or `fault`.
+    let (mode, message, abort, kind) = match latch {
+        Latch::EStop { message } => (Mode::Estopped, message, AbortReason::Estop, "estop"),
+        Latch::Fault { message } => (Mode::Fault, message, AbortReason::Fault, "fault"),
+    };
+    latch_now(s, fx, mode, message.clone(), abort);
+    fx.push(Effect::Event { kind, message });
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn idle() -> State {
+        let mut s = State::start(NextIds::default());
+        s = step(&s, Input::Command(Command::Reset)).state;
+        step(&s, Input::ResetAnswered(Ok(()))).state
+    }
+
+    fn plan() -> CutPlan {
+        CutPlan {
+            rms_target_m: 0.05,
+            max_passes: 3,
+        }
+    }
+
+    fn trench(cuts: u32) -> TrenchPlan {
+        TrenchPlan {
+            length_m: 3.6,
+            tram_m: 0.9,
+            cuts,
+        }
+    }
+
+    fn starts(fx: &[Effect]) -> usize {
+        fx.iter()
+            .filter(|e| matches!(e, Effect::StartPass { .. } | Effect::Tram { .. }))
+            .count()
+    }
+
+    #[test]
+    fn starts_latched_and_a_reset_brings_it_idle() {
+        let s = State::start(NextIds::default());
+        assert_eq!(s.mode, Mode::Estopped);
+        let r = step(
+            &s,
+            Input::Command(Command::DigPass {
+                controller: ControllerKind::P,
+            }),
+        );
+        assert!(matches!(r.reply, Some(Reply::Refused { .. })));
+        assert!(r.effects.is_empty());
+        let r = step(&s, Input::Command(Command::Reset));
+        assert_eq!(r.reply, Some(Reply::Deferred));
+        assert_eq!(r.effects, vec![Effect::ResetMachine]);
+        let r = step(&r.state, Input::ResetAnswered(Ok(())));
+        assert_eq!(r.state.mode, Mode::Idle);
+    }
+
+    #[test]
+    fn a_refused_reset_stays_latched() {
+        let s = State::start(NextIds::default());
+        let s = step(&s, Input::Command(Command::Reset)).state;
+        let r = step(
+            &s,
+            Input::ResetAnswered(Err("the radio e-stop is pressed".into())),
+        );
+        assert_eq!(r.state.mode, Mode::Estopped);
+        assert!(!r.state.reset_pending);
+    }
+
+    #[test]
+    fn a_second_command_while_digging_is_refused_not_queued() {
+        let s = idle();
+        let r = step(
+            &s,
+            Input::Command(Command::DigPass {
+                controller: ControllerKind::PDobIlc,
+            }),
+        );
+        assert_eq!(r.reply, Some(Reply::Accepted { id: Some(1) }));
+        assert_eq!(r.state.mode, Mode::Digging);
+        let r2 = step(
+            &r.state,
+            Input::Command(Command::AutoCut {
+                controller: ControllerKind::P,
+                plan: plan(),
+            }),
+        );
+        match r2.reply {
+            Some(Reply::Refused { reason }) => assert!(reason.contains("dig pass"), "{reason}"),
+            other => panic!("{other:?}"),
+        }
+        assert!(r2.effects.is_empty());
+        assert_eq!(r2.state, r.state);
+    }
+
+    #[test]
+    fn auto_cut_stops_at_the_target_or_the_limit() {
+        let s = idle();
+        let r = step(
+            &s,
+            Input::Command(Command::AutoCut {
+                controller: ControllerKind::PIlc,
+                plan: plan(),
+            }),
+        );
+        assert!(r.effects.iter().any(|e| matches!(
+            e,
+            Effect::StartPass {
+                ilc_reset: true,
+                ..
+            }
+        )));
+        let mut s = r.state;
+        for (k, dxy) in [0.2, 0.1].into_iter().enumerate() {
+            let id = s.activity.and_then(|a| a.pass_id).unwrap();
+            let r = step(
+                &s,
+                Input::PassEnded {
+                    pass_id: id,
+                    end: PassEnd::Completed { dxy_rms_m: dxy },
+                },
+            );
+            assert_eq!(starts(&r.effects), 1, "pass {}", k + 2);
+            assert!(
+                r.effects.iter().any(|e| matches!(
+                    e,
+                    Effect::StartPass {
+                        ilc_reset: false,
+                        ..
+                    }
+                )),
+                "the ILC keeps learning"
+            );
+            s = r.state;
+        }
+        let id = s.activity.and_then(|a| a.pass_id).unwrap();
+        let r = step(
+            &s,
+            Input::PassEnded {
+                pass_id: id,
+                end: PassEnd::Completed { dxy_rms_m: 0.09 },
+            },
+        );
+        assert!(r.effects.iter().any(|e| matches!(
+            e,
+            Effect::CutEnded {
+                end: CutEnd::PassLimit,
+                ..
+            }
+        )));
+        assert_eq!(r.state.mode, Mode::Idle);
+        assert_eq!(r.state.activity, None);
+
+        let r = step(
+            &idle(),
+            Input::Command(Command::AutoCut {
+                controller: ControllerKind::PIlc,
+                plan: plan(),
+            }),
+        );
+        let id = r.state.activity.and_then(|a| a.pass_id).unwrap();
+        let r = step(
+            &r.state,
+            Input::PassEnded {
+                pass_id: id,
+                end: PassEnd::Completed { dxy_rms_m: 0.04 },
+            },
+        );
+        assert!(r.effects.iter().any(|e| matches!(
+            e,
+            Effect::CutEnded {
+                end: CutEnd::ReachedTarget,
+                ..
+            }
+        )));
+    }
+
+    #[test]
+    fn a_trench_trams_back_and_resets_the_ilc_at_each_cut() {
+        let mut s = step(
+            &idle(),
+            Input::Command(Command::AutoTrench {
+                controller: ControllerKind::PDobIlc,
+                plan: plan(),
+                trench: trench(2),
+            }),
+        )
+        .state;
+        let id = s.activity.and_then(|a| a.pass_id).unwrap();
+        let r = step(
+            &s,
+            Input::PassEnded {
+                pass_id: id,
+                end: PassEnd::Completed { dxy_rms_m: 0.01 },
+            },
+        );
+        assert_eq!(r.state.mode, Mode::Tramming);
+        assert!(r.effects.contains(&Effect::Tram { dx_m: -0.9 }));
+        s = r.state;
+        let r = step(&s, Input::TramEnded { ok: true });
+        assert!(r.effects.iter().any(|e| matches!(
+            e,
+            Effect::StartPass {
+                ilc_reset: true,
+                index: 1,
+                ..
+            }
+        )));
+        assert!(
+            r.effects
+                .iter()
+                .any(|e| matches!(e, Effect::CutStarted { index: 2, .. }))
+        );
+        let id = r.state.activity.and_then(|a| a.pass_id).unwrap();
+        let r = step(
+            &r.state,
+            Input::PassEnded {
+                pass_id: id,
+                end: PassEnd::Completed { dxy_rms_m: 0.01 },
+            },
+        );
+        assert!(r.effects.iter().any(|e| matches!(
+            e,
+            Effect::TrenchEnded {
+                end: TrenchEnd::Completed,
+                ..
+            }
+        )));
+        assert_eq!(r.state.mode, Mode::Idle);
+    }
+
+    #[test]
+    fn estop_mid_trench_aborts_it_and_a_reset_does_not_resume() {
+        let s = step(
+            &idle(),
+            Input::Command(Command::AutoTrench {
+                controller: ControllerKind::PDobIlc,
+                plan: plan(),
+                trench: trench(4),
+            }),
+        )
+        .state;
+        let r = step(
+            &s,
+            Input::Command(Command::EStop {
+                reason: "test".into(),
+            }),
+        );
+        assert_eq!(r.effects[0], Effect::EStopMachine);
+        assert!(r.effects.iter().any(|e| matches!(
+            e,
+            Effect::TrenchEnded {
+                end: TrenchEnd::Aborted,
+                reason: Some(AbortReason::Estop),
+                ..
+            }
+        )));
+        assert_eq!(r.state.mode, Mode::Estopped);
+        assert_eq!(r.state.activity, None);
+        let s = step(&r.state, Input::Command(Command::Reset)).state;
+        let r = step(&s, Input::ResetAnswered(Ok(())));
+        assert_eq!(r.state.mode, Mode::Idle);
+        assert_eq!(starts(&r.effects), 0);
+        // The pass that was running reports its end after the latch: nothing restarts.
+        let r = step(
+            &r.state,
+            Input::PassEnded {
+                pass_id: 1,
+                end: PassEnd::Aborted {
+                    reason: AbortReason::Estop,
+                },
+            },
+        );
+        assert_eq!(starts(&r.effects), 0);
+        assert_eq!(r.state.mode, Mode::Idle);
+    }
+
+    fn arb_input() -> impl Strategy<Value = Input> {
+        let controller = prop_oneof![Just(ControllerKind::P), Just(ControllerKind::PDobIlc),];
+        prop_oneof![
+            controller
+                .clone()
+                .prop_map(|c| Input::Command(Command::DigPass { controller: c })),
+            (controller.clone(), 1u32..4).prop_map(|(c, n)| Input::Command(Command::AutoCut {
+                controller: c,
+                plan: CutPlan {
+                    rms_target_m: 0.05,
+                    max_passes: n
+                },
+            })),
+            (controller, 1u32..4, 1u32..4).prop_map(|(c, n, cuts)| Input::Command(
+                Command::AutoTrench {
+                    controller: c,
+                    plan: CutPlan {
+                        rms_target_m: 0.05,
+                        max_passes: n
+                    },
+                    trench: TrenchPlan {
+                        length_m: 3.6,
+                        tram_m: 0.9,
+                        cuts
+                    },
+                }
+            )),
+            Just(Input::Command(Command::Stop)),
+            Just(Input::Command(Command::Abort)),
+            Just(Input::Command(Command::EStop { reason: "p".into() })),
+            Just(Input::Command(Command::Reset)),
+            (0i64..12, 0.0f64..0.2).prop_map(|(id, d)| Input::PassEnded {
+                pass_id: id,
+                end: PassEnd::Completed { dxy_rms_m: d },
+            }),
+            (0i64..12).prop_map(|id| Input::PassEnded {
+                pass_id: id,
+                end: PassEnd::Aborted {
+                    reason: AbortReason::Operator
+                },
+            }),
+            any::<bool>().prop_map(|ok| Input::TramEnded { ok }),
+            Just(Input::ResetAnswered(Ok(()))),
+            Just(Input::ResetAnswered(Err("radio".into()))),
+            Just(Input::Latched(Latch::Fault {
+                message: "stale".into()
+            })),
+            Just(Input::Latched(Latch::EStop {
+                message: "radio".into()
+            })),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
+        #[test]
+        fn never_motion_while_latched_one_activity_and_reset_never_resumes(
+            inputs in proptest::collection::vec(arb_input(), 1..60)
+        ) {
+            let mut s = State::start(NextIds::default());
+            for input in inputs {
+                let before = s.clone();
+                let is_reset_answer = matches!(input, Input::ResetAnswered(_));
+                let r = step(&s, input);
+                // Nothing moves while latched, before or after the step.
+                if r.state.mode.is_latched() || (before.mode.is_latched() && !is_reset_answer) {
+                    prop_assert_eq!(starts(&r.effects), 0, "{:?} -> {:?}", before, r.effects);
+                }
+                // A reset never resumes: after it, no activity and nothing started.
+                if is_reset_answer && before.mode.is_latched() {
+                    prop_assert!(r.state.activity.is_none());
+                    prop_assert_eq!(starts(&r.effects), 0);
+                }
+                // At most one activity, and motion only with one.
+                prop_assert!(starts(&r.effects) <= 1);
+                if starts(&r.effects) == 1 {
+                    prop_assert!(r.state.activity.is_some());
+                }
+                // Latched and an activity never coexist.
+                if r.state.mode.is_latched() {
+                    prop_assert!(r.state.activity.is_none());
+                }
+                // Idle and busy agree with the activity.
+                if matches!(r.state.mode, Mode::Digging | Mode::Tramming) {
+                    prop_assert!(r.state.activity.is_some());
+                }
+                // A refused command changes nothing.
+                if let Some(Reply::Refused { .. }) = r.reply {
+                    prop_assert_eq!(&r.state, &before);
+                    prop_assert!(r.effects.is_empty());
+                }
+                s = r.state;
+            }
+        }
+    }
+}
