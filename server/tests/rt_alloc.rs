@@ -1,5 +1,6 @@
 //! The realtime tick allocates nothing and frees nothing (SERVICE.md "no allocation
-//! in the tick"), counted by a global allocator, through every path a tick can take:
+//! in the tick"), counted by the counting allocator shared by every no-allocation
+//! test (test_support::alloc), through every path a tick can take:
 //! latched, reset, idle, loading a plan, running the P and the P-DOB-ILC controllers,
 //! settling, handing the next plan over, an e-stop, recording frames, telemetry
 //! overflowing its ring, and a plan discarded while latched.
@@ -7,80 +8,34 @@
 
 mod rt_common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use control_core::controller::ControllerKind;
 use excavator::rt::record::CandumpRecorder;
 use excavator::rt::{LoopEvent, LoopState, PlanSpec, Waypoint};
 use rt_common::Manual;
+use test_support::alloc::calls_during;
 
-/// Counts this thread's allocations and frees while `COUNTING` is set.
-struct CountingAllocator;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static CALLS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn count() {
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = CALLS.try_with(|n| n.set(n.get() + 1));
-        }
-    });
-}
-
-// The one unsafe block of this test: a pass-through to the system allocator that only
-// counts, so that "allocation-free" is tested rather than asserted.
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        count();
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
+test_support::counting_allocator!();
 
 /// One loop tick with the allocator counting, then the PLC's cycle (not counted: it
 /// stands for hardware). Returns the allocator calls made by the tick.
 fn counted_step(m: &mut Manual) -> u64 {
-    let before = CALLS.with(Cell::get);
-    COUNTING.with(|c| c.set(true));
-    m.lp.tick(excavator::rt::TickInput {
-        now_us: m.k * rt_common::PERIOD_US + rt_common::PERIOD_US / 4,
-        lateness_ns: 0,
-        missed_deadlines: 0,
+    let now_us = m.k * rt_common::PERIOD_US + rt_common::PERIOD_US / 4;
+    let calls = calls_during(|| {
+        m.lp.tick(excavator::rt::TickInput {
+            now_us,
+            lateness_ns: 0,
+            missed_deadlines: 0,
+        });
     });
-    COUNTING.with(|c| c.set(false));
     m.k += 1;
     m.plc_cycle();
-    CALLS.with(Cell::get) - before
+    calls
 }
 
 #[test]
 fn the_counting_allocator_sees_allocations() {
-    let before = CALLS.with(Cell::get);
-    COUNTING.with(|c| c.set(true));
-    let v = std::hint::black_box(vec![1u8, 2, 3]);
-    drop(v);
-    COUNTING.with(|c| c.set(false));
-    assert_eq!(CALLS.with(Cell::get) - before, 2);
+    let calls = calls_during(|| drop(std::hint::black_box(vec![1u8, 2, 3])));
+    assert_eq!(calls, 2);
 }
 
 #[test]
