@@ -24,40 +24,10 @@ use proptest::prelude::*;
 use socketcan::{
     CanErrorFrame, CanFrame, CanRemoteFrame, EmbeddedFrame, ExtendedId, Frame, StandardId,
 };
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use test_support::alloc::calls_during;
+use test_support::oracle;
 
-/// Counts this thread's allocations, to check that the realtime paths make none.
-struct CountingAllocator;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-// The one unsafe block of the CAN tests: a pass-through to the system allocator that
-// only counts, so the "allocation-free" claim is tested rather than asserted.
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
-
-fn allocations_during(f: impl FnOnce()) -> u64 {
-    let before = ALLOCATIONS.with(Cell::get);
-    f();
-    ALLOCATIONS.with(Cell::get) - before
-}
+test_support::counting_allocator!();
 
 fn black_box_vec() -> Vec<u8> {
     std::hint::black_box(vec![1, 2, 3])
@@ -153,7 +123,7 @@ fn every_message_round_trips() {
 #[test]
 fn realtime_paths_do_not_allocate() {
     assert!(
-        allocations_during(|| drop(black_box_vec())) > 0,
+        calls_during(|| drop(black_box_vec())) > 0,
         "the counter counts"
     );
     let messages = sample_messages();
@@ -164,7 +134,7 @@ fn realtime_paths_do_not_allocate() {
     let mut rx_controller = Receiver::for_controller();
     let mut rx_plc = Receiver::for_plc();
     let corrupt = std_frame(0x111, &[0; 6]);
-    let n = allocations_during(|| {
+    let n = calls_during(|| {
         for m in &messages {
             let frame = m.encode();
             assert_eq!(Message::decode(&frame).as_ref(), Ok(m));
@@ -752,26 +722,17 @@ fn candump_log_round_trips() {
 
 #[test]
 fn log2long_reads_our_candump_logs() {
+    if !oracle::require_program(
+        "log2long",
+        "apt-get install -y can-utils; deploy/test.sh installs it",
+    ) {
+        return;
+    }
     let (frames, text) = tick_log();
     let path = Path::new(env!("CARGO_TARGET_TMPDIR")).join("excavator-tick.log");
     std::fs::write(&path, &text).unwrap();
-    let out = match Command::new("log2long")
-        .stdin(std::fs::File::open(&path).unwrap())
-        .output()
-    {
-        Ok(out) => out,
-        Err(err) if err.kind() == std::io::ErrorKind::NotFound => {
-            println!("skipped: log2long not found (apt-get install -y can-utils)");
-            return;
-        }
-        Err(err) => panic!("running log2long: {err}"),
-    };
-    assert!(
-        out.status.success(),
-        "log2long failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let long = String::from_utf8(out.stdout).unwrap();
+    let long =
+        oracle::stdout_of(Command::new("log2long").stdin(std::fs::File::open(&path).unwrap()));
     println!("log2long output (first lines):");
     for line in long.lines().take(4) {
         println!("  {line}");

@@ -2,7 +2,8 @@
 //! `can-dbc` parses deploy/excavator.dbc and every message, signal and cycle time must
 //! match the codec's table; reference vectors made by Python `cantools` (committed in
 //! tests/data/can_vectors.json) must decode to the same signals and encode to the same
-//! bytes; and, when cantools is installed, regenerating the vectors reproduces them.
+//! bytes; and regenerating the vectors with cantools reproduces them (skipped locally
+//! without cantools, a failure under CI).
 #![allow(clippy::unwrap_used)]
 
 use excavator::can;
@@ -19,6 +20,7 @@ use can::{
 use can_dbc::{AttributeValue, ByteOrder, Dbc, MessageId, NumericValue, ValueType};
 use serde_json::{Map, Value};
 use socketcan::{CanFrame, EmbeddedFrame, StandardId};
+use test_support::oracle;
 
 fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -386,27 +388,19 @@ fn cantools_vectors_decode_and_encode_identically() {
     assert!(seen.iter().all(|&s| s), "every message has a vector");
 }
 
-/// Regenerates the vectors with cantools, when installed, and compares with the
-/// committed file (which the test above always checks).
+/// Regenerates the vectors with cantools and compares with the committed file (which
+/// the test above checks without Python). Fails under CI when cantools is missing.
 #[test]
 fn cantools_regenerates_the_committed_vectors() {
-    let available = Command::new("python3")
-        .args(["-c", "import cantools, crccheck"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !available {
-        println!("skipped: python3 with cantools not available (pip install cantools)");
+    if !oracle::require_python(
+        &["cantools", "crccheck"],
+        "pip install cantools; deploy/test.sh installs it",
+    ) {
         return;
     }
     let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("can_vectors.regenerated.json");
     let script = repo_root().join("server/tests/data/make_can_vectors.py");
-    let status = Command::new("python3")
-        .arg(&script)
-        .arg("--out")
-        .arg(&out)
-        .status()
-        .unwrap();
-    assert!(status.success(), "make_can_vectors.py failed");
+    oracle::stdout_of(Command::new("python3").arg(&script).arg("--out").arg(&out));
     let regenerated: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(
         regenerated,

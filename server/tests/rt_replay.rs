@@ -18,6 +18,7 @@ use excavator::rt::replay::{replay, replay_file};
 use excavator::rt::sched::RtPolicy;
 use excavator::rt::{LoopEvent, Waypoint};
 use excavator_sim::lockstep::Setup;
+use test_support::oracle;
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("excavator-rt-replay-{}", std::process::id()));
@@ -172,10 +173,10 @@ fn the_same_seed_records_the_same_bytes() {
 
 #[test]
 fn log2long_reads_the_recording() {
-    if Command::new("log2long").arg("-h").output().is_err() {
-        eprintln!(
-            "NOTICE: can-utils' log2long is not installed; skipping (deploy/test.sh installs it)"
-        );
+    if !oracle::require_program(
+        "log2long",
+        "apt-get install -y can-utils; deploy/test.sh installs it",
+    ) {
         return;
     }
     let path = temp("log2long.log");
@@ -184,17 +185,8 @@ fn log2long_reads_the_recording() {
     rig.runner().transit(Waypoint::AboveP1, 1.0).unwrap();
     let report = rig.finish().unwrap();
     let frames = report.rig.recording.unwrap().frames;
-    let out = Command::new("sh")
-        .arg("-c")
-        .arg(format!("log2long < '{}'", path.display()))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).unwrap();
+    let text =
+        oracle::stdout_of(Command::new("log2long").stdin(std::fs::File::open(&path).unwrap()));
     assert_eq!(text.lines().count() as u64, frames);
     // Both directions are in it, in the long form our reader also parses.
     assert!(
