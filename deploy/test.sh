@@ -4,13 +4,36 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# Under CI (CI set to anything but empty, 0 or false, as test_support::oracle reads it)
+# a test whose outside tool is missing fails, so a failed install stops here with the
+# reason. Locally it is a warning and those tests are skipped, each saying so.
+in_ci() {
+  case "${CI:-}" in
+    "" | 0 | [Ff][Aa][Ll][Ss][Ee]) return 1 ;;
+    *) return 0 ;;
+  esac
+}
+missing() {
+  if in_ci; then
+    echo "error: $1 (CI=${CI}: the tests that need it would fail)" >&2
+    exit 1
+  fi
+  echo "warning: $1; the tests that need it will be skipped" >&2
+}
+
 echo "==> test tools: can-utils (log2long), cantools"
 if ! command -v log2long >/dev/null 2>&1; then
   if command -v apt-get >/dev/null 2>&1; then
-    (apt-get update -qq && apt-get install -y -qq can-utils) || echo "warning: could not install can-utils; the log2long test will be skipped"
+    (apt-get update -qq && apt-get install -y -qq can-utils) || true
   fi
+  command -v log2long >/dev/null 2>&1 || missing "could not install can-utils (log2long)"
 fi
-python3 -c 'import cantools' 2>/dev/null || pip install --quiet cantools 2>/dev/null || echo "note: cantools not installed; the DBC vector regeneration test will be skipped"
+if ! command -v python3 >/dev/null 2>&1; then
+  missing "python3 is not installed (cantools needs it)"
+elif ! python3 -c 'import cantools, crccheck' 2>/dev/null; then
+  python3 -m pip install --quiet cantools || true
+  python3 -c 'import cantools, crccheck' 2>/dev/null || missing "could not install cantools (pip install cantools)"
+fi
 
 echo "==> cargo fmt --check"
 cargo fmt --all --check
