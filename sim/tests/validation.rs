@@ -1,0 +1,96 @@
+//! docs/validation.md is what `excavator validate` prints with its defaults (soil
+//! marulan, the thesis setup, seeds 1–7), and the thesis's expectations that the
+//! simulator meets today keep being met. The validation runs once for both tests.
+#![allow(clippy::unwrap_used)]
+
+use std::sync::OnceLock;
+
+use control_core::controller::ControllerKind;
+use excavator_sim::lockstep::Setup;
+use excavator_sim::validation::{Validation, validate};
+
+/// The expectations that hold today: each must go on holding.
+const HOLDS: [&str; 8] = [
+    "free-motion K_v within 30 % of Table 3.1",
+    "free-motion velocity RMS error a few deg/s",
+    "the free-motion model's error grows several-fold in soil",
+    "P's first pass saturates the boom",
+    "P's first pass stays short of the full depth",
+    "P's later passes slice deeper",
+    "no controller reaches 10 cm before the ILC controllers",
+    "P-DOB-ILC overshoots less than P-ILC",
+];
+
+/// The expectations that do not hold today (docs/validation.md, docs/simulation.md say
+/// why). One that starts holding moves to `HOLDS`, so that it is kept from then on.
+const DOES_NOT_HOLD: [&str; 3] = [
+    "P never reaches the 10 cm rough cut in 7 passes",
+    "P-DOB-ILC ends best",
+    "P-DOB-ILC needs fewer trench passes than P-ILC",
+];
+
+const REGENERATE: &str = "cargo run --release -p excavator -- validate > docs/validation.md";
+
+/// `excavator validate` with its defaults.
+fn validation() -> &'static Validation {
+    static VALIDATION: OnceLock<Validation> = OnceLock::new();
+    VALIDATION.get_or_init(|| validate(&Setup::thesis(ControllerKind::P, 1), "marulan", 7).unwrap())
+}
+
+#[test]
+fn the_verdicts_that_hold_today_still_hold() {
+    let checks = &validation().checks;
+    for name in HOLDS {
+        let check = checks
+            .iter()
+            .find(|c| c.name == name)
+            .unwrap_or_else(|| panic!("no check named {name:?} in {checks:?}"));
+        assert!(check.holds, "{name:?} no longer holds");
+    }
+    for check in checks {
+        if DOES_NOT_HOLD.contains(&check.name) {
+            assert!(
+                !check.holds,
+                "{:?} holds now: move it to HOLDS so that it keeps holding",
+                check.name
+            );
+        } else {
+            assert!(
+                HOLDS.contains(&check.name),
+                "{:?} is in neither HOLDS nor DOES_NOT_HOLD",
+                check.name
+            );
+        }
+    }
+    assert_eq!(
+        checks.len(),
+        HOLDS.len() + DOES_NOT_HOLD.len(),
+        "{checks:?}"
+    );
+}
+
+#[test]
+fn docs_validation_md_is_what_validate_prints() {
+    // Included at compile time (the simulator's crate does no IO); cargo rebuilds the
+    // test when the document changes.
+    let committed = include_str!("../../docs/validation.md");
+    let printed = &validation().markdown;
+    if committed == printed {
+        return;
+    }
+    let (mut committed_lines, mut printed_lines) = (committed.lines(), printed.lines());
+    let mut line = 1;
+    let difference = loop {
+        match (committed_lines.next(), printed_lines.next()) {
+            (None, None) => break "only in line endings or the final newline".to_owned(),
+            (old, new) if old != new => {
+                break format!("first at line {line}:\n  committed: {old:?}\n  printed:   {new:?}");
+            }
+            _ => line += 1,
+        }
+    };
+    panic!(
+        "docs/validation.md is not what `excavator validate` prints; they differ {difference}\n\
+         regenerate it with `{REGENERATE}`"
+    );
+}
