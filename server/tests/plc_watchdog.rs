@@ -5,6 +5,8 @@
 //! the radio e-stop.
 #![allow(clippy::unwrap_used)]
 
+mod rt_common;
+
 use control_core::controller::ControllerKind;
 use excavator::can::{
     CanBus, ControllerHeartbeat, ControllerState, MemoryBus, Message, PlcStatus, Receiver,
@@ -12,7 +14,6 @@ use excavator::can::{
 };
 use excavator::plc::{PlcConfig, VirtualPlc};
 use excavator::rt::{PlanContext, Waypoint};
-use excavator_sim::Excavator;
 use excavator_sim::lockstep::Setup;
 use socketcan::{CanFrame, EmbeddedFrame, StandardId};
 
@@ -47,15 +48,7 @@ impl Harness {
     fn new() -> Self {
         let setup = Setup::thesis(ControllerKind::P, 1);
         let ctx = PlanContext::new(setup.pass()).unwrap();
-        let machine = Excavator::new(
-            setup.machine,
-            setup.soil.clone(),
-            ctx.waypoint(Waypoint::AboveP1),
-            0.0,
-            setup.cut.surface_y_m,
-            1,
-        )
-        .unwrap();
+        let machine = rt_common::machine_at(&setup, &ctx, Waypoint::AboveP1);
         let (plc_bus, bus) = MemoryBus::pair();
         let mut plc = VirtualPlc::new(plc_bus, machine, PlcConfig::default());
         plc.publish(0);

@@ -15,7 +15,7 @@ use excavator::clock::RealClock;
 use excavator::plc::{VirtualRig, virtual_setup};
 use excavator::rt::control_loop::ResetRefusal;
 use excavator::rt::sched::RtPolicy;
-use excavator::rt::{EStopSource, LoopEvent, LoopFault, LoopState, TickTelemetry, Waypoint};
+use excavator::rt::{EStopSource, LoopEvent, LoopFault, TickTelemetry, Waypoint};
 use excavator_sim::lockstep::Setup;
 use rt_common::Manual;
 
@@ -38,11 +38,7 @@ fn estop_on_the_bus(t: &TickTelemetry) -> bool {
 
 #[test]
 fn api_estop_is_on_the_bus_at_the_next_tick() {
-    let mut m = Manual::new(ControllerKind::PDobIlc, 2);
-    m.arm();
-    m.push_approach();
-    let t = m.step_n(60);
-    assert_ne!(t.valves, ValveCommands::NEUTRAL);
+    let mut m = Manual::moving(ControllerKind::PDobIlc, 2, 60);
     // Between ticks, as the API would.
     let requested_at = m.control().tick();
     m.control().estop();
@@ -68,12 +64,8 @@ fn api_estop_is_on_the_bus_at_the_next_tick() {
     for _ in 0..50 {
         assert!(estop_on_the_bus(&m.step()));
     }
-    m.control().reset();
-    let t = m.step_n(3);
-    assert_eq!(t.state, LoopState::Idle);
+    let t = m.reset_to_idle();
     assert!(!t.heartbeat.estop_request);
-    assert_eq!(t.plan_id, None);
-    assert_eq!(t.valves, ValveCommands::NEUTRAL);
 }
 
 #[test]
@@ -128,11 +120,7 @@ fn api_estop_from_another_thread_is_neutral_within_2_ticks_on_the_real_clock() {
 
 #[test]
 fn radio_estop_neutralises_at_the_plc_and_latches_the_loop() {
-    let mut m = Manual::new(ControllerKind::PDob, 1);
-    m.arm();
-    m.push_approach();
-    let t = m.step_n(60);
-    assert_ne!(t.valves, ValveCommands::NEUTRAL);
+    let mut m = Manual::moving(ControllerKind::PDob, 1, 60);
     assert_ne!(m.plc.applied(), ValveCommands::NEUTRAL);
     // Pressed after the loop's tick, before the PLC's cycle: the PLC neutralises at
     // once, whatever the command frames say.
@@ -156,19 +144,10 @@ fn radio_estop_neutralises_at_the_plc_and_latches_the_loop() {
         })
     ));
     // No reset while it is pressed; after release, reset to idle, not to the pass.
-    m.control().reset();
-    let t = m.step();
-    assert!(t.events.iter().any(|e| *e
-        == LoopEvent::Reset {
-            accepted: false,
-            refusal: Some(ResetRefusal::RadioEStopPressed)
-        }));
+    m.reset_refused(ResetRefusal::RadioEStopPressed);
     m.plc_control().release_radio_estop();
     m.step();
-    m.control().reset();
-    let t = m.step_n(3);
-    assert_eq!(t.state, LoopState::Idle);
-    assert_eq!(t.plan_id, None);
+    let t = m.reset_to_idle();
     assert!(
         t.plc_status
             .is_some_and(|s| s.valves_enabled && !s.radio_estop_pressed)

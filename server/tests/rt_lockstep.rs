@@ -4,6 +4,8 @@
 //! recording and the same JSON, at any speed factor.
 #![allow(clippy::unwrap_used)]
 
+mod rt_common;
+
 use control_core::CONTROL_PERIOD_S;
 use control_core::controller::{ArmController, ControllerConfig, ControllerKind, TickStatus};
 use control_core::metrics::PassRecord;
@@ -12,7 +14,6 @@ use excavator::clock::SimClock;
 use excavator::plc::{VirtualRig, virtual_setup};
 use excavator::rt::plan::{PASS_SETTLE_TICKS, TRANSIT_SETTLE_TICKS};
 use excavator::rt::{LoopEvent, PassReport, PlanContext, PlanSpec, TickTelemetry, Waypoint};
-use excavator_sim::Excavator;
 use excavator_sim::lockstep::Setup;
 
 /// One pass through the realtime path; returns the report and every telemetry sample.
@@ -52,15 +53,7 @@ fn through_codec(valve_ma: [f64; 3]) -> [f64; 3] {
 fn reference_pass(kind: ControllerKind, seed: u64, idle: u64) -> (PassReport, f64) {
     let setup = Setup::thesis(kind, seed);
     let mut ctx = PlanContext::new(setup.pass()).unwrap();
-    let mut m = Excavator::new(
-        setup.machine,
-        setup.soil.clone(),
-        ctx.waypoint(Waypoint::Park),
-        0.0,
-        setup.cut.surface_y_m,
-        seed,
-    )
-    .unwrap();
+    let mut m = rt_common::machine_at(&setup, &ctx, Waypoint::Park);
     let mut transit = ArmController::new(ControllerConfig {
         kind: ControllerKind::P,
         ..setup.controller

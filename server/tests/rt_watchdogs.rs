@@ -13,25 +13,18 @@ use control_core::controller::ControllerKind;
 use excavator::can::{MemoryBus, ValveCommands};
 use excavator::clock::{Clock, SimClock};
 use excavator::plc::{PlcConfig, VirtualPlc};
-use excavator::rt::control_loop::{LoopConfig, ResetRefusal, SupervisorEnds};
+use excavator::rt::control_loop::{ResetRefusal, SupervisorEnds};
 use excavator::rt::sched::RtPolicy;
 use excavator::rt::{
-    ControlLoop, LoopEvent, LoopFault, LoopPlan, LoopState, PlanContext, PlanKind, PlanSpec,
-    TickTelemetry, Waypoint, channels,
+    LoopEvent, LoopFault, LoopPlan, LoopState, PlanContext, PlanKind, PlanSpec, TickTelemetry,
+    Waypoint, channels,
 };
-use excavator_sim::Excavator;
 use excavator_sim::lockstep::Setup;
 use rt_common::Manual;
 
 /// Armed and moving towards p1 for `ticks` ticks.
 fn moving(ticks: usize) -> Manual {
-    let mut m = Manual::new(ControllerKind::PDob, 1);
-    m.arm();
-    m.push_approach();
-    let t = m.step_n(ticks);
-    assert!(matches!(t.state, LoopState::Running { .. }));
-    assert_ne!(t.valves, ValveCommands::NEUTRAL);
-    m
+    Manual::moving(ControllerKind::PDob, 1, ticks)
 }
 
 fn latched_fault(t: &TickTelemetry) -> Option<LoopFault> {
@@ -82,22 +75,12 @@ fn feedback_stale_for_more_than_5_ticks_latches_neutral() {
     assert_eq!(m.plc.applied(), ValveCommands::NEUTRAL);
     assert!(!m.plc.last_status().valves_enabled);
     // Reset is refused while the feedback is stale...
-    m.control().reset();
-    let t = m.step();
-    assert!(t.events.iter().any(|e| *e
-        == LoopEvent::Reset {
-            accepted: false,
-            refusal: Some(ResetRefusal::FeedbackStale)
-        }));
+    let t = m.reset_refused(ResetRefusal::FeedbackStale);
     assert!(t.state.is_latched());
     // ...and accepted once it is back, to idle: the pass is not resumed.
     m.plc_control().set_encoders_muted(false);
     m.step();
-    m.control().reset();
-    let t = m.step_n(3);
-    assert_eq!(t.state, LoopState::Idle);
-    assert_eq!(t.valves, ValveCommands::NEUTRAL);
-    assert_eq!(t.plan_id, None);
+    m.reset_to_idle();
 }
 
 #[test]
@@ -254,23 +237,8 @@ fn the_loop_thread_counts_late_wakeups_as_missed_deadlines() {
     let (loop_bus, plc_bus) = MemoryBus::pair();
     let (ends, mut sup) = channels();
     let control = Arc::clone(&sup.control);
-    let lp = ControlLoop::new(
-        loop_bus,
-        LoopConfig::default(),
-        setup.controller,
-        setup.machine.encoders(),
-        ends,
-    )
-    .unwrap();
-    let machine = Excavator::new(
-        setup.machine,
-        setup.soil.clone(),
-        ctx.waypoint(Waypoint::Park),
-        0.0,
-        setup.cut.surface_y_m,
-        1,
-    )
-    .unwrap();
+    let lp = rt_common::control_loop(loop_bus, &setup, ends);
+    let machine = rt_common::machine_at(&setup, &ctx, Waypoint::Park);
     let plc = VirtualPlc::new(plc_bus, machine, PlcConfig::default());
     let plc_control = plc.control();
     let clock = SimClock::new(50.0).unwrap();
@@ -348,9 +316,5 @@ fn a_latch_discards_every_plan_and_a_reset_never_resumes_them() {
     // Latched, the loop stays neutral for as long as it waits.
     let t = m.step_n(20);
     assert!(is_neutral_and_disabled(&t));
-    m.control().reset();
-    let t = m.step_n(3);
-    assert_eq!(t.state, LoopState::Idle);
-    assert_eq!(t.plan_id, None);
-    assert_eq!(t.valves, ValveCommands::NEUTRAL);
+    m.reset_to_idle();
 }

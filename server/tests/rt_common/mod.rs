@@ -6,18 +6,44 @@
 use std::sync::Arc;
 
 use control_core::controller::ControllerKind;
-use excavator::can::MemoryBus;
+use excavator::can::{MemoryBus, ValveCommands};
 use excavator::plc::{PlcConfig, PlcControl, VirtualPlc};
-use excavator::rt::control_loop::{LoopConfig, SupervisorEnds};
+use excavator::rt::control_loop::{LoopConfig, LoopEnds, ResetRefusal, SupervisorEnds};
 use excavator::rt::record::FrameTap;
 use excavator::rt::{
-    ControlLoop, LoopControl, LoopPlan, LoopState, PlanContext, PlanSpec, TickInput, TickTelemetry,
-    Waypoint, channels,
+    ControlLoop, LoopControl, LoopEvent, LoopPlan, LoopState, PlanContext, PlanSpec, TickInput,
+    TickTelemetry, Waypoint, channels,
 };
 use excavator_sim::Excavator;
 use excavator_sim::lockstep::Setup;
 
 pub const PERIOD_US: u64 = 10_000;
+
+/// The simulated machine of `setup`, on its seed, standing at `at`.
+pub fn machine_at(setup: &Setup, ctx: &PlanContext, at: Waypoint) -> Excavator {
+    Excavator::new(
+        setup.machine,
+        setup.soil.clone(),
+        ctx.waypoint(at),
+        0.0,
+        setup.cut.surface_y_m,
+        setup.seed,
+    )
+    .unwrap()
+}
+
+/// The loop of `setup` on `bus`, with the default configuration and the loop's `ends`
+/// of the queues.
+pub fn control_loop(bus: MemoryBus, setup: &Setup, ends: LoopEnds) -> ControlLoop<MemoryBus> {
+    ControlLoop::new(
+        bus,
+        LoopConfig::default(),
+        setup.controller,
+        setup.machine.encoders(),
+        ends,
+    )
+    .unwrap()
+}
 
 pub struct Manual {
     pub lp: ControlLoop<MemoryBus>,
@@ -42,26 +68,11 @@ impl Manual {
         let setup = Setup::thesis(kind, seed);
         let ctx = PlanContext::new(setup.pass()).unwrap();
         let (loop_bus, plc_bus) = MemoryBus::pair();
-        let machine = Excavator::new(
-            setup.machine,
-            setup.soil.clone(),
-            ctx.waypoint(Waypoint::Park),
-            0.0,
-            setup.cut.surface_y_m,
-            seed,
-        )
-        .unwrap();
+        let machine = machine_at(&setup, &ctx, Waypoint::Park);
         let mut plc = VirtualPlc::new(plc_bus, machine, PlcConfig::default());
         plc.publish(0);
         let (ends, sup) = channels();
-        let lp = ControlLoop::new(
-            loop_bus,
-            LoopConfig::default(),
-            setup.controller,
-            setup.machine.encoders(),
-            ends,
-        )
-        .unwrap();
+        let lp = control_loop(loop_bus, &setup, ends);
         let lp = match tap {
             Some(tap) => lp.with_tap(tap),
             None => lp,
@@ -76,6 +87,21 @@ impl Manual {
             missed_next: 0,
             next_id: 1,
         }
+    }
+
+    /// Armed, then `ticks` periods into a move towards p1: running, valves driven.
+    pub fn moving(kind: ControllerKind, seed: u64, ticks: usize) -> Self {
+        let mut m = Self::new(kind, seed);
+        m.arm();
+        m.push_approach();
+        let t = m.step_n(ticks);
+        assert!(
+            matches!(t.state, LoopState::Running { .. }),
+            "{:?}",
+            t.state
+        );
+        assert_ne!(t.valves, ValveCommands::NEUTRAL);
+        m
     }
 
     pub fn control(&self) -> Arc<LoopControl> {
@@ -140,6 +166,33 @@ impl Manual {
             }
         }
         panic!("the loop did not arm: {:?}", self.latest().state);
+    }
+
+    /// A reset the loop refuses for `refusal`, at the next tick; returns that tick.
+    pub fn reset_refused(&mut self, refusal: ResetRefusal) -> TickTelemetry {
+        self.control().reset();
+        let t = self.step();
+        assert!(
+            t.events.iter().any(|e| *e
+                == LoopEvent::Reset {
+                    accepted: false,
+                    refusal: Some(refusal)
+                }),
+            "no reset refused for {refusal:?} in {:?}",
+            t.events
+        );
+        t
+    }
+
+    /// A reset, then three periods: idle, neutral, and no plan (a reset never resumes
+    /// one). Returns the last tick.
+    pub fn reset_to_idle(&mut self) -> TickTelemetry {
+        self.control().reset();
+        let t = self.step_n(3);
+        assert_eq!(t.state, LoopState::Idle);
+        assert_eq!(t.plan_id, None);
+        assert_eq!(t.valves, ValveCommands::NEUTRAL);
+        t
     }
 
     /// Queues a plan built from the latest measurement; returns its id.
