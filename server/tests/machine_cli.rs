@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use serde_json::Value;
 
 mod cli_common;
-use cli_common::{excavator, json, stderr};
+use cli_common::{excavator, json, run_pass, sim, stderr};
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("excavator-machine-cli-{}", std::process::id()));
@@ -24,26 +24,8 @@ fn keys(v: &Value) -> Vec<String> {
 
 #[test]
 fn run_pass_prints_the_json_of_sim() {
-    let rt = json(&[
-        "run-pass",
-        "--controller",
-        "p-dob-ilc",
-        "--seed",
-        "3",
-        "--sim-speed",
-        "0",
-        "--json",
-    ]);
-    let sim = json(&[
-        "sim",
-        "--controller",
-        "p-dob-ilc",
-        "--passes",
-        "1",
-        "--seed",
-        "3",
-        "--json",
-    ]);
+    let rt = run_pass("p-dob-ilc", "3", "0", &[]);
+    let sim = sim("p-dob-ilc", "1", "3");
     let mut expected = keys(&sim);
     expected.push("machine".into());
     expected.sort();
@@ -67,13 +49,11 @@ fn run_pass_prints_the_json_of_sim() {
     assert!((ticks * 0.01 - rt["sim_time_s"].as_f64().unwrap()).abs() < 0.05);
 }
 
-/// Mean of a field of the first pass over seeds.
-fn pass_means(seeds: &[u64], args: &dyn Fn(&str) -> Vec<String>) -> [f64; 8] {
+/// Mean of a field of the first pass over seeds; `run` runs the command on a seed.
+fn pass_means(seeds: &[u64], run: &dyn Fn(&str) -> Value) -> [f64; 8] {
     let mut sum = [0.0; 8];
     for seed in seeds {
-        let a = args(&seed.to_string());
-        let a: Vec<&str> = a.iter().map(String::as_str).collect();
-        let v = json(&a);
+        let v = run(&seed.to_string());
         let p = &v["passes"][0];
         let fields = [
             p["dxy_rms_m"].as_f64().unwrap(),
@@ -101,34 +81,8 @@ fn pass_means(seeds: &[u64], args: &dyn Fn(&str) -> Vec<String>) -> [f64; 8] {
 #[test]
 fn run_pass_matches_sim_within_5_percent() {
     let seeds: Vec<u64> = (1..=8).collect();
-    let rt = pass_means(&seeds, &|s| {
-        [
-            "run-pass",
-            "--controller",
-            "p-dob-ilc",
-            "--sim-speed",
-            "1000",
-            "--json",
-            "--seed",
-            s,
-        ]
-        .map(String::from)
-        .to_vec()
-    });
-    let sim = pass_means(&seeds, &|s| {
-        [
-            "sim",
-            "--controller",
-            "p-dob-ilc",
-            "--passes",
-            "1",
-            "--json",
-            "--seed",
-            s,
-        ]
-        .map(String::from)
-        .to_vec()
-    });
+    let rt = pass_means(&seeds, &|s| run_pass("p-dob-ilc", s, "1000", &[]));
+    let sim = pass_means(&seeds, &|s| sim("p-dob-ilc", "1", s));
     let names = [
         "dxy_rms_m",
         "theta_rms_rad",
@@ -172,26 +126,8 @@ fn run_pass_matches_sim_within_5_percent() {
 
 #[test]
 fn the_speed_factor_does_not_change_the_pass() {
-    let a = json(&[
-        "run-pass",
-        "--controller",
-        "pi",
-        "--seed",
-        "2",
-        "--sim-speed",
-        "0",
-        "--json",
-    ]);
-    let b = json(&[
-        "run-pass",
-        "--controller",
-        "pi",
-        "--seed",
-        "2",
-        "--sim-speed",
-        "500",
-        "--json",
-    ]);
+    let a = run_pass("pi", "2", "0", &[]);
+    let b = run_pass("pi", "2", "500", &[]);
     assert_eq!(a["passes"], b["passes"]);
     assert_eq!(a["sim_time_s"], b["sim_time_s"]);
     // 500× real time: the ~19 s of the pass take at least 38 ms of wall time.
@@ -203,18 +139,7 @@ fn the_speed_factor_does_not_change_the_pass() {
 fn record_then_replay_reproduces_every_command() {
     let log = scratch("run.log");
     let log_s = log.to_str().unwrap();
-    let rt = json(&[
-        "run-pass",
-        "--controller",
-        "p-ilc",
-        "--seed",
-        "4",
-        "--sim-speed",
-        "0",
-        "--candump",
-        log_s,
-        "--json",
-    ]);
+    let rt = run_pass("p-ilc", "4", "0", &["--candump", log_s]);
     let candump = &rt["machine"]["candump"];
     assert_eq!(candump["dropped"], 0);
     let frames = candump["frames"].as_u64().unwrap();

@@ -2,34 +2,12 @@
 //! and clear errors with a non-zero exit on bad input.
 #![allow(clippy::unwrap_used)]
 
-use std::process::Command;
-
-fn excavator(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_excavator"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod cli_common;
+use cli_common::{excavator, json, sim, stderr};
 
 #[test]
 fn sim_json_contract() {
-    let (ok, out, err) = excavator(&[
-        "sim",
-        "--controller",
-        "p-dob-ilc",
-        "--passes",
-        "2",
-        "--seed",
-        "4",
-        "--json",
-    ]);
-    assert!(ok, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let v = sim("p-dob-ilc", "2", "4");
     assert_eq!(v["controller"], "p-dob-ilc");
     assert_eq!(v["seed"], 4);
     let passes = v["passes"].as_array().unwrap();
@@ -53,23 +31,13 @@ fn sim_json_contract() {
     assert!(v["sim_time_s"].as_f64().unwrap() > 28.0);
     assert!(v["wall_time_s"].as_f64().is_some());
     // Same seed, same output (determinism through the CLI).
-    let (_, again, _) = excavator(&[
-        "sim",
-        "--controller",
-        "p-dob-ilc",
-        "--passes",
-        "2",
-        "--seed",
-        "4",
-        "--json",
-    ]);
-    let w: serde_json::Value = serde_json::from_str(&again).unwrap();
+    let w = sim("p-dob-ilc", "2", "4");
     assert_eq!(v["passes"], w["passes"]);
 }
 
 #[test]
 fn trench_json_contract() {
-    let (ok, out, err) = excavator(&[
+    let v = json(&[
         "sim",
         "--trench",
         "--length-m",
@@ -86,8 +54,6 @@ fn trench_json_contract() {
         "2",
         "--json",
     ]);
-    assert!(ok, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let cuts = v["cuts"].as_array().unwrap();
     assert_eq!(cuts.len(), 2, "1.2 m cut + one 0.9 m tram covers 2.1 m");
     let mut total = 0;
@@ -111,7 +77,7 @@ fn compare_json_contract_and_plot() {
     let dir = std::env::temp_dir().join(format!("excavator-compare-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let plot = dir.join("fig.svg");
-    let (ok, out, err) = excavator(&[
+    let v = json(&[
         "compare",
         "--seeds",
         "1-2",
@@ -121,8 +87,6 @@ fn compare_json_contract_and_plot() {
         plot.to_str().unwrap(),
         "--json",
     ]);
-    assert!(ok, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     for k in ["p", "pi", "p-dob", "p-ilc", "p-dob-ilc"] {
         assert_eq!(
             v["controllers"][k]["mean_dxy_rms_m_by_pass"]
@@ -149,9 +113,7 @@ fn compare_json_contract_and_plot() {
 
 #[test]
 fn identify_json_contract() {
-    let (ok, out, err) = excavator(&["identify", "--json"]);
-    assert!(ok, "{err}");
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let v = json(&["identify", "--json"]);
     for joint in ["boom", "stick", "bucket"] {
         for key in [
             "kv_deg_per_s_per_ma",
@@ -163,8 +125,7 @@ fn identify_json_contract() {
         }
     }
     // Section 3.1.4: in soil the free-motion model's error grows several-fold.
-    let (_, soil, _) = excavator(&["identify", "--in-soil", "--json"]);
-    let s: serde_json::Value = serde_json::from_str(&soil).unwrap();
+    let s = json(&["identify", "--in-soil", "--json"]);
     let free = v["bucket"]["free_motion_model_rms_error_deg_per_s"]
         .as_f64()
         .unwrap();
@@ -201,8 +162,9 @@ fn bad_input_is_a_clear_error() {
         ),
     ];
     for (args, needle) in cases {
-        let (ok, _, err) = excavator(args);
-        assert!(!ok, "{args:?} must fail");
+        let out = excavator(args);
+        let err = stderr(&out);
+        assert!(!out.status.success(), "{args:?} must fail");
         assert!(
             err.contains(needle),
             "{args:?}: error {err:?} should mention {needle:?}"
@@ -240,7 +202,7 @@ swell_factor = 1.2
 "#,
     )
     .unwrap();
-    let (ok, _, err) = excavator(&[
+    json(&[
         "sim",
         "--controller",
         "p",
@@ -250,15 +212,15 @@ swell_factor = 1.2
         good.to_str().unwrap(),
         "--json",
     ]);
-    assert!(ok, "{err}");
     let bad = dir.join("bad.toml");
     std::fs::write(
         &bad,
         "name = \"x\"\ndensity_kg_per_m3 = 1700.0\ncolour = \"red\"\n",
     )
     .unwrap();
-    let (ok, _, err) = excavator(&["sim", "--controller", "p", "--soil", bad.to_str().unwrap()]);
-    assert!(!ok);
+    let out = excavator(&["sim", "--controller", "p", "--soil", bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
     assert!(err.contains("parsing soil file"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -24,3 +24,34 @@ pub fn json(args: &[&str]) -> Value {
     assert!(out.status.success(), "{args:?}: {}", stderr(&out));
     serde_json::from_slice(&out.stdout).unwrap()
 }
+
+/// `excavator sim --controller <controller> --passes <passes> --seed <seed> --json`.
+pub fn sim(controller: &str, passes: &str, seed: &str) -> Value {
+    json(&[
+        "sim",
+        "--controller",
+        controller,
+        "--passes",
+        passes,
+        "--seed",
+        seed,
+        "--json",
+    ])
+}
+
+/// `excavator run-pass --controller <controller> --seed <seed> --sim-speed <speed>`,
+/// then the `more` arguments, with `--json`.
+pub fn run_pass(controller: &str, seed: &str, sim_speed: &str, more: &[&str]) -> Value {
+    let mut args = vec![
+        "run-pass",
+        "--controller",
+        controller,
+        "--seed",
+        seed,
+        "--sim-speed",
+        sim_speed,
+    ];
+    args.extend_from_slice(more);
+    args.push("--json");
+    json(&args)
+}
