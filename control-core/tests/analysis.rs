@@ -4,6 +4,9 @@
 //! example of Table 2.1, and the linear-DOB report (Fig 4.9, Fig 4.14, section 4.2.2).
 #![allow(clippy::unwrap_used)]
 
+mod reference;
+use reference::floats;
+
 use control_core::analysis::noisy_channel::DEFAULT_DISTURBANCE_VAR;
 use control_core::analysis::*;
 use control_core::dob::{Dob, DobLaw, LinearDobGains};
@@ -14,14 +17,6 @@ use rand_distr::{Distribution, StandardNormal};
 use rustfft::num_complex::Complex64;
 use serde_json::Value;
 use std::f64::consts::PI;
-
-fn floats(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
 
 fn white(seed: u64, n: usize, var: f64) -> Vec<f64> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -3,20 +3,15 @@
 //! lfilter, filtfilt with default padtype='odd', padlen=3·max(len(a), len(b))).
 #![allow(clippy::unwrap_used)]
 
+mod reference;
+use reference::floats;
+
 use control_core::ParamError;
 use control_core::filter::Butterworth;
 use serde_json::Value;
 
 fn reference() -> Value {
     serde_json::from_str(include_str!("data/filter_reference.json")).unwrap()
-}
-
-fn floats(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
 }
 
 /// Largest |got − want| relative to max(|want|) over the series (or absolute if the
