@@ -1,1 +1,297 @@
-//! placeholder
+//! The harness of the end-to-end tests: the real `excavator` binary started with
+//! `serve` on port 0 against a fresh database, the simulated machine at high speed,
+//! and HTTP and WebSocket clients (mini-redis style: the service as a user runs it).
+//!
+//! Servers at `--sim-speed 0` use a core each, so the tests take turns
+//! ([`exclusive`]).
+
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use serde_json::Value;
+use tokio::io::{AsyncBufReadExt, BufReader};
+use tokio::process::{Child, Command};
+
+static TURN: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// Holds the machine for one test at a time.
+pub async fn exclusive() -> tokio::sync::MutexGuard<'static, ()> {
+    TURN.lock().await
+}
+
+/// The `excavator` binary next to this test binary (cargo builds it for the
+/// workspace's tests), built first when missing.
+pub fn binary() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(Path::parent).unwrap().to_owned();
+    let bin = dir.join("excavator");
+    if !bin.exists() {
+        let status = std::process::Command::new(env!("CARGO"))
+            .args(["build", "-p", "excavator", "--bin", "excavator"])
+            .status()
+            .unwrap();
+        assert!(status.success(), "building the excavator binary failed");
+    }
+    bin
+}
+
+/// A scratch directory for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("excavator-e2e-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A running `excavator serve`.
+#[derive(Debug)]
+pub struct Server {
+    child: Option<Child>,
+    pub base: String,
+    pub addr: String,
+    /// The operator token printed on the first start (None on a restart).
+    pub token: Option<String>,
+    pub db: PathBuf,
+    pub http: reqwest::Client,
+    log: PathBuf,
+}
+
+impl Server {
+    /// Starts the service on a fresh or existing database `db`, at `--sim-speed 0`
+    /// unless `extra` says otherwise.
+    pub async fn start(db: &Path, extra: &[&str]) -> anyhow::Result<Self> {
+        let mut args = vec![
+            "serve".to_owned(),
+            "--listen".into(),
+            "127.0.0.1:0".into(),
+            "--db".into(),
+            db.display().to_string(),
+        ];
+        if !extra.contains(&"--sim-speed") {
+            args.extend(["--sim-speed".into(), "0".into()]);
+        }
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        let log = db.with_extension("log");
+        let stderr = std::fs::File::create(&log)?;
+        let mut child = Command::new(binary())
+            .args(&args)
+            .stdout(Stdio::piped())
+            .stderr(stderr)
+            .kill_on_drop(true)
+            .spawn()
+            .context("starting excavator serve")?;
+        let stdout = child.stdout.take().context("no stdout")?;
+        let mut lines = BufReader::new(stdout).lines();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let addr = loop {
+            let line = tokio::time::timeout_at(deadline.into(), lines.next_line())
+                .await
+                .context("the server did not print its address in time")??;
+            let Some(line) = line else {
+                bail!(
+                    "the server exited: {}",
+                    std::fs::read_to_string(&log).unwrap_or_default()
+                );
+            };
+            if let Some(a) = line.strip_prefix("listening on http://") {
+                break a.trim().to_owned();
+            }
+        };
+        // On a first start the token URL follows at once; a restart prints none.
+        let token = match tokio::time::timeout(Duration::from_millis(500), lines.next_line()).await
+        {
+            Ok(Ok(Some(l))) if l.starts_with("first start") => lines
+                .next_line()
+                .await?
+                .and_then(|url| url.split("token=").nth(1).map(str::to_owned)),
+            _ => None,
+        };
+        // Keep draining stdout so the server never blocks on it.
+        tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
+        Ok(Self {
+            child: Some(child),
+            base: format!("http://{addr}"),
+            addr,
+            token,
+            db: db.to_owned(),
+            http: reqwest::Client::builder()
+                .timeout(Duration::from_secs(30))
+                .build()?,
+            log,
+        })
+    }
+
+    /// The operator token of the first start.
+    pub fn operator(&self) -> &str {
+        self.token.as_deref().unwrap_or("")
+    }
+
+    /// The server's log so far.
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// GET `path` with `token`; (status, JSON or text as a string value).
+    pub async fn get(&self, token: &str, path: &str) -> (u16, Value) {
+        let r = self
+            .http
+            .get(format!("{}{path}", self.base))
+            .bearer_auth(token)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        let text = r.text().await.unwrap();
+        (
+            status,
+            serde_json::from_str(&text).unwrap_or(Value::String(text)),
+        )
+    }
+
+    /// POST `body` (JSON) to `path` with `token`.
+    pub async fn post(&self, token: &str, path: &str, body: Option<Value>) -> (u16, Value) {
+        let mut req = self
+            .http
+            .post(format!("{}{path}", self.base))
+            .bearer_auth(token);
+        if let Some(body) = body {
+            req = req
+                .header("content-type", "application/json")
+                .body(body.to_string());
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        let text = r.text().await.unwrap();
+        (
+            status,
+            serde_json::from_str(&text).unwrap_or(Value::String(text)),
+        )
+    }
+
+    /// POST raw bytes with a content type.
+    pub async fn post_raw(
+        &self,
+        token: &str,
+        path: &str,
+        content_type: &str,
+        body: Vec<u8>,
+    ) -> (u16, Value) {
+        let r = self
+            .http
+            .post(format!("{}{path}", self.base))
+            .bearer_auth(token)
+            .header("content-type", content_type)
+            .body(body)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        let text = r.text().await.unwrap();
+        (
+            status,
+            serde_json::from_str(&text).unwrap_or(Value::String(text)),
+        )
+    }
+
+    /// The status.
+    pub async fn status(&self) -> Value {
+        self.get(self.operator(), "/api/v1/status").await.1
+    }
+
+    /// Resets the start-up latch.
+    pub async fn reset(&self) {
+        let (code, body) = self
+            .post(self.operator(), "/api/v1/estop/reset", None)
+            .await;
+        assert_eq!(code, 200, "reset: {body}");
+        assert_eq!(body["state"], "idle", "{body}");
+    }
+
+    /// Polls the status until `f` holds (at most `timeout`).
+    pub async fn wait_for(
+        &self,
+        timeout: Duration,
+        what: &str,
+        f: impl Fn(&Value) -> bool,
+    ) -> Value {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let s = self.status().await;
+            if f(&s) {
+                return s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "timed out waiting for {what}; status {s}\n{}",
+                self.log()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Waits until the machine is idle again.
+    pub async fn wait_idle(&self, timeout: Duration) -> Value {
+        self.wait_for(timeout, "idle", |s| s["state"] == "idle")
+            .await
+    }
+
+    /// Creates a token with the CLI (works while the server runs).
+    pub fn create_token(&self, role: &str, name: &str) -> String {
+        let out = std::process::Command::new(binary())
+            .args(["token", "create", "--db"])
+            .arg(&self.db)
+            .args(["--role", role, "--name", name])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .last()
+            .unwrap_or_default()
+            .trim()
+            .to_owned()
+    }
+
+    /// SIGKILL.
+    pub async fn kill9(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.start_kill();
+            let _ = child.wait().await;
+        }
+    }
+
+    /// SIGTERM, and waits for the exit (at most 20 s).
+    pub async fn terminate(&mut self) -> Option<std::process::ExitStatus> {
+        let mut child = self.child.take()?;
+        let pid = child.id()?;
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", &pid.to_string()])
+            .status();
+        tokio::time::timeout(Duration::from_secs(20), child.wait())
+            .await
+            .ok()?
+            .ok()
+    }
+}
+
+/// `excavator` with `args`, its stdout as JSON.
+pub fn cli_json(args: &[&str]) -> Value {
+    let out = std::process::Command::new(binary())
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}

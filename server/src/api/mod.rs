@@ -89,6 +89,7 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(routes::pass))
         .routes(routes!(routes::samples_csv))
         .routes(routes!(routes::events))
+        .routes(routes!(routes::audit))
         .routes(routes!(routes::list_tokens, routes::create_token))
         .routes(routes!(routes::revoke_token))
         .routes(routes!(stream::stream))

@@ -15,7 +15,8 @@ use super::auth::{Manager, Operator, Require, Viewer};
 use super::error::{ApiError, ApiJson, ErrorBody, MaybeJson};
 use crate::store::Alarm;
 use crate::store::{
-    Alarms, CutView, EventView, Identity, PassView, Role, TokenView, TrenchSummary, TrenchView,
+    Alarms, AuditView, CutView, EventView, Identity, PassView, Role, TokenView, TrenchSummary,
+    TrenchView,
 };
 use crate::supervisor::actor::{Answer, StatusView, Who};
 use crate::supervisor::transitions::{Command, CutPlan, TrenchPlan};
@@ -550,6 +551,21 @@ pub async fn events(
         app.store
             .events(q.kind.as_deref(), limit(q.limit)?, q.before)
             .await?,
+    ))
+}
+
+/// The audit log: every request that changes something, refused ones too, newest
+/// first.
+#[utoipa::path(get, path = "/api/v1/audit", tag = "tokens", security(("bearer" = [])),
+    params(Page), responses((status = 200, body = Vec<AuditView>), (status = 403, body = ErrorBody)))]
+pub async fn audit(
+    State(app): State<AppState>,
+    _: Require<Manager>,
+    page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Vec<AuditView>>, ApiError> {
+    let page = query(page)?;
+    Ok(Json(
+        app.store.audit(limit(page.limit)?, page.before).await?,
     ))
 }
 

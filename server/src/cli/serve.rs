@@ -187,8 +187,9 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let recovery = store.recover().await?;
     let max = store.max_ids().await?;
     let alarms = Alarms::default();
+    let (stream_tx, _) = broadcast::channel(STREAM_CAPACITY);
     let (writer, writes) = Writer::new(store.clone(), alarms.clone());
-    let writer_task = tokio::spawn(writer.run());
+    let writer_task = tokio::spawn(writer.announce_to(stream_tx.clone()).run());
     if recovery.passes + recovery.cuts + recovery.trenches > 0 {
         writes.push(excavator::store::WriteOp::Event {
             kind: "restart".into(),
@@ -248,7 +249,6 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let machine = machine::start(kind, config, reports_tx, live_tx).await?;
     let transport = machine.transport.clone();
 
-    let (stream_tx, _) = broadcast::channel(STREAM_CAPACITY);
     let (supervisor, supervisor_task) = actor::spawn(SupervisorParts {
         machine,
         reports: reports_rx,

@@ -24,7 +24,7 @@ use sqlx::sqlite::{
 };
 use thiserror::Error;
 
-pub use read::{CutView, EventView, PassView, Saturation, TrenchSummary, TrenchView};
+pub use read::{AuditView, CutView, EventView, PassView, Saturation, TrenchSummary, TrenchView};
 pub use samples::{SAMPLE_COLUMNS, Samples};
 pub use tokens::{Identity, Role, TokenView};
 pub use write::{Alarm, Alarms, PassRow, WriteOp, WriteQueue, Writer, WriterStats};

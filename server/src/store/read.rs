@@ -382,3 +382,53 @@ impl Store {
             .collect()
     }
 }
+
+/// One audited request.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct AuditView {
+    pub id: i64,
+    pub at: String,
+    pub token_id: Option<i64>,
+    pub token_name: Option<String>,
+    pub role: Option<String>,
+    pub peer: Option<String>,
+    pub method: String,
+    pub route: String,
+    pub status: i64,
+    /// The error message of a refused request.
+    pub message: Option<String>,
+}
+
+impl Store {
+    /// The audit log, newest first.
+    pub async fn audit(
+        &self,
+        limit: i64,
+        before: Option<i64>,
+    ) -> Result<Vec<AuditView>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT id, at, token_id, token_name, role, peer, method, route, status, message
+             FROM audit WHERE id < ?1 ORDER BY id DESC LIMIT ?2",
+        )
+        .bind(before.unwrap_or(i64::MAX))
+        .bind(limit)
+        .fetch_all(self.pool())
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(AuditView {
+                    id: r.try_get("id")?,
+                    at: r.try_get("at")?,
+                    token_id: r.try_get("token_id")?,
+                    token_name: r.try_get("token_name")?,
+                    role: r.try_get("role")?,
+                    peer: r.try_get("peer")?,
+                    method: r.try_get("method")?,
+                    route: r.try_get("route")?,
+                    status: r.try_get("status")?,
+                    message: r.try_get("message")?,
+                })
+            })
+            .collect()
+    }
+}

@@ -96,6 +96,9 @@ pub enum WriteOp {
     },
     /// Answers when everything queued before it is written (shutdown, tests).
     Flush(oneshot::Sender<()>),
+    /// Publishes a stream message once everything queued before it is written (a
+    /// client that reacts to it finds the rows it announces).
+    Announce(crate::supervisor::actor::StreamText),
 }
 
 /// An alarm shown in the status until it clears.
@@ -223,6 +226,7 @@ impl WriteQueue {
 #[derive(Debug)]
 pub struct Writer {
     store: Store,
+    announce: Option<tokio::sync::broadcast::Sender<crate::supervisor::actor::StreamText>>,
     rx: mpsc::Receiver<WriteOp>,
     stats: Arc<WriterStats>,
     alarms: Alarms,
@@ -237,6 +241,7 @@ impl Writer {
         (
             Self {
                 store,
+                announce: None,
                 rx,
                 stats: Arc::clone(&stats),
                 alarms: alarms.clone(),
@@ -246,14 +251,29 @@ impl Writer {
         )
     }
 
+    /// Where [`WriteOp::Announce`] messages go.
+    pub fn announce_to(
+        mut self,
+        stream: tokio::sync::broadcast::Sender<crate::supervisor::actor::StreamText>,
+    ) -> Self {
+        self.announce = Some(stream);
+        self
+    }
+
     /// Applies ops until every sender is gone.
     pub async fn run(mut self) {
         while let Some(op) = self.rx.recv().await {
-            if let WriteOp::Flush(done) = op {
-                let _ = done.send(());
-                continue;
+            match op {
+                WriteOp::Flush(done) => {
+                    let _ = done.send(());
+                }
+                WriteOp::Announce(text) => {
+                    if let Some(stream) = &self.announce {
+                        let _ = stream.send(text);
+                    }
+                }
+                op => self.apply_with_retry(op).await,
             }
-            self.apply_with_retry(op).await;
         }
     }
 
@@ -297,10 +317,6 @@ impl Writer {
             }
         }
     }
-}
-
-fn opt_u(v: Option<&'static str>) -> Option<&'static str> {
-    v
 }
 
 async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
@@ -394,7 +410,7 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
             )
             .bind(row.id)
             .bind(row.outcome)
-            .bind(opt_u(row.abort_reason))
+            .bind(row.abort_reason)
             .bind(finite(row.dxy_rms_m))
             .bind(finite(row.theta_rms_rad))
             .bind(finite(row.overshoot_m))
@@ -506,7 +522,7 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
             .execute(pool)
             .await?;
         }
-        WriteOp::Flush(_) => {}
+        WriteOp::Flush(_) | WriteOp::Announce(_) => {}
     }
     Ok(())
 }

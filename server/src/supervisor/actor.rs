@@ -378,6 +378,7 @@ impl Actor {
         let status = status_of(&self.state, &self.machine_view);
         let changed = *self.status.borrow() != status;
         if changed {
+            tracing::debug!(state = %status.state, active = ?status.active.as_ref().map(|a| (a.kind.clone(), a.id, a.pass_index)), "status");
             let _ = self.stream.send(stream_json(
                 "state",
                 serde_json::to_value(&status).unwrap_or_default(),
@@ -525,10 +526,10 @@ impl Actor {
                     status: end.as_str(),
                     abort_reason: reason.map(AbortReason::as_str),
                 });
-                let _ = self.stream.send(stream_json(
+                self.writes.push(WriteOp::Announce(stream_json(
                     "cut_finished",
                     json!({"cut_id": id, "status": end.as_str(), "abort_reason": reason.map(AbortReason::as_str)}),
-                ));
+                )));
                 self.event(
                     "cut_finished",
                     format!("cut {id}: {}", end.as_str()),
@@ -547,10 +548,10 @@ impl Actor {
                     status: end.as_str(),
                     abort_reason: reason.map(AbortReason::as_str),
                 });
-                let _ = self.stream.send(stream_json(
+                self.writes.push(WriteOp::Announce(stream_json(
                     "trench_finished",
                     json!({"trench_id": id, "status": end.as_str(), "abort_reason": reason.map(AbortReason::as_str)}),
-                ));
+                )));
                 self.event(
                     "trench_finished",
                     format!("trench {id}: {}", end.as_str()),

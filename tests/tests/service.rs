@@ -1,0 +1,701 @@
+//! `excavator serve` end to end (issue 8): the real binary on port 0, the simulated
+//! machine at `--sim-speed 0`, driven as an operator, a site manager and a script
+//! would drive it.
+
+#![allow(clippy::unwrap_used)]
+
+use std::time::Duration;
+
+use excavator_e2e::{Server, cli_json, exclusive, scratch};
+use futures_util::StreamExt;
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+const LONG: Duration = Duration::from_secs(240);
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_trench_through_the_service_digs_like_the_lockstep_simulation() {
+    let _turn = exclusive().await;
+    let dir = scratch("trench");
+    let server = Server::start(&dir.join("t.db"), &["--sim-seed", "3"])
+        .await
+        .unwrap();
+    server.reset().await;
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/auto-trench",
+            Some(json!({"controller": "p-ilc"})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    let id = body["trench_id"].as_i64().unwrap();
+    assert_eq!(body["cuts"], 4);
+    let s = server
+        .wait_for(LONG, "the trench to finish", |s| s["state"] == "idle")
+        .await;
+    assert!(s["active"].is_null());
+    // The history follows the live state (the writer is asynchronous).
+    let mut t = Value::Null;
+    for _ in 0..500 {
+        let (code, body) = server
+            .get(server.operator(), &format!("/api/v1/trenches/{id}"))
+            .await;
+        assert_eq!(code, 200);
+        t = body;
+        if t["status"] != "running" {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(t["status"], "completed", "{t}");
+    let cuts = t["cuts"].as_array().unwrap();
+    assert_eq!(cuts.len(), 4);
+    for cut in cuts {
+        let passes = cut["passes"].as_array().unwrap();
+        let last = passes.last().unwrap();
+        // Every cut ends under 5 cm, or its outcome says it hit the pass limit.
+        match cut["status"].as_str().unwrap() {
+            "reached_target" => assert!(last["dxy_rms_m"].as_f64().unwrap() < 0.05, "{cut}"),
+            "pass_limit" => assert_eq!(passes.len(), 12),
+            other => panic!("cut ended {other}: {cut}"),
+        }
+        // The ILC is reset at each cut: its first pass only.
+        for (k, p) in passes.iter().enumerate() {
+            assert_eq!(p["ilc_reset"], k == 0, "{p}");
+            assert_eq!(p["outcome"], "completed");
+            assert_eq!(p["index"], k + 1);
+        }
+        assert_eq!(cut["final_dxy_rms_m"], last["dxy_rms_m"]);
+    }
+    // The same trench in lockstep on the same seed.
+    let sim = cli_json(&[
+        "sim",
+        "--trench",
+        "--controller",
+        "p-ilc",
+        "--seed",
+        "3",
+        "--json",
+    ]);
+    let sim_cuts = sim["cuts"].as_array().unwrap();
+    let mut report = Vec::new();
+    for (c, s) in cuts.iter().zip(sim_cuts) {
+        let ours = c["passes"].as_array().unwrap().len() as i64;
+        let theirs = s["passes"].as_i64().unwrap();
+        report.push(format!(
+            "cut {}: {ours} vs {theirs} passes, final {:.4} vs {:.4} m",
+            c["index"],
+            c["final_dxy_rms_m"].as_f64().unwrap(),
+            s["final_dxy_rms_m"].as_f64().unwrap()
+        ));
+        assert!((ours - theirs).abs() <= 3, "{report:?}");
+    }
+    eprintln!(
+        "service vs sim --trench (seed 3, p-ilc):\n  {}",
+        report.join("\n  ")
+    );
+    // The samples of a pass download as CSV.
+    let pass_id = cuts[0]["passes"][0]["id"].as_i64().unwrap();
+    let (code, csv) = server
+        .get(
+            server.operator(),
+            &format!("/api/v1/passes/{pass_id}/samples.csv"),
+        )
+        .await;
+    assert_eq!(code, 200);
+    let csv = csv.as_str().unwrap();
+    let header = csv.lines().next().unwrap();
+    assert!(
+        header.starts_with(
+            "t_s,boom_reference_rad,boom_measured_rad,boom_command_ma,boom_dob_ma,boom_ilc_ma"
+        ),
+        "{header}"
+    );
+    assert!(csv.lines().count() > 1000);
+    let (_, list) = server.get(server.operator(), "/api/v1/trenches").await;
+    assert_eq!(list[0]["id"], id);
+    assert_eq!(list[0]["cuts"], 4);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn estop_mid_pass_latches_within_two_ticks_and_refuses_commands_until_reset() {
+    let _turn = exclusive().await;
+    let dir = scratch("estop");
+    let server = Server::start(&dir.join("e.db"), &["--sim-speed", "5"])
+        .await
+        .unwrap();
+    let viewer = server.create_token("viewer", "site visitor");
+    // Latched at start-up: commands are refused with the reason.
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(json!({})),
+        )
+        .await;
+    assert_eq!(code, 409, "{body}");
+    assert_eq!(body["error"]["code"], "conflict");
+    assert!(
+        body["error"]["message"].as_str().unwrap().contains("reset"),
+        "{body}"
+    );
+    server.reset().await;
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(json!({"controller": "p"})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    let pass_id = body["pass_id"].as_i64().unwrap();
+    server
+        .wait_for(LONG, "digging", |s| s["state"] == "digging")
+        .await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    // A viewer may press it.
+    let (code, body) = server
+        .post(
+            &viewer,
+            "/api/v1/estop",
+            Some(json!({"reason": "person in the swing area"})),
+        )
+        .await;
+    assert_eq!(code, 200, "{body}");
+    assert_eq!(body["latched"], true);
+    let s = server
+        .wait_for(LONG, "estopped", |s| s["state"] == "estopped")
+        .await;
+    assert_eq!(s["estop"]["latched"], true);
+    // The event carries the latency in ticks.
+    let mut latency = None;
+    for _ in 0..200 {
+        let (_, events) = server
+            .get(server.operator(), "/api/v1/events?kind=estop")
+            .await;
+        if let Some(e) = events.as_array().and_then(|a| a.first()) {
+            latency = e["latency_ticks"].as_u64();
+            assert_eq!(e["source"], "api");
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let latency = latency.expect("an estop event");
+    assert!(latency <= 2, "e-stop took {latency} ticks");
+    // Nothing is accepted until an operator resets; the pass is aborted.
+    let (code, _) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(json!({})),
+        )
+        .await;
+    assert_eq!(code, 409);
+    let (code, _) = server.post(&viewer, "/api/v1/estop/reset", None).await;
+    assert_eq!(code, 403, "a viewer may not reset");
+    let mut pass = Value::Null;
+    for _ in 0..200 {
+        pass = server
+            .get(server.operator(), &format!("/api/v1/passes/{pass_id}"))
+            .await
+            .1;
+        if !pass["outcome"].is_null() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(pass["outcome"], "aborted", "{pass}");
+    assert_eq!(pass["abort_reason"], "estop");
+    server.reset().await;
+    // The reset never resumes the pass.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let s = server.status().await;
+    assert_eq!(s["state"], "idle");
+    assert!(s["active"].is_null());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill_9_mid_pass_leaves_a_sound_database_and_a_latched_machine() {
+    let _turn = exclusive().await;
+    let dir = scratch("kill9");
+    let db = dir.join("k.db");
+    let mut server = Server::start(&db, &["--sim-speed", "20"]).await.unwrap();
+    let token = server.operator().to_owned();
+    server.reset().await;
+    let (code, body) = server
+        .post(
+            &token,
+            "/api/v1/commands/auto-cut",
+            Some(json!({"max_passes": 5})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    let cut_id = body["cut_id"].as_i64().unwrap();
+    // Wait for the second pass (the first is acknowledged by then).
+    server
+        .wait_for(LONG, "pass 2", |s| {
+            s["active"]["pass_index"].as_u64() == Some(2)
+        })
+        .await;
+    let (_, before) = server.get(&token, &format!("/api/v1/cuts/{cut_id}")).await;
+    let finished: Vec<i64> = before["passes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["outcome"] == "completed")
+        .map(|p| p["id"].as_i64().unwrap())
+        .collect();
+    assert!(!finished.is_empty(), "{before}");
+    server.kill9().await;
+
+    let mut server = Server::start(&db, &[]).await.unwrap();
+    server.token = Some(token.clone());
+    let s = server.status().await;
+    assert_eq!(s["state"], "estopped", "the machine starts latched: {s}");
+    let (_, cut) = server.get(&token, &format!("/api/v1/cuts/{cut_id}")).await;
+    assert_eq!(cut["status"], "aborted");
+    assert_eq!(cut["abort_reason"], "restart");
+    let passes = cut["passes"].as_array().unwrap();
+    for id in &finished {
+        let p = passes.iter().find(|p| p["id"] == *id).unwrap();
+        assert_eq!(
+            p["outcome"], "completed",
+            "an acknowledged pass is kept: {p}"
+        );
+    }
+    let interrupted = passes.last().unwrap();
+    assert_eq!(interrupted["outcome"], "aborted");
+    assert_eq!(interrupted["abort_reason"], "restart");
+    let (_, events) = server.get(&token, "/api/v1/events?kind=restart").await;
+    assert_eq!(events.as_array().unwrap().len(), 1);
+    server.terminate().await;
+    // The file is sound.
+    let store = excavator::store::Store::open(&db).await.unwrap();
+    assert_eq!(store.integrity_check().await.unwrap(), "ok");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_mid_pass_records_it_aborted_for_shutdown() {
+    let _turn = exclusive().await;
+    let dir = scratch("sigterm");
+    let db = dir.join("s.db");
+    let mut server = Server::start(&db, &["--sim-speed", "5"]).await.unwrap();
+    let token = server.operator().to_owned();
+    server.reset().await;
+    let (code, body) = server.post(&token, "/api/v1/commands/dig-pass", None).await;
+    assert_eq!(code, 202, "{body}");
+    let pass_id = body["pass_id"].as_i64().unwrap();
+    server
+        .wait_for(LONG, "digging", |s| s["state"] == "digging")
+        .await;
+    let status = server
+        .terminate()
+        .await
+        .expect("the service exits on SIGTERM");
+    assert!(status.success(), "{status:?}\n{}", server.log());
+    let store = excavator::store::Store::open(&db).await.unwrap();
+    assert_eq!(store.integrity_check().await.unwrap(), "ok");
+    let pass = store.pass(pass_id).await.unwrap().unwrap();
+    assert_eq!(pass.outcome.as_deref(), Some("aborted"));
+    assert_eq!(pass.abort_reason.as_deref(), Some("shutdown"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn roles_tokens_and_bad_requests() {
+    let _turn = exclusive().await;
+    let dir = scratch("roles");
+    let server = Server::start(&dir.join("r.db"), &["--sim-speed", "1"])
+        .await
+        .unwrap();
+    let operator = server.operator().to_owned();
+    let viewer = server.create_token("viewer", "viewer");
+    let manager = server.create_token("manager", "manager");
+    // No token, a wrong one, a revoked one: 401.
+    let r = server
+        .http
+        .get(format!("{}/api/v1/status", server.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 401);
+    let body: Value = r.json().await.unwrap();
+    assert_eq!(body["error"]["code"], "unauthorized");
+    assert_eq!(server.get("exc_0000", "/api/v1/status").await.0, 401);
+    assert_eq!(server.get("Basic abc", "/api/v1/status").await.0, 401);
+    assert_eq!(
+        server
+            .post("exc_forged", "/api/v1/commands/dig-pass", None)
+            .await
+            .0,
+        401
+    );
+    let doomed = server.create_token("viewer", "doomed");
+    assert_eq!(server.get(&doomed, "/api/v1/status").await.0, 200);
+    let (_, tokens) = server.get(&manager, "/api/v1/tokens").await;
+    let doomed_id = tokens
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "doomed")
+        .unwrap()["id"]
+        .as_i64()
+        .unwrap();
+    let r = server
+        .http
+        .delete(format!("{}/api/v1/tokens/{doomed_id}", server.base))
+        .bearer_auth(&manager)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    assert_eq!(server.get(&doomed, "/api/v1/status").await.0, 401);
+    // The role matrix.
+    for (token, role) in [
+        (&viewer, "viewer"),
+        (&operator, "operator"),
+        (&manager, "manager"),
+    ] {
+        assert_eq!(server.get(token, "/api/v1/status").await.0, 200, "{role}");
+        assert_eq!(server.get(token, "/api/v1/trenches").await.0, 200, "{role}");
+        let (code, body) = server
+            .post(token, "/api/v1/commands/auto-cut", Some(json!({})))
+            .await;
+        if role == "viewer" {
+            assert_eq!(code, 403, "{role}: {body}");
+            assert_eq!(body["error"]["code"], "forbidden");
+        } else {
+            assert_eq!(
+                code, 409,
+                "{role}: latched, so refused by the state: {body}"
+            );
+        }
+        let (code, _) = server.get(token, "/api/v1/tokens").await;
+        assert_eq!(code, if role == "manager" { 200 } else { 403 }, "{role}");
+        let (code, _) = server.post(token, "/api/v1/estop", None).await;
+        assert_eq!(code, 200, "{role} may e-stop");
+    }
+    let (code, created) = server
+        .post(
+            &manager,
+            "/api/v1/tokens",
+            Some(json!({"name": "night shift", "role": "operator"})),
+        )
+        .await;
+    assert_eq!(code, 201, "{created}");
+    assert!(created["token"].as_str().unwrap().starts_with("exc_"));
+    let (code, _) = server
+        .post(
+            &operator,
+            "/api/v1/tokens",
+            Some(json!({"name": "x", "role": "manager"})),
+        )
+        .await;
+    assert_eq!(code, 403);
+    // Bad bodies: every one a 4xx with the JSON error.
+    let cases: Vec<(&str, &str, Vec<u8>, u16, &str)> = vec![
+        (
+            "/api/v1/commands/dig-pass",
+            "application/json",
+            b"{not json".to_vec(),
+            400,
+            "malformed_body",
+        ),
+        (
+            "/api/v1/commands/dig-pass",
+            "application/json",
+            br#"{"controller": "p", "speed": 3}"#.to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "/api/v1/commands/dig-pass",
+            "application/json",
+            br#"{"controller": "pid"}"#.to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "/api/v1/commands/auto-cut",
+            "application/json",
+            br#"{"rms_target_m": -1}"#.to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "/api/v1/commands/auto-cut",
+            "application/json",
+            br#"{"max_passes": 0}"#.to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "/api/v1/commands/auto-trench",
+            "application/json",
+            br#"{"length_m": 1000}"#.to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "/api/v1/commands/auto-trench",
+            "application/json",
+            br#"{"tram_m": "far"}"#.to_vec(),
+            422,
+            "invalid_body",
+        ),
+        (
+            "/api/v1/commands/dig-pass",
+            "text/plain",
+            b"hello".to_vec(),
+            415,
+            "unsupported_media_type",
+        ),
+        (
+            "/api/v1/commands/dig-pass",
+            "application/json",
+            vec![b' '; 64 * 1024],
+            413,
+            "payload_too_large",
+        ),
+        (
+            "/api/v1/estop",
+            "application/json",
+            br#"{"why": "x"}"#.to_vec(),
+            422,
+            "invalid_body",
+        ),
+    ];
+    for (path, ct, body, status, code) in cases {
+        let (got, err) = server.post_raw(&operator, path, ct, body).await;
+        assert_eq!(got, status, "{path} {ct}: {err}");
+        assert_eq!(err["error"]["code"], code, "{path}: {err}");
+        assert!(
+            err["error"]["message"]
+                .as_str()
+                .is_some_and(|m| !m.is_empty())
+        );
+    }
+    // A malformed e-stop still stops.
+    assert_eq!(server.status().await["state"], "estopped");
+    assert_eq!(
+        server.get(&operator, "/api/v1/trenches?limit=0").await.0,
+        400
+    );
+    assert_eq!(server.get(&operator, "/api/v1/trenches/999").await.0, 404);
+    assert_eq!(server.get(&operator, "/api/v1/passes/abc").await.0, 400);
+    // Every command, refused ones too, is audited with who and from where.
+    let (code, audit) = server.get(&manager, "/api/v1/audit?limit=500").await;
+    assert_eq!(code, 200, "{audit}");
+    let audit = audit.as_array().unwrap();
+    assert_eq!(server.get(&operator, "/api/v1/audit").await.0, 403);
+    assert!(audit.iter().any(|a| a["token_name"] == "viewer"
+        && a["role"] == "viewer"
+        && a["route"] == "/api/v1/commands/auto-cut"
+        && a["status"] == 403));
+    assert!(audit.iter().any(|a| a["token_name"] == "first operator"
+        && a["status"] == 409
+        && a["message"].as_str().is_some_and(|m| m.contains("reset"))));
+    assert!(
+        audit
+            .iter()
+            .any(|a| a["token_name"].is_null() && a["status"] == 401)
+    );
+    assert!(audit.iter().all(|a| {
+        a["peer"]
+            .as_str()
+            .is_some_and(|p| p.starts_with("127.0.0.1"))
+    }));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_dig_pass_requests_at_once_one_runs_one_is_refused() {
+    let _turn = exclusive().await;
+    let dir = scratch("race");
+    let server = Server::start(&dir.join("d.db"), &["--sim-speed", "5"])
+        .await
+        .unwrap();
+    server.reset().await;
+    let a = server.post(
+        server.operator(),
+        "/api/v1/commands/dig-pass",
+        Some(json!({"controller": "p-dob"})),
+    );
+    let b = server.post(
+        server.operator(),
+        "/api/v1/commands/dig-pass",
+        Some(json!({"controller": "p-ilc"})),
+    );
+    let ((ca, ba), (cb, bb)) = tokio::join!(a, b);
+    let mut codes = [ca, cb];
+    codes.sort_unstable();
+    assert_eq!(codes, [202, 409], "{ba} {bb}");
+    let refused = if ca == 409 { ba } else { bb };
+    assert!(
+        refused["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("busy"),
+        "{refused}"
+    );
+    server
+        .post(server.operator(), "/api/v1/commands/abort", None)
+        .await;
+    server.wait_idle(LONG).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_stream_delivers_telemetry_events_and_finished_passes() {
+    let _turn = exclusive().await;
+    let dir = scratch("stream");
+    let server = Server::start(&dir.join("w.db"), &[]).await.unwrap();
+    let url = format!("ws://{}/api/v1/stream", server.addr);
+    // A foreign Origin is refused; no token is refused.
+    let mut req = url.as_str().into_client_request().unwrap();
+    req.headers_mut().insert(
+        "authorization",
+        format!("Bearer {}", server.operator()).parse().unwrap(),
+    );
+    req.headers_mut()
+        .insert("origin", "http://evil.example".parse().unwrap());
+    assert!(tokio_tungstenite::connect_async(req).await.is_err());
+    assert!(
+        tokio_tungstenite::connect_async(url.as_str())
+            .await
+            .is_err()
+    );
+    // The browser form: ?token=, and the service's own Origin.
+    let mut req = format!("{url}?token={}", server.operator())
+        .into_client_request()
+        .unwrap();
+    req.headers_mut()
+        .insert("origin", format!("http://{}", server.addr).parse().unwrap());
+    let (mut ws, _) = tokio_tungstenite::connect_async(req).await.unwrap();
+    let first: Value =
+        serde_json::from_str(ws.next().await.unwrap().unwrap().to_text().unwrap()).unwrap();
+    assert_eq!(first["type"], "state");
+    assert_eq!(first["state"], "estopped");
+    server.reset().await;
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(json!({"controller": "p-dob-ilc"})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    let mut telemetry_times = Vec::new();
+    let mut kinds = std::collections::BTreeSet::new();
+    let mut finished = None;
+    let deadline = tokio::time::Instant::now() + LONG;
+    while finished.is_none() {
+        let msg = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap();
+        let Ok(text) = msg.to_text() else { continue };
+        let v: Value = serde_json::from_str(text).unwrap();
+        let kind = v["type"].as_str().unwrap().to_owned();
+        if kind == "telemetry" && v["loop_state"] == "running" {
+            telemetry_times.push(v["time_s"].as_f64().unwrap());
+            assert_eq!(v["joints"].as_array().unwrap().len(), 3);
+            for key in [
+                "reference_rad",
+                "measured_rad",
+                "command_ma",
+                "dob_ma",
+                "ilc_ma",
+            ] {
+                assert!(v["joints"][0][key].is_number(), "{key}: {v}");
+            }
+            assert!(v["tip_m"][0].is_number());
+        }
+        if kind == "pass_finished" {
+            finished = Some(v.clone());
+        }
+        kinds.insert(kind);
+    }
+    let finished = finished.unwrap();
+    assert_eq!(finished["pass"]["id"], body["pass_id"]);
+    assert_eq!(finished["pass"]["stored"], true);
+    assert!(finished["pass"]["dxy_rms_m"].is_number());
+    for k in [
+        "state",
+        "event",
+        "pass_started",
+        "telemetry",
+        "pass_finished",
+    ] {
+        assert!(kinds.contains(k), "no {k} message: {kinds:?}");
+    }
+    // At least 10 Hz of machine time while the arm moves.
+    assert!(telemetry_times.len() > 100);
+    let worst_gap = telemetry_times
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(0.0, f64::max);
+    assert!(worst_gap <= 0.1 + 1e-9, "telemetry gap {worst_gap} s");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_openapi_document_lists_every_route() {
+    let _turn = exclusive().await;
+    let dir = scratch("openapi");
+    let server = Server::start(&dir.join("o.db"), &["--sim-speed", "1"])
+        .await
+        .unwrap();
+    let doc: Value = server
+        .http
+        .get(format!("{}/api/openapi.json", server.base))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
+    let paths = doc["paths"].as_object().unwrap();
+    let expected = [
+        ("/healthz", "get"),
+        ("/api/openapi.json", "get"),
+        ("/api/v1/status", "get"),
+        ("/api/v1/config", "get"),
+        ("/api/v1/commands/dig-pass", "post"),
+        ("/api/v1/commands/auto-cut", "post"),
+        ("/api/v1/commands/auto-trench", "post"),
+        ("/api/v1/commands/stop", "post"),
+        ("/api/v1/commands/abort", "post"),
+        ("/api/v1/estop", "post"),
+        ("/api/v1/estop/reset", "post"),
+        ("/api/v1/trenches", "get"),
+        ("/api/v1/trenches/{id}", "get"),
+        ("/api/v1/cuts/{id}", "get"),
+        ("/api/v1/passes", "get"),
+        ("/api/v1/passes/{id}", "get"),
+        ("/api/v1/passes/{id}/samples.csv", "get"),
+        ("/api/v1/events", "get"),
+        ("/api/v1/audit", "get"),
+        ("/api/v1/tokens", "get"),
+        ("/api/v1/tokens", "post"),
+        ("/api/v1/tokens/{id}", "delete"),
+        ("/api/v1/stream", "get"),
+    ];
+    for (path, method) in expected {
+        assert!(
+            paths.get(path).and_then(|p| p.get(method)).is_some(),
+            "{method} {path} missing from the OpenAPI document"
+        );
+    }
+    assert_eq!(
+        paths.len(),
+        expected
+            .iter()
+            .map(|(p, _)| p)
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
+        "undocumented paths: {:?}",
+        paths.keys().collect::<Vec<_>>()
+    );
+    let (code, text) = server.get("", "/healthz").await;
+    assert_eq!((code, text), (200, Value::String("ok".into())));
+}
