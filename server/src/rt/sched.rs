@@ -98,17 +98,86 @@ fn prefault_stack(bytes: usize) {
     std::hint::black_box(&buffer);
 }
 
-#[allow(unsafe_code)]
-fn set_fifo(priority: i32) -> std::io::Result<()> {
-    let param = libc::sched_param {
-        sched_priority: priority.clamp(1, 99),
+/// Why `SCHED_FIFO` was not set.
+#[derive(Debug, thiserror::Error)]
+enum FifoError {
+    /// The operating system refused (EPERM without `CAP_SYS_NICE` or an `RLIMIT_RTPRIO`).
+    #[error(transparent)]
+    Os(std::io::Error),
+    /// The priority is outside what the policy allows.
+    #[error("{0}")]
+    Priority(String),
+}
+
+/// Puts the calling thread under `SCHED_FIFO` at `priority`, clamped to 1–99
+/// (`pthread_setschedparam` on this thread, as `sched_setscheduler(0, …)` did).
+fn set_fifo(priority: i32) -> Result<(), FifoError> {
+    use thread_priority::{
+        Error, RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue,
+        ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
     };
-    // SAFETY: `sched_setscheduler` reads `param`, a valid, initialised struct that
-    // outlives the call; pid 0 is the calling thread. No memory is shared or retained.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
+    // 1–99 always fits a u8 and a ThreadPriorityValue (0–99).
+    let clamped = u8::try_from(priority.clamp(1, 99)).unwrap_or(1);
+    let value = ThreadPriorityValue::try_from(clamped).map_err(FifoError::Priority)?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|err| match err {
+        Error::OS(errno) => FifoError::Os(std::io::Error::from_raw_os_error(errno)),
+        other => FifoError::Priority(other.to_string()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+
+    /// On a thread of its own (the test harness's threads keep ordinary scheduling):
+    /// either the thread is then under SCHED_FIFO at the priority asked for, or the
+    /// refusal is reported, never a silent success.
+    #[test]
+    fn fifo_is_applied_or_reported() {
+        let policy = RtPolicy {
+            fifo_priority: Some(3),
+            lock_memory: false,
+            prefault_stack_bytes: 4096,
+        };
+        let (status, seen) = std::thread::spawn(move || {
+            let status = apply(&policy, "test");
+            let seen =
+                thread_priority::thread_schedule_policy_param(thread_priority::thread_native_id())
+                    .unwrap();
+            (status, seen)
+        })
+        .join()
+        .unwrap();
+        let fifo = thread_priority::ThreadSchedulePolicy::Realtime(
+            thread_priority::RealtimeThreadSchedulePolicy::Fifo,
+        );
+        if status.sched_fifo {
+            assert_eq!(seen.0, fifo);
+            assert_eq!(seen.1.sched_priority, 3);
+        } else {
+            assert_ne!(seen.0, fifo);
+        }
+        assert!(!status.memory_locked);
+    }
+
+    #[test]
+    fn priorities_are_clamped_to_the_fifo_range() {
+        // Out of range both ways: clamped, never an error of the range itself.
+        for p in [-5, 0, 150] {
+            let r = std::thread::spawn(move || set_fifo(p)).join().unwrap();
+            assert!(!matches!(r, Err(FifoError::Priority(_))), "{p}: {r:?}");
+        }
+    }
+
+    #[test]
+    fn no_policy_touches_nothing() {
+        assert_eq!(apply(&RtPolicy::NONE, "test"), RtStatus::default());
     }
 }
