@@ -792,52 +792,28 @@ impl DecodeError {
 }
 
 /// CRC-8/SAE-J1850: poly 0x1D, init 0xFF, no reflection, final XOR 0xFF
-/// (check value 0x4B for b"123456789").
+/// (check value 0x4B for b"123456789"), computed by the `crc` crate's catalogue entry
+/// `CRC_8_SAE_J1850` with its 256-entry table (built at compile time; a frame's
+/// checksum reads at most 9 bytes, allocation-free).
 pub mod checksum {
-    const POLY: u8 = 0x1D;
-    const INIT: u8 = 0xFF;
-    const XOR_OUT: u8 = 0xFF;
+    use crc::{CRC_8_SAE_J1850, Crc};
 
-    const fn make_table() -> [u8; 256] {
-        let mut table = [0u8; 256];
-        let mut i = 0;
-        while i < 256 {
-            let mut crc = i as u8;
-            let mut bit = 0;
-            while bit < 8 {
-                crc = if crc & 0x80 != 0 {
-                    (crc << 1) ^ POLY
-                } else {
-                    crc << 1
-                };
-                bit += 1;
-            }
-            table[i] = crc;
-            i += 1;
-        }
-        table
-    }
-
-    const TABLE: [u8; 256] = make_table();
-
-    fn update(mut crc: u8, bytes: &[u8]) -> u8 {
-        for &b in bytes {
-            crc = TABLE[usize::from(crc ^ b)];
-        }
-        crc
-    }
+    /// A `static`, not a `const`: one table in the binary, never copied to the stack.
+    static CRC8: Crc<u8> = Crc::<u8>::new(&CRC_8_SAE_J1850);
 
     /// CRC-8/SAE-J1850 of a byte string.
     pub fn crc8_sae_j1850(bytes: &[u8]) -> u8 {
-        update(INIT, bytes) ^ XOR_OUT
+        CRC8.checksum(bytes)
     }
 
     /// The checksum byte of a frame: CRC-8/SAE-J1850 over the 11-bit ID as two bytes
     /// (low byte first) followed by `payload`, which is every data byte but the last.
     /// Covering the ID catches a payload that arrives under the wrong ID.
     pub fn frame_checksum(id: u16, payload: &[u8]) -> u8 {
-        let [lo, hi] = id.to_le_bytes();
-        update(update(INIT, &[lo, hi]), payload) ^ XOR_OUT
+        let mut digest = CRC8.digest();
+        digest.update(&id.to_le_bytes());
+        digest.update(payload);
+        digest.finalize()
     }
 }
 
@@ -1237,6 +1213,53 @@ mod tests {
     #[test]
     fn crc8_sae_j1850_check_value() {
         assert_eq!(checksum::crc8_sae_j1850(b"123456789"), 0x4B);
+        assert_eq!(checksum::crc8_sae_j1850(b""), 0x00);
+    }
+
+    /// CRC-8/SAE-J1850 bit by bit, straight from its definition (poly 0x1D, init 0xFF,
+    /// MSB first, final XOR 0xFF): the oracle the `crc` crate is checked against.
+    fn crc8_bitwise(bytes: &[u8]) -> u8 {
+        let mut crc = 0xFFu8;
+        for &b in bytes {
+            crc ^= b;
+            for _ in 0..8 {
+                crc = if crc & 0x80 != 0 {
+                    (crc << 1) ^ 0x1D
+                } else {
+                    crc << 1
+                };
+            }
+        }
+        crc ^ 0xFF
+    }
+
+    #[test]
+    fn crc_crate_matches_the_definition_on_every_frame_shape() {
+        // Every 11-bit ID with payloads of every length a frame has (0–7 bytes), and
+        // every two-byte string exhaustively.
+        let mut x = 0x1234_5678u32;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x as u8
+        };
+        for id in 0u16..=0x7FF {
+            let payload: [u8; 7] = std::array::from_fn(|_| next());
+            let len = usize::from(id % 8);
+            let mut bytes = id.to_le_bytes().to_vec();
+            bytes.extend_from_slice(&payload[..len]);
+            assert_eq!(
+                checksum::frame_checksum(id, &payload[..len]),
+                crc8_bitwise(&bytes),
+                "id {id:#x} len {len}"
+            );
+        }
+        for a in 0..=255u8 {
+            for b in 0..=255u8 {
+                assert_eq!(checksum::crc8_sae_j1850(&[a, b]), crc8_bitwise(&[a, b]));
+            }
+        }
     }
 
     #[test]
