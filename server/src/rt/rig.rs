@@ -22,7 +22,7 @@ use thiserror::Error;
 use super::control_loop::{ControlLoop, LoopConfig, LoopControl, LoopSummary, channels};
 use super::plan::{PlanContext, PlanError};
 use super::record::{CandumpRecorder, META_FORMAT, RecordError, RecordStats, RunMeta, meta_path};
-use super::runner::{GroundTruth, PassRunner};
+use super::runner::{GroundTruth, MAX_META_EVENTS, PassRunner};
 use super::sched::RtPolicy;
 use crate::can::CanBus;
 use crate::clock::Clock;
@@ -121,6 +121,21 @@ pub enum RigError {
     /// A thread panicked.
     #[error("the {0} thread panicked")]
     Panicked(&'static str),
+    /// The recording saw more of the loop's inputs than its metadata keeps: the frames
+    /// were written, the metadata was not (a replay of the frames would differ).
+    #[error(
+        "the recording {candump} saw more than {limit} loop inputs (plans, resets, \
+         e-stops, late ticks; {dropped} not kept): its frames were written but not its \
+         metadata, so it cannot be replayed; record shorter runs"
+    )]
+    MetaEventsOverflow {
+        /// The candump file (complete).
+        candump: PathBuf,
+        /// The runner's limit ([`MAX_META_EVENTS`] unless changed).
+        limit: usize,
+        /// Inputs not kept.
+        dropped: u64,
+    },
 }
 
 /// What a finished rig reports.
@@ -216,7 +231,11 @@ impl<C: Clock + 'static> Rig<C> {
             }
         };
         let period_ns = config.loop_config.period_ns;
-        let runner = PassRunner::new(clock, supervisor_ends, context, truth, period_ns);
+        let mut runner = PassRunner::new(clock, supervisor_ends, context, truth, period_ns);
+        if meta.is_some() {
+            // Before the first poll: every input of the loop is kept from its start.
+            runner.keep_meta_events(MAX_META_EVENTS);
+        }
         Ok(Self {
             runner,
             control,
@@ -260,7 +279,9 @@ impl<C: Clock + 'static> Rig<C> {
         (loop_summary, panicked)
     }
 
-    /// Stops the threads, finishes the recording and writes its metadata.
+    /// Stops the threads, finishes the recording and writes its metadata — unless the
+    /// runner could not keep every input of the loop for it
+    /// ([`RigError::MetaEventsOverflow`]; the candump file is complete all the same).
     pub fn finish(mut self) -> Result<RigReport, RigError> {
         let (loop_summary, panicked) = self.stop_threads();
         let mut report = RigReport {
@@ -269,10 +290,31 @@ impl<C: Clock + 'static> Rig<C> {
             candump: None,
             meta: None,
         };
+        let mut overflow = None;
         if let Some(recorder) = self.recorder.take() {
             let path = recorder.path().to_owned();
             let dropped = loop_summary.map_or(0, |s| s.recording_dropped);
             let stats = recorder.finish(dropped)?;
+            let meta_dropped = self.runner.meta_events_dropped();
+            if meta_dropped > 0 {
+                self.meta = None;
+                // No sidecar of an earlier run may pair with these frames.
+                let mpath = meta_path(&path);
+                if let Err(source) = std::fs::remove_file(&mpath)
+                    && source.kind() != std::io::ErrorKind::NotFound
+                {
+                    return Err(RecordError::Io {
+                        path: mpath,
+                        source,
+                    }
+                    .into());
+                }
+                overflow = Some(RigError::MetaEventsOverflow {
+                    candump: path.clone(),
+                    limit: self.runner.meta_events_limit().unwrap_or(MAX_META_EVENTS),
+                    dropped: meta_dropped,
+                });
+            }
             if let Some(mut meta) = self.meta.take() {
                 meta.candump_dropped = stats.dropped;
                 meta.candump_frames = stats.frames;
@@ -287,7 +329,10 @@ impl<C: Clock + 'static> Rig<C> {
         if panicked {
             return Err(RigError::Panicked("control loop or its peer"));
         }
-        Ok(report)
+        match overflow {
+            Some(err) => Err(err),
+            None => Ok(report),
+        }
     }
 
     /// Records the speed factor of a simulated clock in the metadata.

@@ -13,7 +13,14 @@
 //! runner does. A transit starts from the posture measured at that last tick (the
 //! lockstep runner uses the one a tick later; with the arm settled they are the same
 //! encoder counts).
+//!
+//! Bounded state, for a service that runs passes for days: the spec of a plan is kept
+//! only from its push until the loop reports it loaded or discarded (at most
+//! [`MAX_PENDING_PLANS`]), and the loop's inputs for a recording's metadata are kept
+//! only while recording, at most [`MAX_META_EVENTS`] of them; past that they are
+//! counted, and the recording's metadata is refused (see `Rig::finish`).
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 
 use control_core::CONTROL_PERIOD_S;
@@ -24,7 +31,8 @@ use thiserror::Error;
 
 use super::SUPERVISOR_PHASE_NS;
 use super::control_loop::{
-    LoopControl, LoopEvent, LoopFault, LoopState, ResetRefusal, SupervisorEnds, TickTelemetry,
+    LoopControl, LoopEvent, LoopFault, LoopState, PLAN_QUEUE_CAPACITY, ResetRefusal,
+    SupervisorEnds, TickTelemetry,
 };
 use super::plan::{
     APPROACH_ABOVE_MIN_S, APPROACH_P1_MIN_S, LoopPlan, PlanContext, PlanError, PlanSpec, Waypoint,
@@ -36,6 +44,15 @@ use crate::clock::{Clock, next_deadline_after};
 const WAIT_MARGIN_TICKS: u64 = 500;
 /// Ticks to wait for a reset to be seen and the PLC to enable the valves.
 const RESET_TIMEOUT_TICKS: u64 = 100;
+/// Plans pushed and not yet reported loaded or discarded that the runner keeps the
+/// spec of: the loop's queue, and as many again taken by the loop in ticks whose
+/// telemetry has not been read yet. A push beyond it is refused
+/// ([`RunError::QueueFull`]), never a spec forgotten.
+pub const MAX_PENDING_PLANS: usize = 2 * PLAN_QUEUE_CAPACITY;
+/// The loop's inputs a recording keeps for its metadata at most: 3 plans a pass, so
+/// over 30,000 passes (days of digging) with resets, e-stops and late ticks to
+/// spare; a few MB of memory. Past it a recording cannot be replayed exactly.
+pub const MAX_META_EVENTS: usize = 100_000;
 
 /// What stopped a run.
 #[derive(Debug, Error)]
@@ -68,7 +85,8 @@ pub enum RunError {
     /// The loop thread is gone.
     #[error("the control loop has stopped")]
     LoopGone,
-    /// The plan queue stayed full.
+    /// The plan queue stayed full, or [`MAX_PENDING_PLANS`] plans are waiting to be
+    /// reported loaded.
     #[error("the loop's plan queue is full")]
     QueueFull,
     /// Telemetry was dropped during the pass, so its record is incomplete.
@@ -94,6 +112,32 @@ pub trait GroundTruth: Send + Sync + std::fmt::Debug {
     fn dumped_m3(&self) -> f64;
 }
 
+/// The loop's inputs kept for a recording's metadata, bounded.
+#[derive(Debug)]
+struct MetaLog {
+    events: Vec<MetaEvent>,
+    limit: usize,
+    /// Events not kept: the limit was reached.
+    dropped: u64,
+}
+
+impl MetaLog {
+    fn push(&mut self, event: MetaEvent) {
+        if self.events.len() < self.limit {
+            self.events.push(event);
+            return;
+        }
+        if self.dropped == 0 {
+            tracing::warn!(
+                limit = self.limit,
+                "the recording's metadata is full: it will not be written, and the \
+                 recording cannot be replayed"
+            );
+        }
+        self.dropped += 1;
+    }
+}
+
 /// Called with every telemetry sample while a pass runs (tests press e-stops here, at
 /// a deterministic tick).
 pub type Observer<'a> = &'a mut dyn FnMut(&TickTelemetry, &LoopControl);
@@ -108,8 +152,10 @@ pub struct PassRunner<C: Clock> {
     period_ns: u64,
     next_poll_ns: u64,
     next_plan_id: u64,
-    specs: Vec<(u64, PlanSpec)>,
-    meta_events: Vec<MetaEvent>,
+    /// Specs of the plans pushed and not yet loaded or discarded, oldest first.
+    specs: VecDeque<(u64, PlanSpec)>,
+    /// The loop's inputs for a recording's metadata (only while recording).
+    meta: Option<MetaLog>,
     latest: Option<TickTelemetry>,
     batch: Vec<TickTelemetry>,
     /// The next sample of `batch` a wait has not seen.
@@ -137,8 +183,8 @@ impl<C: Clock> PassRunner<C> {
             period_ns: period_ns.max(1),
             next_poll_ns,
             next_plan_id: 1,
-            specs: Vec::new(),
-            meta_events: Vec::new(),
+            specs: VecDeque::with_capacity(MAX_PENDING_PLANS),
+            meta: None,
             latest: None,
             batch: Vec::with_capacity(64),
             batch_pos: 0,
@@ -172,9 +218,43 @@ impl<C: Clock> PassRunner<C> {
         self.latest.as_ref()
     }
 
-    /// The loop's inputs seen so far (for a recording's metadata).
+    /// Keeps the loop's inputs seen from now on for a recording's metadata, at most
+    /// `max_events` of them (the rig asks for [`MAX_META_EVENTS`] when it records);
+    /// called again, changes the limit and keeps what was kept.
+    pub fn keep_meta_events(&mut self, max_events: usize) {
+        match &mut self.meta {
+            Some(log) => log.limit = max_events,
+            None => {
+                self.meta = Some(MetaLog {
+                    events: Vec::new(),
+                    limit: max_events,
+                    dropped: 0,
+                })
+            }
+        }
+    }
+
+    /// The loop's inputs kept so far (for a recording's metadata; empty when not
+    /// recording).
     pub fn meta_events(&self) -> &[MetaEvent] {
-        &self.meta_events
+        self.meta.as_ref().map_or(&[], |log| &log.events)
+    }
+
+    /// The loop's inputs not kept because [`PassRunner::keep_meta_events`]' limit was
+    /// reached (a recording with any cannot be replayed).
+    pub fn meta_events_dropped(&self) -> u64 {
+        self.meta.as_ref().map_or(0, |log| log.dropped)
+    }
+
+    /// The limit of [`PassRunner::keep_meta_events`] (`None` when not recording).
+    pub fn meta_events_limit(&self) -> Option<usize> {
+        self.meta.as_ref().map(|log| log.limit)
+    }
+
+    /// Plans pushed whose spec is kept until the loop reports them loaded or
+    /// discarded (at most [`MAX_PENDING_PLANS`]).
+    pub fn pending_plans(&self) -> usize {
+        self.specs.len()
     }
 
     /// The clock's current time, ns.
@@ -188,29 +268,50 @@ impl<C: Clock> PassRunner<C> {
         self.clock = None;
     }
 
+    /// Takes the spec of plan `plan_id` out of the pending ones. The loop takes plans
+    /// in the order they were pushed, so the specs before it belong to plans that were
+    /// discarded or loaded in a tick whose telemetry was lost: they go too.
+    fn take_spec(&mut self, plan_id: u64) -> Option<PlanSpec> {
+        while let Some(&(id, spec)) = self.specs.front() {
+            if id > plan_id {
+                break;
+            }
+            self.specs.pop_front();
+            if id == plan_id {
+                return Some(spec);
+            }
+        }
+        None
+    }
+
     fn observe(&mut self, t: &TickTelemetry) {
         for event in t.events.iter() {
             let meta = match *event {
-                LoopEvent::PlanLoaded { plan_id } => self
-                    .specs
-                    .iter()
-                    .find(|(id, _)| *id == plan_id)
-                    .map(|&(_, plan)| MetaEvent::Plan {
+                LoopEvent::PlanLoaded { plan_id } => {
+                    self.take_spec(plan_id).map(|plan| MetaEvent::Plan {
                         tick: t.tick,
                         plan_id,
                         plan,
-                    }),
+                    })
+                }
+                LoopEvent::PlanDiscarded { plan_id } => {
+                    // A queued plan dropped unloaded (a loaded one is no longer here).
+                    self.specs.retain(|&(id, _)| id != plan_id);
+                    None
+                }
                 LoopEvent::Reset { .. } => Some(MetaEvent::Reset { tick: t.tick }),
                 LoopEvent::Aborted => Some(MetaEvent::Abort { tick: t.tick }),
                 LoopEvent::EStopFlag { set } => Some(MetaEvent::EStop { tick: t.tick, set }),
-                LoopEvent::PlanDone { .. }
-                | LoopEvent::PlanDiscarded { .. }
-                | LoopEvent::Latched { .. } => None,
+                LoopEvent::PlanDone { .. } | LoopEvent::Latched { .. } => None,
             };
-            self.meta_events.extend(meta);
+            if let (Some(event), Some(log)) = (meta, self.meta.as_mut()) {
+                log.push(event);
+            }
         }
-        if t.missed_deadlines > 0 {
-            self.meta_events.push(MetaEvent::MissedDeadlines {
+        if t.missed_deadlines > 0
+            && let Some(log) = self.meta.as_mut()
+        {
+            log.push(MetaEvent::MissedDeadlines {
                 tick: t.tick,
                 count: t.missed_deadlines,
             });
@@ -351,11 +452,13 @@ impl<C: Clock> PassRunner<C> {
     }
 
     fn push(&mut self, spec: PlanSpec, from_rad: [f64; 3]) -> Result<(u64, usize), RunError> {
+        if self.specs.len() >= MAX_PENDING_PLANS {
+            return Err(RunError::QueueFull);
+        }
         let plan = self.context.build(&spec, from_rad)?;
         let len = plan.len();
         let id = self.next_plan_id;
         self.next_plan_id += 1;
-        self.specs.push((id, spec));
         let item = LoopPlan {
             id,
             kind: spec.kind(),
@@ -366,6 +469,9 @@ impl<C: Clock> PassRunner<C> {
             .plans
             .try_push(item)
             .map_err(|_| RunError::QueueFull)?;
+        // Kept only once queued; the loop's report of it is read in a later poll, on
+        // this thread, so it cannot come before.
+        self.specs.push_back((id, spec));
         Ok((id, len))
     }
 
