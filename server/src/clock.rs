@@ -33,16 +33,14 @@ pub const NS_PER_S: u64 = 1_000_000_000;
 /// Nanoseconds per microsecond.
 pub const NS_PER_US: u64 = 1_000;
 
-/// `clock_nanosleep` is retried at most this many times after a signal (EINTR).
-const MAX_SLEEP_RETRIES: usize = 64;
-
 /// A monotonic clock with absolute sleeps. Times are nanoseconds since the clock's
 /// own zero (the moment it was made).
 pub trait Clock: Send + fmt::Debug {
     /// Now, ns since the clock's zero.
     fn now_ns(&self) -> u64;
     /// Sleeps until `deadline_ns` (absolute); returns the time woken, which is never
-    /// before the deadline (a deadline already passed returns at once).
+    /// before the deadline (a deadline already passed returns at once). Never returns
+    /// early, whatever wakes the thread (a signal, a spurious wake-up).
     fn sleep_until(&mut self, deadline_ns: u64) -> u64;
     /// Another handle on the same time base, for another thread.
     fn participant(&self) -> Self
@@ -115,18 +113,24 @@ impl Clock for RealClock {
         monotonic_ns().map_or(0, |t| t.saturating_sub(self.epoch_ns))
     }
 
+    /// Interrupted sleeps (EINTR: a signal handler ran) are retried without a cap:
+    /// every retry sleeps to the same absolute deadline, so a retry never extends the
+    /// wait past it, and once the deadline has passed `clock_nanosleep` returns at
+    /// once — time itself ends the retries. A cap (there was one, 64) could only
+    /// return before the deadline, which the loop would take as its tick's time.
     fn sleep_until(&mut self, deadline_ns: u64) -> u64 {
         let target = ns_timespec(self.epoch_ns.saturating_add(deadline_ns));
-        for _ in 0..MAX_SLEEP_RETRIES {
+        loop {
             match clock_nanosleep(
                 ClockId::CLOCK_MONOTONIC,
                 ClockNanosleepFlags::TIMER_ABSTIME,
                 &target,
             ) {
                 Ok(_) => break,
-                Err(nix::Error::EINTR) => continue,
+                Err(nix::Error::EINTR) => {}
                 Err(_) => {
-                    // Not expected on Linux; fall back to a relative sleep once.
+                    // Not expected on Linux (EINVAL, ENOTSUP); a relative sleep of what
+                    // is left, which std retries after EINTR and never ends early.
                     let now = self.now_ns();
                     std::thread::sleep(Duration::from_nanos(deadline_ns.saturating_sub(now)));
                     break;
@@ -385,6 +389,41 @@ mod tests {
         let woke = c.sleep_until(deadline);
         assert!(woke >= deadline);
         assert!(c.unix_epoch_us() > 1_600_000_000_000_000);
+    }
+
+    /// A sleeping thread hit by more signals than the old retry cap (64) still wakes
+    /// no earlier than its deadline.
+    #[test]
+    fn real_clock_sleeps_through_signals_to_its_deadline() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+
+        use nix::sys::pthread::{pthread_kill, pthread_self};
+        use nix::sys::signal::Signal;
+
+        // A handler, so that a signal interrupts the sleep instead of ending the
+        // process or being ignored.
+        let seen = Arc::new(AtomicBool::new(false));
+        let id = signal_hook::flag::register(Signal::SIGUSR1 as i32, Arc::clone(&seen)).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let sleeper = std::thread::spawn(move || {
+            let mut c = RealClock::new().unwrap();
+            let deadline = c.now_ns() + 300_000_000;
+            tx.send(pthread_self()).unwrap();
+            (deadline, c.sleep_until(deadline))
+        });
+        let thread = rx.recv().unwrap();
+        let mut sent = 0;
+        // The thread is not joined yet, so its id stays valid even once it returns.
+        while !sleeper.is_finished() && sent < 5_000 {
+            pthread_kill(thread, Signal::SIGUSR1).unwrap();
+            sent += 1;
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        let (deadline, woke) = sleeper.join().unwrap();
+        signal_hook::low_level::unregister(id);
+        assert!(seen.load(Ordering::SeqCst));
+        assert!(sent > 64, "only {sent} signals reached the sleeper");
+        assert!(woke >= deadline, "woke {} ns early", deadline - woke);
     }
 
     #[test]
