@@ -16,6 +16,10 @@
 //! feedforward, Fig 5.11b). Here the observer is always told about `u_ff` and, in
 //! P-DOB-ILC, about `u_j`; the ILC never carries `u_ff` (see `ilc`).
 //!
+//! One joint's law is a [`JointController`] (with the eq (4.5) integrator,
+//! [`ConditionalIntegrator`]): [`ArmController`] runs three, the 1D tillage benchmark of
+//! section 5.3 (excavator-sim) runs one with a derivative gain.
+//!
 //! [`ArmController::step`] is the control tick: it allocates nothing, reads no clock and
 //! never outputs NaN. A non-finite, out-of-range or implausibly jumping measurement, or
 //! a bad period, latches a fault and commands neutral (0 mA: spools centred) until
@@ -359,17 +363,201 @@ impl ArmCommand {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct JointState {
-    integral_ma: f64,
+/// The conditionally frozen integrator of eq (4.5), one joint: `u_i += K_i e dt`, except
+/// while the command is at the threshold and integrating would push it further the same
+/// way (`|u_rest + u_i| ≥ u_thres` and `e · u_i ≥ 0`). The integral is kept in command
+/// units, so a gain change never kicks the output.
+///
+/// Unit-agnostic (the law is linear in its units): the arm runs it in mA on joint errors
+/// in rad, the tillage benchmark of section 5.3 in N on tool errors in m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConditionalIntegrator {
+    /// K_i, command units per (error unit · s).
+    gain_per_s: f64,
+    /// u_thres of eq (4.5), command units.
+    threshold: f64,
+    /// u_i, command units.
+    output: f64,
+}
+
+impl ConditionalIntegrator {
+    /// `gain_per_s` ≥ 0 (K_i), `threshold` > 0 (u_thres), both finite; starts at zero.
+    pub fn new(gain_per_s: f64, threshold: f64) -> Result<Self, ParamError> {
+        non_negative("ki", gain_per_s)?;
+        positive("integral_threshold", threshold)?;
+        Ok(Self {
+            gain_per_s,
+            threshold,
+            output: 0.0,
+        })
+    }
+
+    /// The integral action u_i, command units.
+    pub fn output(&self) -> f64 {
+        self.output
+    }
+
+    /// Empty the integrator (a new pass).
+    pub fn reset(&mut self) {
+        self.output = 0.0;
+    }
+
+    /// One tick: `rest` is the rest of the command the threshold is compared with
+    /// (feedforward plus feedback), `error` the tracking error, `period_s` the period it is
+    /// integrated over. Returns the new u_i. Allocation-free.
+    #[inline]
+    pub fn step(&mut self, rest: f64, error: f64, period_s: f64) -> f64 {
+        let total = rest + self.output;
+        let frozen = total.abs() >= self.threshold && error * self.output >= 0.0;
+        if !frozen {
+            self.output += self.gain_per_s * error * period_s;
+        }
+        self.output
+    }
+}
+
+/// What one joint's control law reads at a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct JointInput {
+    /// Reference q_r, rad.
+    pub reference_rad: f64,
+    /// Measurement q, rad.
+    pub measured_rad: f64,
+    /// Error rate q̇_r − q̇, rad/s: read only by a law with a derivative gain (the arm's
+    /// controllers have none and leave it 0).
+    pub error_rate_rad_per_s: f64,
+    /// Feedforward u_ff = P̂⁻¹ q_r, mA.
+    pub feedforward_ma: f64,
+    /// ILC prediction u_j, mA (read only by the ILC kinds).
+    pub ilc_ma: f64,
+}
+
+/// One joint's control law: the five controllers of the module table, the Fig 5.2 wiring
+/// of observer and prediction, the eq (4.5) integrator and the output stage. The control
+/// tick of [`ArmController`] is three of these; the 1D tillage benchmark of section 5.3
+/// (excavator-sim) runs one on its tool, with the differences as parameters: a
+/// derivative gain (its PD family emulates the flow-control valves), no output limit,
+/// and N on m where the arm has mA on rad.
+///
+/// The caller checks that the measurement and the period are finite and plausible
+/// ([`ArmController::step`] does); [`JointController::step`] allocates nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointController {
+    kind: ControllerKind,
+    kp_ma_per_rad: f64,
+    kd_ma_s_per_rad: f64,
+    limit_ma: f64,
+    integrator: ConditionalIntegrator,
     dob: Dob,
+}
+
+impl JointController {
+    /// A P-family law (no derivative gain) on model `model` (the observer's P̂), with
+    /// `gains`, observer law `dob` (used only by the DOB kinds) and output limit
+    /// `limit_ma` (> 0; `f64::INFINITY` for a plant without an output stage).
+    pub fn new(
+        kind: ControllerKind,
+        model: JointModel,
+        gains: JointGains,
+        dob: DobLaw,
+        limit_ma: f64,
+    ) -> Result<Self, ParamError> {
+        gains.validate()?;
+        if limit_ma.is_nan() || limit_ma <= 0.0 {
+            return Err(ParamError::NotPositive {
+                name: "limit_ma",
+                value: limit_ma,
+            });
+        }
+        Ok(Self {
+            kind,
+            kp_ma_per_rad: gains.kp_ma_per_rad,
+            kd_ma_s_per_rad: 0.0,
+            limit_ma,
+            integrator: ConditionalIntegrator::new(
+                gains.ki_ma_per_rad_s,
+                gains.integral_threshold_ma,
+            )?,
+            dob: Dob::new(model, dob)?,
+        })
+    }
+
+    /// The same law with derivative action `K_d ė` added to the feedback: P becomes PD,
+    /// PI PID, and so on (section 5.3). `kd_ma_s_per_rad` ≥ 0, finite; 0 is the P family.
+    pub fn with_derivative_gain(mut self, kd_ma_s_per_rad: f64) -> Result<Self, ParamError> {
+        self.kd_ma_s_per_rad = non_negative("kd_ma_s_per_rad", kd_ma_s_per_rad)?;
+        Ok(self)
+    }
+
+    pub fn kind(&self) -> ControllerKind {
+        self.kind
+    }
+
+    /// Start a pass at a measured position: integrator emptied, observer at rest there
+    /// with no estimate.
+    pub fn reset(&mut self, measured_rad: f64) {
+        self.integrator.reset();
+        self.dob.reset(measured_rad);
+    }
+
+    /// One tick over `period_s`: the command and every signal it is made of.
+    #[inline]
+    pub fn step(&mut self, input: JointInput, period_s: f64) -> JointSample {
+        let kind = self.kind;
+        let limit = self.limit_ma;
+        let q = input.measured_rad;
+        let q_r = input.reference_rad;
+        let u_ff = input.feedforward_ma;
+        let u_ilc = if kind.uses_ilc() { input.ilc_ma } else { 0.0 };
+        let d_hat = if kind.uses_dob() {
+            self.dob.estimate_ma()
+        } else {
+            0.0
+        };
+        let e = q_r - q;
+        // Without a derivative gain the rate is not read (a P law needs no rate signal).
+        let u_p = if self.kd_ma_s_per_rad == 0.0 {
+            self.kp_ma_per_rad * e
+        } else {
+            self.kp_ma_per_rad * e + self.kd_ma_s_per_rad * input.error_rate_rad_per_s
+        };
+        // Eq (4.5): freeze when the command is at the threshold and integrating would push
+        // it further the same way. The equation writes |u_p + u_i|; we count the
+        // feedforward in u_p, since what saturates is the total actuation command (the
+        // thesis's wording in section 4.2), and a PI with feedforward would otherwise wind
+        // up whenever u_ff alone saturates.
+        let u_i = if kind.uses_integral() {
+            self.integrator.step(u_ff + u_p, e, period_s)
+        } else {
+            0.0
+        };
+        let demand = u_ff + u_p + u_i - u_ilc - d_hat;
+        let valve = demand.clamp(-limit, limit);
+        if kind.uses_dob() {
+            // Fig 5.2: the observer is told the command that reached the valve plus the
+            // ILC prediction, so what it estimates is the prediction error d − u_j.
+            self.dob.step(valve + u_ilc, q, period_s);
+        }
+        JointSample {
+            reference_rad: q_r,
+            measured_rad: q,
+            feedforward_ma: u_ff,
+            feedback_ma: u_p,
+            integral_ma: u_i,
+            dob_ma: d_hat,
+            ilc_ma: u_ilc,
+            demand_ma: demand,
+            valve_ma: valve,
+            saturated: demand.abs() > limit,
+        }
+    }
 }
 
 /// The three joint controllers and the pass they are executing.
 #[derive(Debug)]
 pub struct ArmController {
     config: ControllerConfig,
-    joints: [JointState; 3],
+    joints: [JointController; 3],
     plan: Option<PassPlan>,
     sample: usize,
     last_measured_rad: Option<[f64; 3]>,
@@ -379,13 +567,16 @@ pub struct ArmController {
 impl ArmController {
     pub fn new(config: ControllerConfig) -> Result<Self, ParamError> {
         config.validate()?;
-        let mut joints = [JointState {
-            integral_ma: 0.0,
-            dob: Dob::new(config.models[0], config.dob[0])?,
-        }; 3];
-        for j in 0..3 {
-            joints[j].dob = Dob::new(config.models[j], config.dob[j])?;
-        }
+        let joint = |j: usize| {
+            JointController::new(
+                config.kind,
+                config.models[j],
+                config.gains[j],
+                config.dob[j],
+                config.limit_ma,
+            )
+        };
+        let joints = [joint(0)?, joint(1)?, joint(2)?];
         Ok(Self {
             config,
             joints,
@@ -420,9 +611,8 @@ impl ArmController {
     /// reset at the measured posture. No allocation: the previous plan (if any) is
     /// handed back so that it is dropped off the control thread.
     pub fn load(&mut self, plan: PassPlan, measured_rad: [f64; 3]) -> Option<PassPlan> {
-        for (j, state) in self.joints.iter_mut().enumerate() {
-            state.integral_ma = 0.0;
-            state.dob.reset(measured_rad[j]);
+        for (joint, &q) in self.joints.iter_mut().zip(&measured_rad) {
+            joint.reset(q);
         }
         self.sample = 0;
         self.last_measured_rad = None;
@@ -485,66 +675,99 @@ impl ArmController {
         // kick the states (the watchdogs outside handle the stall itself).
         let dt = period_s.min(5.0 * CONTROL_PERIOD_S);
         let kind = self.config.kind;
-        let limit = self.config.limit_ma;
         let mut out = ArmCommand::neutral(TickStatus::Running { sample: k }, measured_rad);
         for j in 0..3 {
-            let gains = &self.config.gains[j];
-            let state = &mut self.joints[j];
-            let q = measured_rad[j];
-            let q_r = plan.reference.q_rad[j][k];
-            let u_ff = plan.reference.feedforward_ma[j][k];
-            let u_ilc = if kind.uses_ilc() {
-                plan.ilc_ma[j][k]
-            } else {
-                0.0
+            let input = JointInput {
+                reference_rad: plan.reference.q_rad[j][k],
+                measured_rad: measured_rad[j],
+                error_rate_rad_per_s: 0.0,
+                feedforward_ma: plan.reference.feedforward_ma[j][k],
+                ilc_ma: if kind.uses_ilc() {
+                    plan.ilc_ma[j][k]
+                } else {
+                    0.0
+                },
             };
-            let d_hat = if kind.uses_dob() {
-                state.dob.estimate_ma()
-            } else {
-                0.0
-            };
-            let e = q_r - q;
-            let u_p = gains.kp_ma_per_rad * e;
-            if kind.uses_integral() {
-                // Eq (4.5): freeze when the command is at the threshold and integrating
-                // would push it further the same way. The equation writes |u_p + u_i|; we
-                // count the feedforward in u_p, since what saturates is the total
-                // actuation command (the thesis's wording in section 4.2), and a PI with
-                // feedforward would otherwise wind up whenever u_ff alone saturates.
-                let total = u_ff + u_p + state.integral_ma;
-                let frozen =
-                    total.abs() >= gains.integral_threshold_ma && e * state.integral_ma >= 0.0;
-                if !frozen {
-                    state.integral_ma += gains.ki_ma_per_rad_s * e * dt;
-                }
-            }
-            let u_i = if kind.uses_integral() {
-                state.integral_ma
-            } else {
-                0.0
-            };
-            let demand = u_ff + u_p + u_i - u_ilc - d_hat;
-            let valve = demand.clamp(-limit, limit);
-            if kind.uses_dob() {
-                // Fig 5.2: the observer is told the command that reached the valve plus the
-                // ILC prediction, so what it estimates is the prediction error d − u_j.
-                state.dob.step(valve + u_ilc, q, dt);
-            }
-            out.valve_ma[j] = valve;
-            out.joints[j] = JointSample {
-                reference_rad: q_r,
-                measured_rad: q,
-                feedforward_ma: u_ff,
-                feedback_ma: u_p,
-                integral_ma: u_i,
-                dob_ma: d_hat,
-                ilc_ma: u_ilc,
-                demand_ma: demand,
-                valve_ma: valve,
-                saturated: demand.abs() > limit,
-            };
+            let sample = self.joints[j].step(input, dt);
+            out.valve_ma[j] = sample.valve_ma;
+            out.joints[j] = sample;
         }
         self.sample += 1;
         out
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn law(kind: ControllerKind) -> JointController {
+        let joint = Joint::Boom;
+        let dob = DobLaw::Linear(LinearDobGains::thesis(joint));
+        JointController::new(
+            kind,
+            JointModel::thesis(joint),
+            JointGains::thesis(joint),
+            dob,
+            VALVE_LIMIT_MA,
+        )
+        .expect("thesis parameters are valid")
+    }
+
+    fn input(error_rad: f64, error_rate_rad_per_s: f64) -> JointInput {
+        JointInput {
+            reference_rad: error_rad,
+            error_rate_rad_per_s,
+            ..JointInput::default()
+        }
+    }
+
+    /// A P law reads no rate (a NaN there is harmless); with K_d it adds `K_d ė`.
+    #[test]
+    fn derivative_gain_turns_p_into_pd() {
+        let mut p = law(ControllerKind::P);
+        let s = p.step(input(0.01, f64::NAN), CONTROL_PERIOD_S);
+        assert_eq!(s.feedback_ma, 157.0 * 0.01);
+        let mut pd = law(ControllerKind::P).with_derivative_gain(20.0).unwrap();
+        let s = pd.step(input(0.01, 0.05), CONTROL_PERIOD_S);
+        assert!((s.feedback_ma - (157.0 * 0.01 + 20.0 * 0.05)).abs() < 1e-12);
+        assert!(law(ControllerKind::P).with_derivative_gain(-1.0).is_err());
+    }
+
+    /// Eq (4.5) on its own: integrates below the threshold, freezes at it while the error
+    /// would push further, unwinds when the error reverses.
+    #[test]
+    fn conditional_integrator_freezes_at_the_threshold() {
+        let mut i = ConditionalIntegrator::new(100.0, 10.0).unwrap();
+        assert!((i.step(0.0, 0.1, 0.1) - 1.0).abs() < 1e-12);
+        let before = i.output();
+        assert_eq!(i.step(9.5, 0.1, 0.1), before, "frozen: |9.5 + 1| ≥ 10");
+        assert!(i.step(9.5, -0.1, 0.1).abs() < 1e-12, "unwinds");
+        i.reset();
+        assert_eq!(i.output(), 0.0);
+        assert!(ConditionalIntegrator::new(1.0, 0.0).is_err());
+        assert!(ConditionalIntegrator::new(f64::NAN, 1.0).is_err());
+    }
+
+    /// No output stage: an infinite limit passes the demand through; a NaN one is refused.
+    #[test]
+    fn infinite_limit_means_no_saturation() {
+        let joint = Joint::Boom;
+        let make = |limit_ma: f64| {
+            JointController::new(
+                ControllerKind::P,
+                JointModel::thesis(joint),
+                JointGains::thesis(joint),
+                DobLaw::Linear(LinearDobGains::thesis(joint)),
+                limit_ma,
+            )
+        };
+        let mut free = make(f64::INFINITY).unwrap();
+        let s = free.step(input(1.0, 0.0), CONTROL_PERIOD_S);
+        assert_eq!(s.valve_ma, 157.0);
+        assert!(!s.saturated);
+        assert!(make(f64::NAN).is_err());
+        assert!(make(0.0).is_err());
     }
 }
