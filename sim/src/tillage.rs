@@ -34,10 +34,12 @@
 //! # Timing and the other choices
 //! The thesis leaves these open; they are fixed here, once, for every controller:
 //! - Pass: 0 → 3 m in 10 s, raised-cosine acceleration over the first and last second,
-//!   1/3 m/s between; 100 Hz control (1001 samples per pass, the same every iteration);
-//!   plant integrated exactly (matrix exponential) over 2 sub-steps per period with
-//!   the stiction re-evaluated at each (1.7 mm of travel, under a tenth of the
-//!   narrowest kernel; the ranges agree with 10 sub-steps to 0.01 cm).
+//!   1/3 m/s between; 100 Hz control (1001 samples of motion per pass, the same every
+//!   iteration), then 0.5 s held at 3 m so that the record ends with the tool still
+//!   (`settle_s`, 50 samples, see ILC below; not in the metric); plant integrated
+//!   exactly (matrix exponential) over 2 sub-steps per period with the stiction
+//!   re-evaluated at each (1.7 mm of travel, under a tenth of the narrowest kernel; the
+//!   ranges agree with 10 sub-steps to 0.01 cm).
 //! - PID: K_i = 16 000 N/(m·s). Section 5.3 raises K_i for a fast response to a step
 //!   disturbance, bounded by the compliance. Here the Routh bound is 62 500 (see
 //!   [`pid_integral_gain_bound`]); the integral of the absolute error after a 200 N step
@@ -46,11 +48,19 @@
 //!   u_tres of eq (4.5): 400 N, the largest stiction a field reaches at +3σ ("the
 //!   maximum actuator output" the task needs; there is no actuator saturation, the
 //!   thesis implies none for this simulation).
-//! - DOB: all four observer poles at −15 rad/s, which settles a step estimate within 2 %
-//!   in 0.55 s: the thesis's observers settle in about 0.5 s (Fig 4.9, section 4.3).
-//! - ILC: Q = 1 (Assumption 5.1); a 2nd-order zero-phase 3 Hz Butterworth Q-filter
-//!   (section 5.4.2) is available in the config; it moves the per-controller means by
-//!   a few per cent at most.
+//! - Model P̂ of the controllers: [`TillageConfig::model`], the first-order lag of eq
+//!   (3.1) with the plant's static gain and mean delay (K_v = ω_f/k = 0.8 mm/s per N,
+//!   τ = m ω_f/k = 0.04 s); it leaves out the compliance mode.
+//! - DOB: the linear observer of eq (4.9) on P̂, its three error poles at −15 rad/s
+//!   ([`TillageConfig::dob_gains`]), which settles a step estimate within 2 % in 0.55 s
+//!   on this plant: the thesis's observers settle in about 0.5 s (Fig 4.9, section 4.3).
+//! - ILC: the 2nd-order zero-phase 3 Hz Butterworth Q-filter of section 5.4.2 (the
+//!   product's default, `QFilter::default()`). Q = 1 (Assumption 5.1) is for an ideal
+//!   inverse; with P̂ the estimate is wrong near the compliance mode (25 rad/s, 4 Hz),
+//!   and without the filter that error grows from pass to pass (Remark 1): on each of
+//!   the 31 high-predictability fields (σ_y ≥ 8 passes) of 100 spread over the grid,
+//!   PD-DOB-ILC's pass 10 is over 1.5 times its best pass (with the filter: none).
+//!   `q_filter_cutoff_hz: None` gives Q = 1.
 //! - Force loop ω_f = 25 rad/s (see Plant).
 //!
 //! # Plant (Fig 5.7 a)
@@ -82,42 +92,51 @@
 //! position and velocity `x_ref + δx`, `ẋ_ref + δv`.
 //!
 //! # Controllers (Table 5.1)
-//! All output a force demand deviation (N), at 100 Hz, held between ticks:
-//! - **PD**: `K_p e + K_d ė` (e = −δx, ė = −δv).
-//! - **PID**: PD plus `K_i ∫e` with the conditionally frozen integrator of eq (4.5).
-//! - **PD-DOB**: PD minus a disturbance observer's estimate. The observer (the analogue
-//!   of eq 4.6/4.9 for this plant) is a Luenberger current estimator of the free-motion
-//!   model *including the spring and the force loop*, state [δx, δv, δF, d], measuring
-//!   position, fed the force demand; all four error poles at `−dob_pole_rad_per_s`.
-//! - **PD-ILC**: PD minus the plant-inversion ILC prediction (eq 5.1 analogue).
-//! - **PD-DOB-ILC**: Fig 5.2 wiring: the DOB is fed the demand *plus* the ILC prediction
-//!   (what the feedback side alone asked for), so it estimates only the prediction error
-//!   `d − u_j` and never fights the prediction.
+//! The benchmark runs the product's code: each controller is control-core's per-joint law
+//! ([`JointController`], the one [`control_core::controller::ArmController`] runs three
+//! of) and its ILC update ([`control_core::ilc::disturbance_estimate`]), in N on m where
+//! the arm has mA on rad. What differs from the arm is parameters: the derivative gain
+//! K_d that makes P the PD (section 5.3: it emulates the flow-control valves), no output
+//! limit, and the model P̂ and gains above. All output a force demand deviation (N), at
+//! 100 Hz, held between ticks ([`TillageController::kind`] names the arm's controller):
+//! - **PD** (P): `K_p e + K_d ė` (e = −δx, ė = −δv).
+//! - **PID** (PI): PD plus the conditionally frozen integrator of eq (4.5).
+//! - **PD-DOB** (P-DOB): PD minus the estimate d̂ of the observer of eq (4.9) on P̂,
+//!   measuring position, fed the demand it sent.
+//! - **PD-ILC** (P-ILC): PD minus the prediction u_j learned from the previous pass.
+//! - **PD-DOB-ILC** (P-DOB-ILC): Fig 5.2 wiring: the DOB is fed the demand *plus* the
+//!   ILC prediction (what the feedback side alone asked for), so it estimates only the
+//!   prediction error `d − u_j` and never fights the prediction.
 //!
-//! The ILC update uses the ideal estimate of Assumption 5.1: the disturbance history of
-//! pass j is recovered exactly (the period mean of the force the field exerted) and
-//! referred to the plant input through the inverse of the actuator's force loop,
-//! `u_{j+1} = Q[(1 + s/ω_f) d_j]` (the transfer from demand to tool is that from tool
-//! force times `ω_f/(s + ω_f)`), with an optional zero-phase Butterworth Q-filter. It is
-//! reset to zero for every new field.
+//! The ILC update is eq (5.1) as the product runs it: from the pass's measured δx and the
+//! demand v it sent, `u_{j+1} = Q (P̂⁻¹ y_j − v_j)`, the disturbance referred to the
+//! demand (Assumption 5.1 does not hold: P̂ is not the plant, Remark 2). The inverse
+//! takes the tool at rest beyond the record; a record that stopped at the end of the
+//! motion would leave the last demands' effect (the spring and force loop lag them by
+//! tens of ms) out of it, and PD-DOB-ILC's prediction grows at the end of the pass from
+//! pass to pass, hence the settle. It is reset to zero for every new field.
 //!
 //! # Metric
 //! The RMS tracking error of a controller on a field is the RMS of the x error over the
-//! passes 2 … N, i.e. every pass that runs with a prediction learned from the previous
-//! one (with N = 1, pass 1). Pass 1 of PD-ILC *is* PD and pass 1 of PD-DOB-ILC is
-//! PD-DOB; including it would cap PD-ILC's best case at √(1/N) of the PD error, while
-//! the thesis reports PD-ILC's best case better than PD-DOB's (Fig 5.8 f).
+//! motion of passes 2 … N (the settle left out), i.e. every pass that runs with a
+//! prediction learned from the previous one (with N = 1, pass 1). Pass 1 of PD-ILC *is*
+//! PD and pass 1 of PD-DOB-ILC is PD-DOB; including it would cap PD-ILC's best case at
+//! √(1/N) of the PD error, while the thesis reports PD-ILC's best case better than
+//! PD-DOB's (Fig 5.8 f).
 //!
 //! Pure and IO-free; no threads (the CLI parallelises over fields).
 
-use nalgebra::{Matrix3, Matrix4, Matrix5, RowVector4, Vector3, Vector4};
+use nalgebra::{Matrix3, Matrix5, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
+use control_core::JointModel;
+use control_core::controller::{ControllerKind, JointController, JointGains, JointInput};
+use control_core::dob::{DobLaw, LinearDobGains};
 use control_core::error::{ParamError, finite, non_negative, positive};
-use control_core::filter::Butterworth;
+use control_core::ilc::{QFilter, disturbance_estimate};
 
 /// Tool mass of section 5.3, kg.
 pub const TOOL_MASS_KG: f64 = 50.0;
@@ -184,12 +203,24 @@ impl TillageController {
         self as usize
     }
 
+    /// The arm's controller this one is with derivative action added (section 5.3): PD
+    /// is P, PID is PI, and so on. The benchmark runs that controller's law.
+    pub fn kind(self) -> ControllerKind {
+        match self {
+            TillageController::Pd => ControllerKind::P,
+            TillageController::Pid => ControllerKind::Pi,
+            TillageController::PdDob => ControllerKind::PDob,
+            TillageController::PdIlc => ControllerKind::PIlc,
+            TillageController::PdDobIlc => ControllerKind::PDobIlc,
+        }
+    }
+
     pub fn uses_dob(self) -> bool {
-        matches!(self, TillageController::PdDob | TillageController::PdDobIlc)
+        self.kind().uses_dob()
     }
 
     pub fn uses_ilc(self) -> bool {
-        matches!(self, TillageController::PdIlc | TillageController::PdDobIlc)
+        self.kind().uses_ilc()
     }
 }
 
@@ -211,10 +242,11 @@ pub struct TillageConfig {
     pub ki_n_per_m_s: f64,
     /// u_tres of the conditionally frozen integrator, eq (4.5), N.
     pub anti_windup_threshold_n: f64,
-    /// The four observer error poles sit at −this, rad/s.
+    /// The three error poles of the linear observer (eq 4.9) on the model P̂ sit at
+    /// −this, rad/s.
     pub dob_pole_rad_per_s: f64,
-    /// Cut-off of the 2nd-order zero-phase Butterworth Q-filter of the ILC, Hz; `None`
-    /// for Q = 1 (Assumption 5.1).
+    /// Cut-off of the 2nd-order zero-phase Butterworth Q-filter of the ILC (eq 5.1), Hz;
+    /// `None` for Q = 1.
     pub q_filter_cutoff_hz: Option<f64>,
     /// Stiction scale (mean d_stiction), N: the one free calibration.
     pub stiction_scale_n: f64,
@@ -226,6 +258,11 @@ pub struct TillageConfig {
     pub pass_duration_s: f64,
     /// Duration of the raised-cosine acceleration (and deceleration) of the reference, s.
     pub ramp_s: f64,
+    /// After the motion the reference holds at the end of the pass this long, s: the
+    /// tool settles and the pass's record ends still, as the ILC update of eq (5.1)
+    /// assumes of a pass (its inverse takes the plant at rest beyond the record). Not
+    /// part of the metric, which is the motion's.
+    pub settle_s: f64,
     /// Control period, s.
     pub period_s: f64,
     /// Plant integration sub-steps per control period.
@@ -250,12 +287,13 @@ impl TillageConfig {
             ki_n_per_m_s: 16_000.0,
             anti_windup_threshold_n: 400.0,
             dob_pole_rad_per_s: 15.0,
-            q_filter_cutoff_hz: None,
+            q_filter_cutoff_hz: Some(3.0),
             stiction_scale_n: 200.0,
             stiction_variation: 1.0 / 3.0,
             pass_length_m: 3.0,
             pass_duration_s: 10.0,
             ramp_s: 1.0,
+            settle_s: 0.5,
             period_s: control_core::CONTROL_PERIOD_S,
             substeps: 2,
             cell_m: 0.01,
@@ -263,14 +301,85 @@ impl TillageConfig {
         }
     }
 
+    /// The controllers' model P̂ of the tool in free motion (eq 3.1 read in N and m):
+    /// force demand to tool velocity as a first-order lag `K_v / (τ s + 1)`. The plant's
+    /// is `ω_f / (m s² + m ω_f s + k)` = `(ω_f/k) / ((m/k) s² + (m ω_f/k) s + 1)`: the lag
+    /// keeps its static gain, `K_v = ω_f / k` (m/s per N), and its mean delay,
+    /// `τ = m ω_f / k` (0.04 s), and drops the compliance mode — the same kind of model
+    /// error the arm's first-order joint models make. The field names of [`JointModel`]
+    /// say rad/s per mA: here read m/s per N.
+    pub fn model(&self) -> JointModel {
+        let k = self.spring_n_per_m();
+        JointModel {
+            kv_rad_per_s_per_ma: self.force_loop_rad_per_s / k,
+            tau_s: self.tool_mass_kg * self.force_loop_rad_per_s / k,
+        }
+    }
+
+    /// Gains of the linear observer of eq (4.9) on [`TillageConfig::model`] with its
+    /// three error poles at `−dob_pole_rad_per_s`: the error polynomial
+    /// `τ s³ + (L1 τ + 1) s² + (L2 τ + L1) s + K_v L3` set to `τ (s + p)³`.
+    /// L1 is positive only for `p > 1/(3τ)`; validation refuses slower poles.
+    pub fn dob_gains(&self) -> LinearDobGains {
+        let JointModel {
+            kv_rad_per_s_per_ma: kv,
+            tau_s: tau,
+        } = self.model();
+        let p = self.dob_pole_rad_per_s;
+        let l1 = 3.0 * p - 1.0 / tau;
+        LinearDobGains {
+            l1_per_s: l1,
+            l2_per_s2: 3.0 * p * p - l1 / tau,
+            l3_ma_per_rad_s: p * p * p * tau / kv,
+        }
+    }
+
+    /// The Q-filter of the ILC update (eq 5.1).
+    pub fn q_filter(&self) -> QFilter {
+        match self.q_filter_cutoff_hz {
+            Some(cutoff_hz) => QFilter::Butterworth {
+                order: 2,
+                cutoff_hz,
+            },
+            None => QFilter::Identity,
+        }
+    }
+
+    /// The law of `controller` as control-core runs it: K_p, K_d, the K_i and u_tres of
+    /// eq (4.5), the observer of [`TillageConfig::dob_gains`] on [`TillageConfig::model`],
+    /// no output limit (the benchmark's actuator does not saturate).
+    pub fn joint_controller(
+        &self,
+        controller: TillageController,
+    ) -> Result<JointController, ParamError> {
+        let gains = JointGains {
+            kp_ma_per_rad: self.kp_n_per_m,
+            ki_ma_per_rad_s: self.ki_n_per_m_s,
+            integral_threshold_ma: self.anti_windup_threshold_n,
+        };
+        JointController::new(
+            controller.kind(),
+            self.model(),
+            gains,
+            DobLaw::Linear(self.dob_gains()),
+            f64::INFINITY,
+        )?
+        .with_derivative_gain(self.kd_n_s_per_m)
+    }
+
     /// Spring stiffness k = m ω², N/m.
     pub fn spring_n_per_m(&self) -> f64 {
         self.tool_mass_kg * self.compliance_rad_per_s * self.compliance_rad_per_s
     }
 
-    /// Samples of one pass (both ends included).
+    /// Samples of one pass's motion (both ends included): what the metric covers.
     pub fn samples_per_pass(&self) -> usize {
         (self.pass_duration_s / self.period_s).round() as usize + 1
+    }
+
+    /// Samples a pass records: the motion, then the settle at the end.
+    pub fn recorded_samples_per_pass(&self) -> usize {
+        self.samples_per_pass() + (self.settle_s / self.period_s).round() as usize
     }
 
     /// Field cells along x (both ends of the pass included).
@@ -287,11 +396,21 @@ impl TillageConfig {
         non_negative("ki_n_per_m_s", self.ki_n_per_m_s)?;
         positive("anti_windup_threshold_n", self.anti_windup_threshold_n)?;
         positive("dob_pole_rad_per_s", self.dob_pole_rad_per_s)?;
+        let slowest_pole = 1.0 / (3.0 * self.model().tau_s);
+        if self.dob_pole_rad_per_s <= slowest_pole {
+            return Err(ParamError::OutOfRange {
+                name: "dob_pole_rad_per_s (L1 of eq 4.9 must be positive)",
+                value: self.dob_pole_rad_per_s,
+                min: slowest_pole,
+                max: f64::INFINITY,
+            });
+        }
         non_negative("stiction_scale_n", self.stiction_scale_n)?;
         non_negative("stiction_variation", self.stiction_variation)?;
         positive("pass_length_m", self.pass_length_m)?;
         positive("pass_duration_s", self.pass_duration_s)?;
         positive("ramp_s", self.ramp_s)?;
+        non_negative("settle_s", self.settle_s)?;
         if self.ramp_s * 2.0 > self.pass_duration_s {
             return Err(ParamError::OutOfRange {
                 name: "ramp_s",
@@ -322,7 +441,7 @@ impl TillageConfig {
             });
         }
         if let Some(cutoff_hz) = self.q_filter_cutoff_hz {
-            Butterworth::lowpass(2, cutoff_hz, 1.0 / self.period_s)?;
+            control_core::filter::Butterworth::lowpass(2, cutoff_hz, 1.0 / self.period_s)?;
         }
         Ok(())
     }
@@ -719,7 +838,8 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// The reference pass: 0 → `pass_length_m` in `pass_duration_s`, raised-cosine
-/// acceleration over `ramp_s` at both ends, constant speed between.
+/// acceleration over `ramp_s` at both ends, constant speed between, then held at the end
+/// for `settle_s`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TillageReference {
     pub position_m: Vec<f64>,
@@ -730,7 +850,7 @@ pub struct TillageReference {
 impl TillageReference {
     pub fn generate(config: &TillageConfig) -> Result<Self, ParamError> {
         config.validate()?;
-        let n = config.samples_per_pass();
+        let n = config.recorded_samples_per_pass();
         let mut r = Self {
             position_m: Vec::with_capacity(n),
             velocity_m_per_s: Vec::with_capacity(n),
@@ -776,22 +896,35 @@ fn reference_at(config: &TillageConfig, t_s: f64) -> (f64, f64, f64) {
     }
 }
 
-/// What one pass of one controller recorded, one entry per control tick.
+/// What one pass of one controller recorded, one entry per control tick: the motion's
+/// ticks, then the settle's.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct PassTrace {
+    /// Ticks of the motion (the first ones), the span of the metric.
+    pub motion_samples: usize,
     /// Tracking error x_ref − x, m.
     pub error_m: Vec<f64>,
+    /// Its rate ẋ_ref − ẋ (what the derivative gain acts on), m/s.
+    pub error_rate_m_per_s: Vec<f64>,
     /// Mean disturbance force over each control period (what the field did), N.
     pub disturbance_n: Vec<f64>,
     /// Observer estimate used at each tick (0 without DOB), N.
     pub estimate_n: Vec<f64>,
     /// ILC prediction applied at each tick (0 without ILC), N.
     pub prediction_n: Vec<f64>,
+    /// Force demand deviation the controller sent at each tick (held over the period), N.
+    pub demand_n: Vec<f64>,
 }
 
 impl PassTrace {
+    /// RMS error over the motion, m.
     pub fn rms_m(&self) -> f64 {
-        rms(&self.error_m)
+        rms(self.motion_error_m())
+    }
+
+    /// The error over the motion (the settle left out), m.
+    pub fn motion_error_m(&self) -> &[f64] {
+        &self.error_m[..self.motion_samples.min(self.error_m.len())]
     }
 }
 
@@ -849,7 +982,8 @@ pub fn summarize(results: &[FieldResult]) -> Result<[RmsRange; 5], ParamError> {
     }))
 }
 
-/// The simulator: plant and observer discretised once, reference precomputed.
+/// The simulator: plant discretised once, reference precomputed, the five controllers'
+/// laws (control-core's [`JointController`]) built once.
 #[derive(Debug, Clone)]
 pub struct Tillage {
     config: TillageConfig,
@@ -858,24 +992,17 @@ pub struct Tillage {
     sub_phi: Matrix3<f64>,
     sub_gamma_u: Vector3<f64>,
     sub_gamma_d: Vector3<f64>,
-    /// Observer model [δx, δv, δF, d] over one control period.
-    obs_phi: Matrix4<f64>,
-    obs_gamma: Vector4<f64>,
-    /// Current-estimator gain.
-    obs_gain: Vector4<f64>,
-    q_filter: Option<Butterworth>,
-}
-
-/// The observer's running state.
-#[derive(Debug, Clone, Copy)]
-struct Observer {
-    predicted: Vector4<f64>,
+    /// The law of each controller, in the order of [`TillageController::ALL`].
+    controllers: [JointController; 5],
+    /// P̂ of the ILC update, eq (5.1).
+    model: JointModel,
+    q_filter: QFilter,
 }
 
 impl Tillage {
-    /// Validates the config, discretises plant (per sub-step) and observer model (per
-    /// control period) exactly (matrix exponential), places the observer poles
-    /// (Ackermann) and checks the PD and PID closed loops are stable.
+    /// Validates the config, discretises the plant per sub-step exactly (matrix
+    /// exponential), builds the controllers' laws and checks the PD and PID closed loops
+    /// are stable.
     pub fn new(config: TillageConfig) -> Result<Self, ParamError> {
         config.validate()?;
         let reference = TillageReference::generate(&config)?;
@@ -901,28 +1028,24 @@ impl Tillage {
             )
         };
         let (sub_phi, sub_gamma_u, sub_gamma_d) = zoh(config.period_s / config.substeps as f64);
-        let (phi, gamma_u, gamma_d) = zoh(config.period_s);
-        let mut obs_phi = Matrix4::<f64>::identity();
-        obs_phi.fixed_view_mut::<3, 3>(0, 0).copy_from(&phi);
-        obs_phi.fixed_view_mut::<3, 1>(0, 3).copy_from(&gamma_d);
-        let obs_gamma = Vector4::new(gamma_u[0], gamma_u[1], gamma_u[2], 0.0);
-        let pole_z = (-config.dob_pole_rad_per_s * config.period_s).exp();
-        let obs_gain = current_estimator_gain(&obs_phi, pole_z)?;
         check_closed_loops(&config)?;
-        let q_filter = match config.q_filter_cutoff_hz {
-            Some(cutoff_hz) => Some(Butterworth::lowpass(2, cutoff_hz, 1.0 / config.period_s)?),
-            None => None,
-        };
+        let law = |c: TillageController| config.joint_controller(c);
+        let controllers = [
+            law(TillageController::Pd)?,
+            law(TillageController::Pid)?,
+            law(TillageController::PdDob)?,
+            law(TillageController::PdIlc)?,
+            law(TillageController::PdDobIlc)?,
+        ];
         Ok(Self {
             config,
             reference,
             sub_phi,
             sub_gamma_u,
             sub_gamma_d,
-            obs_phi,
-            obs_gamma,
-            obs_gain,
-            q_filter,
+            controllers,
+            model: config.model(),
+            q_filter: config.q_filter(),
         })
     }
 
@@ -941,32 +1064,59 @@ impl Tillage {
         field: &StictionField,
         controller: TillageController,
     ) -> Result<ControllerRun, ParamError> {
-        self.check_field(field)?;
-        let n = self.config.samples_per_pass();
-        let mut prediction = vec![0.0; n];
         let mut pass_rms_m = Vec::with_capacity(self.config.iterations);
         let mut sum_sq = 0.0;
         let mut count = 0usize;
+        let single = self.config.iterations == 1;
+        self.iterate(field, controller, |pass, trace| {
+            pass_rms_m.push(trace.rms_m());
+            if pass >= 1 || single {
+                let motion = trace.motion_error_m();
+                sum_sq += motion.iter().map(|e| e * e).sum::<f64>();
+                count += motion.len();
+            }
+        })?;
+        Ok(ControllerRun {
+            controller,
+            pass_rms_m,
+            rms_m: (sum_sq / count.max(1) as f64).sqrt(),
+        })
+    }
+
+    /// What [`Tillage::run`] simulates, pass by pass: every signal of every pass.
+    pub fn passes(
+        &self,
+        field: &StictionField,
+        controller: TillageController,
+    ) -> Result<Vec<PassTrace>, ParamError> {
+        let mut traces = Vec::with_capacity(self.config.iterations);
+        self.iterate(field, controller, |_, trace| traces.push(trace.clone()))?;
+        Ok(traces)
+    }
+
+    /// The passes of `controller` on `field`, each handed to `each(pass, trace)`, with the
+    /// ILC update (eq 5.1) between them.
+    fn iterate(
+        &self,
+        field: &StictionField,
+        controller: TillageController,
+        mut each: impl FnMut(usize, &PassTrace),
+    ) -> Result<(), ParamError> {
+        self.check_field(field)?;
+        let n = self.config.recorded_samples_per_pass();
+        let mut prediction = vec![0.0; n];
         for pass in 0..self.config.iterations {
             let row = field.row_n(pass);
             let trace = self.simulate_pass(controller, &prediction, |x_m, v_m_per_s, applied_n| {
                 let magnitude_n = interpolate(row, x_m / field.cell_m);
                 stiction(magnitude_n, v_m_per_s, applied_n)
             });
-            pass_rms_m.push(trace.rms_m());
-            if pass >= 1 || self.config.iterations == 1 {
-                sum_sq += trace.error_m.iter().map(|e| e * e).sum::<f64>();
-                count += trace.error_m.len();
-            }
+            each(pass, &trace);
             if controller.uses_ilc() {
-                prediction = self.ilc_update(&trace.disturbance_n)?;
+                prediction = self.ilc_update(&trace)?;
             }
         }
-        Ok(ControllerRun {
-            controller,
-            pass_rms_m,
-            rms_m: (sum_sq / count.max(1) as f64).sqrt(),
-        })
+        Ok(())
     }
 
     /// All five controllers on `field`.
@@ -990,7 +1140,7 @@ impl Tillage {
         controller: TillageController,
         force_n: impl Fn(f64) -> f64,
     ) -> PassTrace {
-        let zeros = vec![0.0; self.config.samples_per_pass()];
+        let zeros = vec![0.0; self.config.recorded_samples_per_pass()];
         let h = self.config.period_s / self.config.substeps as f64;
         let mut sub = 0usize;
         self.simulate_pass(controller, &zeros, |_, _, _| {
@@ -1011,30 +1161,18 @@ impl Tillage {
         Ok(())
     }
 
-    /// eq (5.1) under Assumption 5.1: the next prediction is the recovered disturbance of
-    /// this pass referred to the force demand, `(1 + s/ω_f) d_j`, then Q-filtered.
-    fn ilc_update(&self, disturbance_n: &[f64]) -> Result<Vec<f64>, ParamError> {
-        let n = disturbance_n.len();
-        let lead_s = 1.0 / self.config.force_loop_rad_per_s;
-        let t = self.config.period_s;
-        let raw: Vec<f64> = (0..n)
-            .map(|k| {
-                let derivative = if n < 2 {
-                    0.0
-                } else if k == 0 {
-                    (disturbance_n[1] - disturbance_n[0]) / t
-                } else if k == n - 1 {
-                    (disturbance_n[n - 1] - disturbance_n[n - 2]) / t
-                } else {
-                    (disturbance_n[k + 1] - disturbance_n[k - 1]) / (2.0 * t)
-                };
-                disturbance_n[k] + lead_s * derivative
-            })
-            .collect();
-        match &self.q_filter {
-            Some(q) => q.filtfilt(&raw),
-            None => Ok(raw),
-        }
+    /// Eq (5.1), control-core's update: the next prediction is what P̂⁻¹ says the tool's
+    /// measured motion took, less the demand that was sent, `Q (P̂⁻¹ y_j − v_j)`.
+    fn ilc_update(&self, trace: &PassTrace) -> Result<Vec<f64>, ParamError> {
+        // The measured deviation δx is the negated error (x_ref − x).
+        let measured_m: Vec<f64> = trace.error_m.iter().map(|e| -e).collect();
+        disturbance_estimate(
+            &self.model,
+            &measured_m,
+            &trace.demand_n,
+            self.config.period_s,
+            &self.q_filter,
+        )
     }
 
     /// The core loop. `disturbance(x_m, v_m_per_s, applied_n)` returns the force on the
@@ -1047,61 +1185,47 @@ impl Tillage {
         mut disturbance: impl FnMut(f64, f64, f64) -> (f64, bool),
     ) -> PassTrace {
         let c = &self.config;
-        let n = c.samples_per_pass();
+        let n = c.recorded_samples_per_pass();
         let m = c.tool_mass_kg;
         let substeps = c.substeps;
         let mut trace = PassTrace {
+            motion_samples: c.samples_per_pass(),
             error_m: Vec::with_capacity(n),
+            error_rate_m_per_s: Vec::with_capacity(n),
             disturbance_n: Vec::with_capacity(n),
             estimate_n: Vec::with_capacity(n),
             prediction_n: Vec::with_capacity(n),
+            demand_n: Vec::with_capacity(n),
         };
         let mut z = Vector3::<f64>::zeros(); // [δx, δv, δF]
-        let mut integral_m_s = 0.0;
-        let mut observer = Observer {
-            predicted: Vector4::zeros(),
-        };
+        // The tool starts each pass at rest on the reference: integrator empty, observer
+        // at rest with no estimate.
+        let mut law = self.controllers[controller.index()];
+        law.reset(0.0);
         let ref_x = &self.reference.position_m;
         let ref_v = &self.reference.velocity_m_per_s;
         let ref_a = &self.reference.acceleration_m_per_s2;
         for k in 0..n {
-            // Measure, estimate, command (all deviations from the reference).
-            let error_m = -z[0];
-            let error_rate_m_per_s = -z[1];
-            let mut demand_n = c.kp_n_per_m * error_m + c.kd_n_s_per_m * error_rate_m_per_s;
-            if controller == TillageController::Pid {
-                // eq (4.5): freeze the integrator while the command is beyond the
-                // threshold and integrating would push it further.
-                let integral_n = c.ki_n_per_m_s * integral_m_s;
-                let frozen = (demand_n + integral_n).abs() >= c.anti_windup_threshold_n
-                    && error_m * integral_n >= 0.0;
-                if !frozen {
-                    integral_m_s += error_m * c.period_s;
-                }
-                demand_n += c.ki_n_per_m_s * integral_m_s;
-            }
-            let predicted_n = if controller.uses_ilc() {
-                prediction_n.get(k).copied().unwrap_or(0.0)
-            } else {
-                0.0
-            };
-            let estimate_n = if controller.uses_dob() {
-                let corrected = observer.predicted + self.obs_gain * (z[0] - observer.predicted[0]);
-                observer.predicted = corrected;
-                corrected[3]
-            } else {
-                0.0
-            };
-            demand_n -= predicted_n + estimate_n;
-            // Fig 5.2: the observer is told the demand plus the prediction, so the part
-            // of the disturbance the prediction removes is not in its estimate.
-            if controller.uses_dob() {
-                observer.predicted =
-                    self.obs_phi * observer.predicted + self.obs_gamma * (demand_n + predicted_n);
-            }
-            trace.error_m.push(error_m);
-            trace.estimate_n.push(estimate_n);
-            trace.prediction_n.push(predicted_n);
+            // Measure and command, in deviations from the reference (Assumption 4.1: the
+            // reference itself needs no feedback, its feedforward is exact and not shown).
+            // The law is control-core's: PD feedback, eq (4.5), the observer fed the demand
+            // plus the prediction (Fig 5.2), the prediction subtracted.
+            let sample = law.step(
+                JointInput {
+                    reference_rad: 0.0,
+                    measured_rad: z[0],
+                    error_rate_rad_per_s: -z[1],
+                    feedforward_ma: 0.0,
+                    ilc_ma: prediction_n.get(k).copied().unwrap_or(0.0),
+                },
+                c.period_s,
+            );
+            let demand_n = sample.valve_ma;
+            trace.error_m.push(-z[0]);
+            trace.error_rate_m_per_s.push(-z[1]);
+            trace.estimate_n.push(sample.dob_ma);
+            trace.prediction_n.push(sample.ilc_ma);
+            trace.demand_n.push(demand_n);
 
             // Plant over one control period, demand held.
             let mut d_sum_n = 0.0;
@@ -1152,25 +1276,6 @@ fn stiction(magnitude_n: f64, v_m_per_s: f64, applied_n: f64) -> (f64, bool) {
     } else {
         (-applied_n.signum() * magnitude_n, false)
     }
-}
-
-/// Current-estimator gain placing all four eigenvalues of `(I − L C) Φ` at `pole_z`
-/// (Ackermann's formula on the pair (Φ, CΦ)), C = [1 0 0 0].
-fn current_estimator_gain(phi: &Matrix4<f64>, pole_z: f64) -> Result<Vector4<f64>, ParamError> {
-    let c = RowVector4::new(1.0, 0.0, 0.0, 0.0);
-    let c_phi = c * phi;
-    let mut obs = Matrix4::<f64>::zeros();
-    let mut row = c_phi;
-    for i in 0..4 {
-        obs.set_row(i, &row);
-        row *= phi;
-    }
-    let inv = obs.try_inverse().ok_or(ParamError::Degenerate(
-        "tillage observer model is not observable",
-    ))?;
-    let shifted = phi - Matrix4::identity() * pole_z;
-    let char_poly = shifted * shifted * shifted * shifted;
-    Ok(char_poly * inv * Vector4::new(0.0, 0.0, 0.0, 1.0))
 }
 
 /// Routh–Hurwitz on the PD and PID closed loops of the deviation plant (module doc):
