@@ -982,6 +982,18 @@ pub fn summarize(results: &[FieldResult]) -> Result<[RmsRange; 5], ParamError> {
     }))
 }
 
+/// How many of `results` `controller` has the lowest RMS error on (ties count for it):
+/// Fig 5.8 (e)'s "lowest almost everywhere" for PD-DOB-ILC.
+pub fn lowest_count(results: &[FieldResult], controller: TillageController) -> usize {
+    results
+        .iter()
+        .filter(|r| {
+            let own = r.rms_of(controller);
+            TillageController::ALL.iter().all(|&c| r.rms_of(c) >= own)
+        })
+        .count()
+}
+
 /// The simulator: plant discretised once, reference precomputed, the five controllers'
 /// laws (control-core's [`JointController`]) built once.
 #[derive(Debug, Clone)]

@@ -10,7 +10,8 @@ use control_core::dob::{Dob, DobLaw};
 use control_core::ilc::{Ilc, QFilter};
 use control_core::trajectory::JointReference;
 use excavator_sim::tillage::{
-    KernelWidths, NoiseSheet, PassTrace, StictionField, Tillage, TillageConfig, TillageController,
+    FieldResult, KernelWidths, NoiseSheet, PassTrace, StictionField, Tillage, TillageConfig,
+    TillageController, lowest_count,
 };
 
 use TillageController::{Pd, PdDob, PdDobIlc, PdIlc, Pid};
@@ -309,4 +310,31 @@ fn observer_gains_and_model_follow_the_config() {
         })
         .is_err()
     );
+}
+
+/// Fig 5.8 (e)'s count: the fields where a controller is the lowest, ties included.
+#[test]
+fn lowest_count_counts_fields_and_ties() {
+    let widths = KernelWidths {
+        sigma_x_m: 0.1,
+        sigma_y_passes: 1.0,
+    };
+    let results = [
+        FieldResult {
+            widths,
+            rms_m: [0.08, 0.01, 0.008, 0.01, 0.002],
+        },
+        FieldResult {
+            widths,
+            rms_m: [0.08, 0.01, 0.008, 0.001, 0.002],
+        },
+        FieldResult {
+            widths,
+            rms_m: [0.08, 0.01, 0.002, 0.01, 0.002],
+        },
+    ];
+    assert_eq!(lowest_count(&results, PdDobIlc), 2);
+    assert_eq!(lowest_count(&results, PdIlc), 1);
+    assert_eq!(lowest_count(&results, Pd), 0);
+    assert_eq!(lowest_count(&[], PdDobIlc), 0);
 }

@@ -6,9 +6,10 @@
 //! controller (Fig 5.8 f). `--plot` draws the simulated Fig 5.8 as SVG: one
 //! predictability × reactability heat map per controller, (a)–(e), and the ranges (f).
 //!
-//! JSON (`--json`), a contract:
+//! JSON (`--json`), a contract (fields are only ever added):
 //! `{"controllers": {"pd": {"min_rms_m", "max_rms_m", "mean_rms_m"}, "pid": …,
-//! "pd-dob": …, "pd-ilc": …, "pd-dob-ilc": …}, "fields": n}`.
+//! "pd-dob": …, "pd-ilc": …, "pd-dob-ilc": …}, "fields": n,
+//! "pd_dob_ilc_lowest_fields": m}` (m: fields where PD-DOB-ILC has the lowest error).
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -19,7 +20,7 @@ use anyhow::{Context, anyhow, bail};
 use clap::Args;
 use excavator_sim::tillage::{
     FieldGrid, FieldResult, RmsRange, Sweep, THESIS_FIELD_COUNT, THESIS_ITERATIONS, TillageConfig,
-    TillageController, summarize,
+    TillageController, lowest_count, summarize,
 };
 use serde::Serialize;
 
@@ -43,7 +44,7 @@ pub struct TillageArgs {
     #[arg(long)]
     threads: Option<usize>,
     /// Print JSON: {"controllers": {"pd": {"min_rms_m", "max_rms_m", "mean_rms_m"}, …},
-    /// "fields": n}.
+    /// "fields": n, "pd_dob_ilc_lowest_fields": m}.
     #[arg(long)]
     json: bool,
 }
@@ -65,6 +66,8 @@ struct Controllers {
 struct Report {
     controllers: Controllers,
     fields: usize,
+    /// Fields on which PD-DOB-ILC has the lowest RMS error (Fig 5.8 e).
+    pd_dob_ilc_lowest_fields: usize,
 }
 
 pub fn run(args: TillageArgs) -> anyhow::Result<()> {
@@ -103,6 +106,7 @@ pub fn run(args: TillageArgs) -> anyhow::Result<()> {
     let results = run_parallel(&sweep, &indices, threads)?;
     let elapsed_s = started.elapsed().as_secs_f64();
     let ranges = summarize(&results)?;
+    let lowest = lowest_count(&results, TillageController::PdDobIlc);
     if let Some(path) = &args.plot {
         plot::figure_5_8(path, sweep.grid(), &indices, &results, &ranges)
             .with_context(|| format!("writing the plot to {}", path.display()))?;
@@ -118,6 +122,7 @@ pub fn run(args: TillageArgs) -> anyhow::Result<()> {
                 pd_dob_ilc,
             },
             fields: results.len(),
+            pd_dob_ilc_lowest_fields: lowest,
         });
     }
     println!(
@@ -142,13 +147,6 @@ pub fn run(args: TillageArgs) -> anyhow::Result<()> {
             r.mean_rms_m * 100.0
         );
     }
-    let lowest = results
-        .iter()
-        .filter(|r| {
-            let best = r.rms_of(TillageController::PdDobIlc);
-            TillageController::ALL.iter().all(|&c| r.rms_of(c) >= best)
-        })
-        .count();
     println!(
         "PD-DOB-ILC lowest on {lowest} of {} fields ({:.1} %)",
         results.len(),
