@@ -1,7 +1,7 @@
 //! Benchmark of the 1D tillage sweep of section 5.3 (`excavator tillage`): one field for
 //! all five controllers × 10 iterations (the unit the CLI parallelises; the full sweep is
 //! 4,112 of them), and the generation of one field. Run with
-//! `cargo bench -p excavator --bench tillage`.
+//! `cargo bench -p excavator-sim --bench tillage`.
 
 use divan::{Bencher, black_box};
 use excavator_sim::tillage::{FieldGrid, Sweep, TillageConfig};
