@@ -219,9 +219,8 @@ impl Dob {
     }
 
     #[inline]
-    fn derivative(&self, s: [f64; 3], command_ma: f64, measured_rad: f64) -> [f64; 3] {
+    fn derivative(&self, s: [f64; 3], command_ma: f64, measured_rad: f64, k: f64) -> [f64; 3] {
         let c = self.law.corrections(measured_rad - s[0]);
-        let k = self.model.kv_rad_per_s_per_ma / self.model.tau_s;
         [
             s[1] + c[0],
             k * (command_ma + s[2]) - s[1] / self.model.tau_s + c[1],
@@ -243,11 +242,13 @@ impl Dob {
             self.velocity_rad_per_s,
             self.disturbance_ma,
         ];
+        // K_v/τ of eq (3.1), the same division every sub-step: computed once.
+        let k = self.model.kv_rad_per_s_per_ma / self.model.tau_s;
         for _ in 0..self.substeps {
-            let k1 = self.derivative(s, command_ma, measured_rad);
-            let k2 = self.derivative(add(s, k1, h / 2.0), command_ma, measured_rad);
-            let k3 = self.derivative(add(s, k2, h / 2.0), command_ma, measured_rad);
-            let k4 = self.derivative(add(s, k3, h), command_ma, measured_rad);
+            let k1 = self.derivative(s, command_ma, measured_rad, k);
+            let k2 = self.derivative(add(s, k1, h / 2.0), command_ma, measured_rad, k);
+            let k3 = self.derivative(add(s, k2, h / 2.0), command_ma, measured_rad, k);
+            let k4 = self.derivative(add(s, k3, h), command_ma, measured_rad, k);
             for i in 0..3 {
                 s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
             }
