@@ -574,6 +574,13 @@ async fn the_stream_delivers_telemetry_events_and_finished_passes() {
         serde_json::from_str(ws.next().await.unwrap().unwrap().to_text().unwrap()).unwrap();
     assert_eq!(first["type"], "state");
     assert_eq!(first["state"], "estopped");
+    let (code, scene) = server.get(server.operator(), "/api/v1/scene").await;
+    assert_eq!(code, 200);
+    assert!(
+        scene["scene"]["cut_desired_m"].as_array().unwrap().len() > 100,
+        "{scene}"
+    );
+    assert!(scene["terrain"]["points_m"].as_array().unwrap().len() > 100);
     server.reset().await;
     let (code, body) = server
         .post(
@@ -609,6 +616,7 @@ async fn the_stream_delivers_telemetry_events_and_finished_passes() {
                 assert!(v["joints"][0][key].is_number(), "{key}: {v}");
             }
             assert!(v["tip_m"][0].is_number());
+            assert_eq!(v["arm_m"].as_array().unwrap().len(), 4);
         }
         if kind == "pass_finished" {
             finished = Some(v.clone());
@@ -660,6 +668,7 @@ async fn the_openapi_document_lists_every_route() {
         ("/api/openapi.json", "get"),
         ("/api/v1/status", "get"),
         ("/api/v1/config", "get"),
+        ("/api/v1/scene", "get"),
         ("/api/v1/commands/dig-pass", "post"),
         ("/api/v1/commands/auto-cut", "post"),
         ("/api/v1/commands/auto-trench", "post"),

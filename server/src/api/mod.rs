@@ -42,6 +42,26 @@ pub struct AppState {
     pub max_trench_length_m: f64,
     pub cut_length_m: f64,
     pub allowed_origins: Arc<Vec<String>>,
+    /// The latest scene and terrain messages of the stream.
+    pub scene: Arc<std::sync::Mutex<SceneCache>>,
+}
+
+/// The latest `scene` and `terrain` stream messages, as sent.
+#[derive(Debug, Default)]
+pub struct SceneCache {
+    pub scene: Option<StreamText>,
+    pub terrain: Option<StreamText>,
+}
+
+impl SceneCache {
+    /// The messages a new client needs to draw the side view, in order.
+    pub fn messages(&self) -> Vec<StreamText> {
+        self.scene
+            .iter()
+            .chain(self.terrain.iter())
+            .cloned()
+            .collect()
+    }
 }
 
 #[derive(OpenApi)]
@@ -75,6 +95,7 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
     let v1 = OpenApiRouter::new()
         .routes(routes!(routes::status))
         .routes(routes!(routes::config))
+        .routes(routes!(routes::scene))
         .routes(routes!(routes::dig_pass))
         .routes(routes!(routes::auto_cut))
         .routes(routes!(routes::auto_trench))

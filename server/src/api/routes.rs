@@ -699,3 +699,21 @@ pub async fn config(State(app): State<AppState>, _: Require<Viewer>) -> Json<Con
         max_passes: MAX_PASSES_API,
     })
 }
+
+/// The side view: `{"scene": {cut_desired_m, surface_y_m, links_m}, "terrain":
+/// {base_x_m, points_m}}` as last sent on the stream (null before the machine sent it).
+#[utoipa::path(get, path = "/api/v1/scene", tag = "status", security(("bearer" = [])),
+    responses((status = 200, description = "the latest scene and terrain", body = Object)))]
+pub async fn scene(State(app): State<AppState>, _: Require<Viewer>) -> Response {
+    let (scene, terrain) = app
+        .scene
+        .lock()
+        .map(|c| (c.scene.clone(), c.terrain.clone()))
+        .unwrap_or_default();
+    let body = format!(
+        r#"{{"scene":{},"terrain":{}}}"#,
+        scene.as_deref().unwrap_or("null"),
+        terrain.as_deref().unwrap_or("null")
+    );
+    ([(header::CONTENT_TYPE, "application/json")], body).into_response()
+}

@@ -50,7 +50,7 @@ fn origin_allowed(app: &AppState, headers: &HeaderMap) -> bool {
 /// The live stream.
 #[utoipa::path(get, path = "/api/v1/stream", tag = "stream", security(("bearer" = [])),
     params(("token" = Option<String>, Query, description = "the access token, for browsers")),
-    responses((status = 101, description = "WebSocket of JSON messages: telemetry, event, state, pass_started, pass_finished, cut_finished, trench_finished"),
+    responses((status = 101, description = "WebSocket of JSON messages with a `type`: state, scene, terrain, telemetry, event, pass_started, pass_finished, cut_finished, trench_finished, shutdown"),
         (status = 401, body = super::error::ErrorBody), (status = 403, body = super::error::ErrorBody)))]
 pub async fn stream(
     State(app): State<AppState>,
@@ -79,6 +79,14 @@ async fn client(app: AppState, mut socket: WebSocket) {
     }
     let hello = hello.to_string();
     let mut ok = socket.send(Message::Text(hello.into())).await.is_ok();
+    let scene = app.scene.lock().map(|c| c.messages()).unwrap_or_default();
+    for text in scene {
+        ok = ok
+            && socket
+                .send(Message::Text(text.as_ref().into()))
+                .await
+                .is_ok();
+    }
     while ok {
         tokio::select! {
             msg = rx.recv() => match msg {

@@ -262,18 +262,28 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
             pass: max.pass,
         },
     });
-    // Live frames to the stream, serialised once.
+    // Live frames to the stream, serialised once; the latest scene and terrain kept
+    // for clients that connect later.
+    let scene = Arc::new(std::sync::Mutex::new(api::SceneCache::default()));
     {
         let stream = stream_tx.clone();
+        let scene = Arc::clone(&scene);
         tokio::spawn(async move {
             loop {
                 match live_rx.recv().await {
-                    Ok(frame) => {
-                        let mut v = serde_json::to_value(&*frame).unwrap_or_default();
-                        if let serde_json::Value::Object(m) = &mut v {
-                            m.insert("type".into(), "telemetry".into());
+                    Ok(live) => {
+                        let text: excavator::supervisor::actor::StreamText =
+                            Arc::from(serde_json::to_string(&live).unwrap_or_default());
+                        if let Ok(mut cache) = scene.lock() {
+                            match live {
+                                machine::Live::Scene(_) => cache.scene = Some(Arc::clone(&text)),
+                                machine::Live::Terrain(_) => {
+                                    cache.terrain = Some(Arc::clone(&text))
+                                }
+                                machine::Live::Telemetry(_) => {}
+                            }
                         }
-                        let _ = stream.send(Arc::from(v.to_string()));
+                        let _ = stream.send(text);
                     }
                     Err(broadcast::error::RecvError::Lagged(_)) => continue,
                     Err(broadcast::error::RecvError::Closed) => break,
@@ -297,6 +307,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         },
         cut_length_m,
         allowed_origins: Arc::new(allowed_origins),
+        scene,
     };
     let (api_router, _) = api::router(state);
     let web = args

@@ -128,7 +128,14 @@ pub struct PlcProbe {
     sim_time_s_bits: AtomicU64,
     dumped_m3_bits: AtomicU64,
     valves_enabled: AtomicBool,
+    /// The terrain profile (world x, height), refreshed every [`TERRAIN_EVERY_CYCLES`].
+    terrain: std::sync::Mutex<Arc<Vec<[f64; 2]>>>,
 }
+
+/// The terrain snapshot is refreshed this often, cycles (1 s of machine time).
+pub const TERRAIN_EVERY_CYCLES: u64 = 100;
+/// Spacing of the terrain snapshot's points, columns of the simulated ground (5 cm).
+const TERRAIN_STRIDE: usize = 5;
 
 impl PlcProbe {
     fn update(&self, truth: &TruthState, valves_enabled: bool) {
@@ -138,6 +145,28 @@ impl PlcProbe {
             .store(truth.dumped_m3.to_bits(), Ordering::Release);
         self.valves_enabled.store(valves_enabled, Ordering::Release);
         self.cycles.fetch_add(1, Ordering::AcqRel);
+    }
+
+    /// Refreshes the terrain snapshot from `machine` (the PLC thread, once a second;
+    /// skipped rather than waited for when a reader holds it).
+    fn update_terrain(&self, machine: &Excavator) {
+        let points: Vec<[f64; 2]> = machine
+            .ground()
+            .profile()
+            .step_by(TERRAIN_STRIDE)
+            .map(|(x, h)| [x, h])
+            .collect();
+        if let Ok(mut t) = self.terrain.try_lock() {
+            *t = Arc::new(points);
+        }
+    }
+
+    /// The latest terrain profile: (world x, height) points, m.
+    pub fn terrain(&self) -> Arc<Vec<[f64; 2]>> {
+        self.terrain
+            .lock()
+            .map(|t| Arc::clone(&t))
+            .unwrap_or_default()
     }
 
     /// Cycles run.
@@ -436,6 +465,7 @@ impl<B: CanBus> VirtualPlc<B> {
         self.publish(now / NS_PER_US);
         self.probe
             .update(&self.machine.truth(), self.status.valves_enabled);
+        self.probe.update_terrain(&self.machine);
         let mut deadline = next_deadline_after(now, period, self.config.phase_ns);
         loop {
             let woke = clock.sleep_until(deadline);
@@ -443,6 +473,9 @@ impl<B: CanBus> VirtualPlc<B> {
                 break;
             }
             self.cycle(woke / NS_PER_US);
+            if self.cycles.is_multiple_of(TERRAIN_EVERY_CYCLES) {
+                self.probe.update_terrain(&self.machine);
+            }
             // A cycle woken more than a period late skips the periods it missed.
             deadline += (woke.saturating_sub(deadline) / period + 1) * period;
         }

@@ -22,6 +22,10 @@ impl GroundTruth for PlcProbe {
     fn dumped_m3(&self) -> f64 {
         PlcProbe::dumped_m3(self)
     }
+
+    fn terrain_m(&self) -> Option<Arc<Vec<[f64; 2]>>> {
+        Some(self.terrain())
+    }
 }
 
 /// The simulated machine behind the virtual PLC: its spec, the soil and its seed.

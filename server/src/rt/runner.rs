@@ -113,6 +113,8 @@ pub struct PassReport {
 pub trait GroundTruth: Send + Sync + std::fmt::Debug {
     /// Bank volume dumped since the start, m³.
     fn dumped_m3(&self) -> f64;
+    /// The terrain profile, (world x, height) points, m.
+    fn terrain_m(&self) -> Option<Arc<Vec<[f64; 2]>>>;
 }
 
 /// The loop's inputs kept for a recording's metadata, bounded.
@@ -670,6 +672,11 @@ impl<C: Clock> PassRunner<C> {
     /// Forgets what the ILC learned (a new cut).
     pub fn reset_learning(&mut self) {
         self.context.reset_learning();
+    }
+
+    /// The machine's ground truth, where there is one (the virtual PLC).
+    pub fn ground_truth(&self) -> Option<&Arc<dyn GroundTruth>> {
+        self.probe.as_ref()
     }
 
     /// The record of the last pass run (complete or up to its fault).

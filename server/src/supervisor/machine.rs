@@ -113,6 +113,8 @@ pub struct LiveFrame {
     pub joints: [LiveJoint; 3],
     /// Bucket tip, machine frame (x forward of the boom foot, y up), m.
     pub tip_m: [f64; 2],
+    /// The arm: boom foot, stick joint, bucket joint, tip; machine frame, m.
+    pub arm_m: [[f64; 2]; 4],
     /// The desired tip (while a plan runs), m.
     pub tip_desired_m: Option<[f64; 2]>,
     /// Distance trammed since start-up, m (negative: backwards).
@@ -121,6 +123,40 @@ pub struct LiveFrame {
     pub tracks_ma: [f64; 2],
     pub lateness_us: f64,
     pub missed_deadlines: u32,
+}
+
+/// The machine's surroundings for a side view: the desired cut and the arm.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct SceneView {
+    /// The desired bucket-tip path of a cut (every 5th reference sample), machine frame
+    /// (x forward of the boom foot, y up), m.
+    pub cut_desired_m: Vec<[f64; 2]>,
+    /// The original ground surface, machine frame, m.
+    pub surface_y_m: f64,
+    /// Boom, stick and bucket lengths, m.
+    pub links_m: [f64; 3],
+}
+
+/// The terrain as the machine's survey knows it (simulated machine only).
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct TerrainView {
+    /// Where the boom foot is along the trench, m (0 at start-up; negative: trammed back).
+    pub base_x_m: f64,
+    /// (x, height) points along the trench, world frame, m.
+    #[schema(value_type = Vec<[f64; 2]>)]
+    pub points_m: Arc<Vec<[f64; 2]>>,
+}
+
+/// What the machine thread publishes for the stream.
+#[derive(Clone, Debug, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Live {
+    /// `{"type": "telemetry", …}` at 25 Hz.
+    Telemetry(Arc<LiveFrame>),
+    /// `{"type": "terrain", …}` after every pass and tram.
+    Terrain(Arc<TerrainView>),
+    /// `{"type": "scene", …}` at start.
+    Scene(Arc<SceneView>),
 }
 
 /// How to run the machine.
@@ -207,7 +243,7 @@ pub async fn start(
     kind: MachineKind,
     config: RigConfig,
     reports: mpsc::Sender<Report>,
-    live: broadcast::Sender<Arc<LiveFrame>>,
+    live: broadcast::Sender<Live>,
 ) -> anyhow::Result<MachineHandle> {
     let (jobs_tx, jobs_rx) = sync_channel(JOB_QUEUE_CAPACITY);
     let (ready_tx, ready_rx) = oneshot::channel();
@@ -302,7 +338,7 @@ pub async fn start(
 struct Worker {
     jobs: Receiver<Job>,
     reports: mpsc::Sender<Report>,
-    live: broadcast::Sender<Arc<LiveFrame>>,
+    live: broadcast::Sender<Live>,
     geometry: ArmGeometry,
     odometer_m: f64,
     ready: Option<(oneshot::Sender<Arc<LoopControl>>, Arc<LoopControl>)>,
@@ -339,6 +375,7 @@ impl Worker {
         let j = t.command.joints;
         let measured = j.map(|s| s.measured_rad);
         let tip = self.geometry.forward(&measured);
+        let [elbow, wrist, tooth] = self.geometry.joint_positions(&measured);
         let running = matches!(t.command.status, TickStatus::Running { .. });
         let tip_desired = running.then(|| {
             let p = self.geometry.forward(&j.map(|s| s.reference_rad));
@@ -372,6 +409,7 @@ impl Worker {
                 saturated: s.saturated,
             }),
             tip_m: [tip.x_m, tip.y_m],
+            arm_m: [[0.0, 0.0], elbow, wrist, tooth],
             tip_desired_m: tip_desired,
             odometer_m: self.odometer_m,
             tracks_ma: tracks,
@@ -379,7 +417,37 @@ impl Worker {
             missed_deadlines: t.missed_deadlines,
         };
         // No receiver is fine (nobody watching).
-        let _ = self.live.send(Arc::new(frame));
+        let _ = self.live.send(Live::Telemetry(Arc::new(frame)));
+    }
+
+    /// Publishes the scene (desired cut, links) of the runner's cut.
+    fn publish_scene<C: Clock>(&self, runner: &PassRunner<C>) {
+        let reference = runner.context().reference();
+        let scene = SceneView {
+            cut_desired_m: reference
+                .tip
+                .iter()
+                .step_by(5)
+                .map(|p| [p.x_m, p.y_m])
+                .collect(),
+            surface_y_m: reference.spec.surface_y_m,
+            links_m: [
+                self.geometry.boom_m,
+                self.geometry.stick_m,
+                self.geometry.bucket_m,
+            ],
+        };
+        let _ = self.live.send(Live::Scene(Arc::new(scene)));
+    }
+
+    /// Publishes the terrain, where the machine knows it.
+    fn publish_terrain<C: Clock>(&self, runner: &PassRunner<C>) {
+        if let Some(points_m) = runner.ground_truth().and_then(|t| t.terrain_m()) {
+            let _ = self.live.send(Live::Terrain(Arc::new(TerrainView {
+                base_x_m: self.odometer_m,
+                points_m,
+            })));
+        }
     }
 
     /// The thread's body over a started rig.
@@ -392,9 +460,15 @@ impl Worker {
         if let Some((ready, control)) = self.ready.take() {
             let _ = ready.send(control);
         }
+        self.publish_scene(runner(&mut rig));
+        self.publish_terrain(runner(&mut rig));
         loop {
             match self.jobs.try_recv() {
-                Ok(job) => self.job(runner(&mut rig), job),
+                Ok(job) => {
+                    let r = runner(&mut rig);
+                    self.job(r, job);
+                    self.publish_terrain(r);
+                }
                 Err(TryRecvError::Empty) => {
                     let r = runner(&mut rig);
                     if r.control().is_shutdown() {
