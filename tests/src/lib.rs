@@ -27,6 +27,7 @@ pub async fn exclusive() -> tokio::sync::MutexGuard<'static, ()> {
 /// workspace's tests), built first when missing.
 pub fn binary() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
+    // Test binaries live in target/<profile>/deps, the binary in target/<profile>.
     let dir = exe.parent().and_then(Path::parent).unwrap().to_owned();
     let bin = dir.join("excavator");
     if !bin.exists() {
@@ -64,6 +65,12 @@ impl Server {
     /// Starts the service on a fresh or existing database `db`, at `--sim-speed 0`
     /// unless `extra` says otherwise.
     pub async fn start(db: &Path, extra: &[&str]) -> anyhow::Result<Self> {
+        Self::start_binary(&binary(), db, extra).await
+    }
+
+    /// [`Server::start`] with another build of the binary; `--sim-speed real` in
+    /// `extra` runs the simulated machine on the real clock.
+    pub async fn start_binary(bin: &Path, db: &Path, extra: &[&str]) -> anyhow::Result<Self> {
         let mut args = vec![
             "serve".to_owned(),
             "--listen".into(),
@@ -71,13 +78,25 @@ impl Server {
             "--db".into(),
             db.display().to_string(),
         ];
+        let real = extra.windows(2).any(|w| w == ["--sim-speed", "real"]);
         if !extra.contains(&"--sim-speed") {
             args.extend(["--sim-speed".into(), "0".into()]);
         }
-        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        let mut skip = false;
+        for (i, a) in extra.iter().enumerate() {
+            if skip {
+                skip = false;
+                continue;
+            }
+            if real && *a == "--sim-speed" && extra.get(i + 1) == Some(&"real") {
+                skip = true;
+                continue;
+            }
+            args.push((*a).to_owned());
+        }
         let log = db.with_extension("log");
         let stderr = std::fs::File::create(&log)?;
-        let mut child = Command::new(binary())
+        let mut child = Command::new(bin)
             .args(&args)
             .stdout(Stdio::piped())
             .stderr(stderr)
@@ -258,6 +277,11 @@ impl Server {
             .unwrap_or_default()
             .trim()
             .to_owned()
+    }
+
+    /// The server's process id.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().and_then(Child::id)
     }
 
     /// SIGKILL.

@@ -672,6 +672,7 @@ async fn the_openapi_document_lists_every_route() {
         ("/api/v1/commands/dig-pass", "post"),
         ("/api/v1/commands/auto-cut", "post"),
         ("/api/v1/commands/auto-trench", "post"),
+        ("/api/v1/commands/tram", "post"),
         ("/api/v1/commands/stop", "post"),
         ("/api/v1/commands/abort", "post"),
         ("/api/v1/estop", "post"),

@@ -99,6 +99,7 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(routes::dig_pass))
         .routes(routes!(routes::auto_cut))
         .routes(routes!(routes::auto_trench))
+        .routes(routes!(routes::tram))
         .routes(routes!(routes::stop))
         .routes(routes!(routes::abort))
         .routes(routes!(routes::estop))

@@ -302,6 +302,55 @@ pub async fn auto_trench(
     ))
 }
 
+/// `POST /commands/tram`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TramBody {
+    /// Distance along the trench line, m (negative: backwards), at most 5 m.
+    pub dx_m: f64,
+}
+
+/// Answer to a tram.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TramStarted {
+    pub accepted: bool,
+    /// Where the machine will be, m.
+    pub to_m: f64,
+}
+
+/// Moves the machine along the trench line (the bucket raised clear first).
+#[utoipa::path(post, path = "/api/v1/commands/tram", tag = "commands", security(("bearer" = [])),
+    request_body = TramBody,
+    responses((status = 202, body = TramStarted), (status = 409, body = ErrorBody),
+        (status = 422, body = ErrorBody), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)))]
+pub async fn tram(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Operator>,
+    ApiJson(body): ApiJson<TramBody>,
+) -> Result<(StatusCode, Json<TramStarted>), ApiError> {
+    if !(body.dx_m.is_finite() && body.dx_m != 0.0 && body.dx_m.abs() <= 5.0) {
+        return Err(ApiError::invalid(format!(
+            "dx_m must be a non-zero distance of at most 5 m either way, got {}",
+            body.dx_m
+        )));
+    }
+    let from_m = app.supervisor.status().position_m;
+    run(
+        &app,
+        Command::Tram { dx_m: body.dx_m },
+        who(&identity, peer),
+    )
+    .await?;
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(TramStarted {
+            accepted: true,
+            to_m: from_m + body.dx_m,
+        }),
+    ))
+}
+
 /// Answer to stop and abort.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Accepted {

@@ -261,6 +261,14 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
             cut: max.cut,
             pass: max.pass,
         },
+        // The simulated ground strip: the boom foot from 10 m behind its start (a
+        // trench of MAX_TRENCH_LENGTH_M) to 1.5 m ahead (the cut reaches 2.4 m ahead of
+        // it; the strip ends 4 m ahead).
+        travel_range_m: if can.is_some() {
+            (f64::NEG_INFINITY, f64::INFINITY)
+        } else {
+            (-MAX_TRENCH_LENGTH_M, 1.5)
+        },
     });
     // Live frames to the stream, serialised once; the latest scene and terrain kept
     // for clients that connect later.

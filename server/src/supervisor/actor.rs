@@ -104,6 +104,11 @@ pub struct StatusView {
     /// A reset is being handled.
     pub reset_pending: bool,
     pub machine: MachineView,
+    /// Where the boom foot is along the trench line, m (0 at start-up; negative:
+    /// trammed back).
+    pub position_m: f64,
+    /// Where it may be (the ground it may dig from), m; null: unbounded.
+    pub travel_range_m: Option<[f64; 2]>,
 }
 
 fn active_view(a: &Activity) -> ActiveView {
@@ -112,6 +117,7 @@ fn active_view(a: &Activity) -> ActiveView {
             ActivityKind::Pass => "pass",
             ActivityKind::Cut => "cut",
             ActivityKind::Trench => "trench",
+            ActivityKind::Tram => "tram",
         }
         .to_owned(),
         id: a.id,
@@ -228,6 +234,8 @@ pub struct SupervisorParts {
     pub stream: broadcast::Sender<StreamText>,
     pub geometry: ArmGeometry,
     pub ids: NextIds,
+    /// Where the machine may travel along the trench line, m.
+    pub travel_range_m: (f64, f64),
 }
 
 struct Actor {
@@ -253,9 +261,10 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
         stream,
         geometry,
         ids,
+        travel_range_m,
     } = parts;
     let (tx, mut rx) = mpsc::channel(COMMAND_QUEUE_CAPACITY);
-    let state = State::start(ids);
+    let state = State::start_within(ids, travel_range_m);
     let machine_view = MachineView {
         transport: machine.transport.clone(),
         sim_speed: machine.sim_speed,
@@ -335,6 +344,12 @@ fn status_of(state: &State, machine: &MachineView) -> StatusView {
         active: state.activity.as_ref().map(active_view),
         reset_pending: state.reset_pending,
         machine: machine.clone(),
+        position_m: state.position_m,
+        travel_range_m: state
+            .travel_range_m
+            .0
+            .is_finite()
+            .then_some([state.travel_range_m.0, state.travel_range_m.1]),
     }
 }
 
@@ -464,7 +479,13 @@ impl Actor {
                     .as_ref()
                     .is_some_and(|m| m.submit(Job::Tram { dx_m }))
                 {
-                    let _ = self.apply(Input::TramEnded { ok: false }, json!({}));
+                    let _ = self.apply(
+                        Input::TramEnded {
+                            ok: false,
+                            travelled_m: 0.0,
+                        },
+                        json!({}),
+                    );
                 }
                 self.event(
                     "tram",
@@ -657,7 +678,10 @@ impl Actor {
                 self.apply(Input::Latched(latch), details);
             }
             Report::PassDone(done) => self.pass_done(*done),
-            Report::TramDone(result) => {
+            Report::TramDone {
+                result,
+                travelled_m,
+            } => {
                 if let Err(err) = &result {
                     self.event(
                         "tram_failed",
@@ -666,7 +690,13 @@ impl Actor {
                         ids_of(self.state.activity.as_ref()),
                     );
                 }
-                self.apply(Input::TramEnded { ok: result.is_ok() }, json!({}));
+                self.apply(
+                    Input::TramEnded {
+                        ok: result.is_ok(),
+                        travelled_m,
+                    },
+                    json!({"travelled_m": travelled_m}),
+                );
             }
             Report::Stopped(reason) => {
                 self.alarms.raise(
@@ -799,7 +829,7 @@ impl Actor {
         if busy.is_some() || matches!(mode, Mode::Tramming) {
             let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(5);
             while let Ok(Some(report)) = tokio::time::timeout_at(deadline, reports.recv()).await {
-                let is_end = matches!(report, Report::PassDone(_) | Report::TramDone(_));
+                let is_end = matches!(report, Report::PassDone(_) | Report::TramDone { .. });
                 self.report(report);
                 if is_end {
                     break;

@@ -74,8 +74,11 @@ pub enum Report {
     ResetAnswered(Result<(), String>),
     /// A pass job ended.
     PassDone(Box<PassDone>),
-    /// A tram job ended.
-    TramDone(Result<(), String>),
+    /// A tram job ended, having travelled `travelled_m`.
+    TramDone {
+        result: Result<(), String>,
+        travelled_m: f64,
+    },
     /// The loop latched (any cause), at loop tick `tick`, time `time_us`.
     Latched {
         fault: LoopFault,
@@ -532,13 +535,17 @@ impl Worker {
                 self.report(Report::PassDone(Box::new(done)));
             }
             Job::Tram { dx_m } => {
+                let start_m = self.odometer_m;
                 let mut result = runner
                     .tram(dx_m, Some(&mut |t, _| self.observe(t)))
                     .map_err(|e| e.to_string());
                 if result.is_ok() && runner.control().is_estopped() {
                     result = Err("e-stopped".into());
                 }
-                self.report(Report::TramDone(result));
+                self.report(Report::TramDone {
+                    result,
+                    travelled_m: self.odometer_m - start_m,
+                });
             }
         }
     }

@@ -86,6 +86,8 @@ pub enum ActivityKind {
     Cut,
     /// Cuts, tramming back between them, until the length is covered.
     Trench,
+    /// The operator moves the machine along the trench line.
+    Tram,
 }
 
 /// Parameters of an auto cut (also of each cut of a trench).
@@ -224,11 +226,23 @@ pub struct State {
     pub activity: Option<Activity>,
     /// Ids used so far.
     pub ids: NextIds,
+    /// Where the boom foot is along the trench line, m (0 at start-up).
+    pub position_m: f64,
+    /// Where the machine may be, m: the ground it may dig from (the simulated ground
+    /// strip; unbounded on a real machine).
+    pub travel_range_m: (f64, f64),
+    /// The distance of the tram under way, m.
+    pub tram_under_way_m: Option<f64>,
 }
 
 impl State {
-    /// At start-up: latched until an operator resets it (SERVICE.md).
+    /// At start-up: latched until an operator resets it (SERVICE.md); anywhere.
     pub fn start(ids: NextIds) -> Self {
+        Self::start_within(ids, (f64::NEG_INFINITY, f64::INFINITY))
+    }
+
+    /// At start-up, on ground where the boom foot may be within `travel_range_m`.
+    pub fn start_within(ids: NextIds, travel_range_m: (f64, f64)) -> Self {
         Self {
             mode: Mode::Estopped,
             latch_reason: Some(
@@ -237,7 +251,14 @@ impl State {
             reset_pending: false,
             activity: None,
             ids,
+            position_m: 0.0,
+            travel_range_m,
+            tram_under_way_m: None,
         }
+    }
+
+    fn can_be_at(&self, x_m: f64) -> bool {
+        x_m >= self.travel_range_m.0 - 1e-9 && x_m <= self.travel_range_m.1 + 1e-9
     }
 }
 
@@ -261,6 +282,8 @@ pub enum Command {
     Stop,
     /// Abort now (controlled stop to neutral).
     Abort,
+    /// Travel by `dx_m` along the trench line (negative: backwards).
+    Tram { dx_m: f64 },
     /// Emergency stop.
     EStop { reason: String },
     /// Operator reset of a latched machine.
@@ -292,8 +315,9 @@ pub enum Input {
     Command(Command),
     /// The machine finished a pass job.
     PassEnded { pass_id: i64, end: PassEnd },
-    /// The machine finished a tram job (`Err`: it did not complete).
-    TramEnded { ok: bool },
+    /// The machine finished a tram job (`ok` false: it did not complete), having
+    /// travelled `travelled_m`.
+    TramEnded { ok: bool, travelled_m: f64 },
     /// The machine answered a reset (`Err`: refused, with the reason).
     ResetAnswered(Result<(), String>),
     /// The loop latched on its own (radio e-stop, watchdog, fault) or for our e-stop.
@@ -396,6 +420,7 @@ fn busy_reason(state: &State) -> String {
                 ActivityKind::Pass => "dig pass",
                 ActivityKind::Cut => "auto cut",
                 ActivityKind::Trench => "auto trench",
+                ActivityKind::Tram => "tram",
             },
             a.id
         ),
@@ -413,8 +438,8 @@ pub fn step(state: &State, input: Input) -> Step {
             pass_ended(&mut s, &mut fx, pass_id, end);
             None
         }
-        Input::TramEnded { ok } => {
-            tram_ended(&mut s, &mut fx, ok);
+        Input::TramEnded { ok, travelled_m } => {
+            tram_ended(&mut s, &mut fx, ok, travelled_m);
             None
         }
         Input::ResetAnswered(answer) => {
@@ -577,6 +602,37 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             start_next_pass(s, fx, true);
             Reply::Accepted { id: Some(cut_id) }
         }
+        Command::Tram { dx_m } => {
+            if s.mode != Mode::Idle || s.activity.is_some() {
+                return refuse(busy_reason(s));
+            }
+            let to = s.position_m + dx_m;
+            if !s.can_be_at(to) {
+                return refuse(format!(
+                    "a tram of {dx_m:.2} m would take the machine to {to:.2} m, off the ground it may dig from ({:.2} to {:.2} m)",
+                    s.travel_range_m.0, s.travel_range_m.1
+                ));
+            }
+            s.activity = Some(Activity {
+                kind: ActivityKind::Tram,
+                id: 0,
+                controller: ControllerKind::P,
+                trench_id: None,
+                trench: None,
+                cut_plan: None,
+                cut_id: None,
+                cut_index: 0,
+                cut_passes: 0,
+                pass_id: None,
+                pass_index: 0,
+                passes_done: 0,
+                stop_requested: false,
+            });
+            s.mode = Mode::Tramming;
+            s.tram_under_way_m = Some(dx_m);
+            fx.push(Effect::Tram { dx_m });
+            Reply::Accepted { id: None }
+        }
         Command::AutoTrench {
             controller,
             plan,
@@ -584,6 +640,13 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         } => {
             if s.mode != Mode::Idle || s.activity.is_some() {
                 return refuse(busy_reason(s));
+            }
+            let last_m = s.position_m - f64::from(trench.cuts.saturating_sub(1)) * trench.tram_m;
+            if !s.can_be_at(last_m) {
+                return refuse(format!(
+                    "the trench would take the machine to {last_m:.2} m, off the ground it may dig from ({:.2} to {:.2} m); it is at {:.2} m: tram forward or dig a shorter trench",
+                    s.travel_range_m.0, s.travel_range_m.1, s.position_m
+                ));
             }
             let trench_id = s.ids.trench();
             let cut_id = s.ids.cut();
@@ -700,6 +763,7 @@ fn pass_ended(s: &mut State, fx: &mut Vec<Effect>, pass_id: i64, end: PassEnd) {
                                 a.cut_id = None;
                                 s.activity = Some(a);
                                 s.mode = Mode::Tramming;
+                                s.tram_under_way_m = Some(-tram);
                                 fx.push(Effect::Tram { dx_m: -tram });
                             } else {
                                 if let Some(trench_id) = a.trench_id {
@@ -724,11 +788,29 @@ fn pass_ended(s: &mut State, fx: &mut Vec<Effect>, pass_id: i64, end: PassEnd) {
     }
 }
 
-fn tram_ended(s: &mut State, fx: &mut Vec<Effect>, ok: bool) {
+fn tram_ended(s: &mut State, fx: &mut Vec<Effect>, ok: bool, travelled_m: f64) {
+    // Where the machine is: as far as it actually went (an interrupted tram stops
+    // part way).
+    s.tram_under_way_m = None;
+    if travelled_m.is_finite() {
+        s.position_m += travelled_m;
+    }
     let Some(mut a) = s.activity else {
         return;
     };
     if s.mode != Mode::Tramming {
+        return;
+    }
+    if a.kind == ActivityKind::Tram {
+        s.activity = None;
+        s.mode = Mode::Idle;
+        fx.push(Effect::Event {
+            kind: if ok { "tram_done" } else { "tram_aborted" },
+            message: format!(
+                "the machine is at {:.2} m along the trench line",
+                s.position_m
+            ),
+        });
         return;
     }
     if !ok {
@@ -1022,7 +1104,13 @@ mod tests {
         assert_eq!(r.state.mode, Mode::Tramming);
         assert!(r.effects.contains(&Effect::Tram { dx_m: -0.9 }));
         s = r.state;
-        let r = step(&s, Input::TramEnded { ok: true });
+        let r = step(
+            &s,
+            Input::TramEnded {
+                ok: true,
+                travelled_m: -0.9,
+            },
+        );
         assert!(r.effects.iter().any(|e| matches!(
             e,
             Effect::StartPass {
@@ -1100,6 +1188,44 @@ mod tests {
         assert_eq!(r.state.mode, Mode::Idle);
     }
 
+    #[test]
+    fn a_trench_or_tram_off_the_ground_is_refused_and_position_follows_the_trams() {
+        let mut s = State::start_within(NextIds::default(), (-10.0, 1.5));
+        s = step(&s, Input::Command(Command::Reset)).state;
+        s = step(&s, Input::ResetAnswered(Ok(()))).state;
+        let r = step(&s, Input::Command(Command::Tram { dx_m: 2.0 }));
+        assert!(
+            matches!(r.reply, Some(Reply::Refused { .. })),
+            "{:?}",
+            r.reply
+        );
+        let r = step(&s, Input::Command(Command::Tram { dx_m: -8.0 }));
+        assert_eq!(r.effects, vec![Effect::Tram { dx_m: -8.0 }]);
+        let s = step(
+            &r.state,
+            Input::TramEnded {
+                ok: true,
+                travelled_m: -8.0,
+            },
+        )
+        .state;
+        assert_eq!(s.position_m, -8.0);
+        assert_eq!(s.mode, Mode::Idle);
+        // A 3.6 m trench needs 2.7 m more behind it.
+        let r = step(
+            &s,
+            Input::Command(Command::AutoTrench {
+                controller: ControllerKind::P,
+                plan: plan(),
+                trench: trench(4),
+            }),
+        );
+        match r.reply {
+            Some(Reply::Refused { reason }) => assert!(reason.contains("tram forward"), "{reason}"),
+            other => panic!("{other:?}"),
+        }
+    }
+
     fn arb_input() -> impl Strategy<Value = Input> {
         let controller = prop_oneof![Just(ControllerKind::P), Just(ControllerKind::PDobIlc),];
         prop_oneof![
@@ -1127,6 +1253,7 @@ mod tests {
                     },
                 }
             )),
+            (-3.0f64..3.0).prop_map(|dx_m| Input::Command(Command::Tram { dx_m })),
             Just(Input::Command(Command::Stop)),
             Just(Input::Command(Command::Abort)),
             Just(Input::Command(Command::EStop { reason: "p".into() })),
@@ -1141,7 +1268,10 @@ mod tests {
                     reason: AbortReason::Operator
                 },
             }),
-            any::<bool>().prop_map(|ok| Input::TramEnded { ok }),
+            any::<bool>().prop_map(|ok| Input::TramEnded {
+                ok,
+                travelled_m: if ok { -0.9 } else { -0.3 }
+            }),
             Just(Input::ResetAnswered(Ok(()))),
             Just(Input::ResetAnswered(Err("radio".into()))),
             Just(Input::Latched(Latch::Fault {

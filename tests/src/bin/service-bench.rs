@@ -1,0 +1,231 @@
+//! `cargo run --release -p excavator-e2e --bin service-bench [-- --trials N]`: the
+//! service's figures (issue 8), measured on the release binary:
+//! - e-stop: API request → the tick that commands neutral, over N trials, in ticks and
+//!   ms (real clock; the service measures each one and stores it with the event);
+//! - `GET /api/v1/status` latency with 20 clients polling while an auto cut runs;
+//! - a whole 3.6 m auto trench at `--sim-speed 0`, in seconds;
+//! - the server's resident memory after each of 10 trenches.
+//!
+//! Prints a JSON report on stdout, a summary on stderr.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use excavator_e2e::{Server, scratch};
+use serde_json::{Value, json};
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+fn summary(mut v: Vec<f64>) -> Value {
+    v.sort_by(f64::total_cmp);
+    json!({
+        "n": v.len(),
+        "p50": percentile(&v, 50.0),
+        "p99": percentile(&v, 99.0),
+        "max": v.last().copied().unwrap_or(f64::NAN),
+    })
+}
+
+fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+async fn estop_trials(bin: &std::path::Path, trials: usize) -> anyhow::Result<Value> {
+    let dir = scratch("bench-estop");
+    let server = Server::start_binary(bin, &dir.join("b.db"), &["--sim-speed", "real"]).await?;
+    let token = server.operator().to_owned();
+    for k in 0..trials {
+        let (code, body) = server.post(&token, "/api/v1/estop/reset", None).await;
+        if code != 200 {
+            bail!("reset {k}: {code} {body}");
+        }
+        // Let the reset settle into an idle tick or two, as an operator would.
+        tokio::time::sleep(Duration::from_millis(15)).await;
+        let (code, body) = server
+            .post(&token, "/api/v1/estop", Some(json!({"reason": "bench"})))
+            .await;
+        if code != 200 {
+            bail!("estop {k}: {code} {body}");
+        }
+        // The loop confirms within a tick or two; wait for it before the next reset.
+        server
+            .wait_for(Duration::from_secs(5), "latched", |s| {
+                s["state"] == "estopped" && s["reset_pending"] == false
+            })
+            .await;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let mut ticks = Vec::new();
+    let mut ms = Vec::new();
+    let mut before: Option<i64> = None;
+    loop {
+        let path = match before {
+            Some(b) => format!("/api/v1/events?kind=estop&limit=500&before={b}"),
+            None => "/api/v1/events?kind=estop&limit=500".to_owned(),
+        };
+        let (_, events) = server.get(&token, &path).await;
+        let events = events.as_array().context("events")?.clone();
+        if events.is_empty() {
+            break;
+        }
+        for e in &events {
+            if e["source"] == "api" {
+                ticks.push(e["latency_ticks"].as_f64().unwrap_or(f64::NAN));
+                ms.push(e["latency_ms"].as_f64().unwrap_or(f64::NAN));
+            }
+        }
+        before = events.last().and_then(|e| e["id"].as_i64());
+    }
+    Ok(
+        json!({"trials": trials, "recorded": ticks.len(), "ticks": summary(ticks), "ms": summary(ms)}),
+    )
+}
+
+async fn status_under_load(bin: &std::path::Path) -> anyhow::Result<Value> {
+    let dir = scratch("bench-status");
+    let server = Server::start_binary(bin, &dir.join("b.db"), &["--sim-speed", "real"]).await?;
+    server.reset().await;
+    let token = server.operator().to_owned();
+    let (code, body) = server
+        .post(
+            &token,
+            "/api/v1/commands/auto-cut",
+            Some(json!({"max_passes": 3})),
+        )
+        .await;
+    if code != 202 {
+        bail!("auto-cut: {code} {body}");
+    }
+    let url = format!("{}/api/v1/status", server.base);
+    let stop = Instant::now() + Duration::from_secs(15);
+    let mut tasks = Vec::new();
+    for _ in 0..20 {
+        let (http, url, token) = (server.http.clone(), url.clone(), token.clone());
+        tasks.push(tokio::spawn(async move {
+            let mut lat = Vec::new();
+            while Instant::now() < stop {
+                let t = Instant::now();
+                let ok = http
+                    .get(&url)
+                    .bearer_auth(&token)
+                    .send()
+                    .await
+                    .is_ok_and(|r| r.status().is_success());
+                if ok {
+                    lat.push(t.elapsed().as_secs_f64() * 1000.0);
+                }
+            }
+            lat
+        }));
+    }
+    let mut all = Vec::new();
+    for t in tasks {
+        all.extend(t.await?);
+    }
+    let n = all.len();
+    Ok(
+        json!({"clients": 20, "seconds": 15, "requests": n, "requests_per_s": n as f64 / 15.0, "latency_ms": summary(all)}),
+    )
+}
+
+async fn trenches(bin: &std::path::Path) -> anyhow::Result<Value> {
+    let dir = scratch("bench-trench");
+    let server = Server::start_binary(bin, &dir.join("b.db"), &["--sim-speed", "0"]).await?;
+    server.reset().await;
+    let token = server.operator().to_owned();
+    let pid = server.pid().context("pid")?;
+    let rss_start = rss_kib(pid);
+    let mut seconds = Vec::new();
+    let mut rss = Vec::new();
+    let mut passes = Vec::new();
+    for k in 0..10 {
+        let t = Instant::now();
+        let (code, body) = server
+            .post(
+                &token,
+                "/api/v1/commands/auto-trench",
+                Some(json!({"controller": "p-dob-ilc", "length_m": 3.6})),
+            )
+            .await;
+        if code != 202 {
+            bail!("trench {k}: {code} {body}");
+        }
+        let id = body["trench_id"].as_i64().context("trench id")?;
+        server.wait_idle(Duration::from_secs(600)).await;
+        seconds.push(t.elapsed().as_secs_f64());
+        rss.push(rss_kib(pid).unwrap_or(0));
+        let (_, tr) = server.get(&token, &format!("/api/v1/trenches/{id}")).await;
+        passes.push(tr["cuts"].as_array().map_or(0, |c| {
+            c.iter()
+                .map(|c| c["passes"].as_array().map_or(0, Vec::len))
+                .sum::<usize>()
+        }));
+        // Back to the start for the next one (it redigs the same ground).
+        let back = -server.status().await["position_m"].as_f64().unwrap_or(0.0);
+        if back > 0.0 {
+            let (code, body) = server
+                .post(&token, "/api/v1/commands/tram", Some(json!({"dx_m": back})))
+                .await;
+            if code != 202 {
+                bail!("tram back: {code} {body}");
+            }
+            server.wait_idle(Duration::from_secs(600)).await;
+        }
+    }
+    Ok(json!({
+        "first_trench_s": seconds[0],
+        "trench_s": summary(seconds.clone()),
+        "passes": passes,
+        "rss_kib_start": rss_start,
+        "rss_kib_after_each": rss,
+    }))
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> anyhow::Result<()> {
+    let trials = std::env::args()
+        .skip_while(|a| a != "--trials")
+        .nth(1)
+        .map(|n| n.parse())
+        .transpose()
+        .context("--trials N")?
+        .unwrap_or(1000usize);
+    let status = std::process::Command::new(env!("CARGO"))
+        .args([
+            "build",
+            "--release",
+            "-p",
+            "excavator",
+            "--bin",
+            "excavator",
+        ])
+        .status()?;
+    if !status.success() {
+        bail!("building the release binary failed");
+    }
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let target =
+        std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), Into::into);
+    let bin = target.join("release").join("excavator");
+    let estop = estop_trials(&bin, trials).await?;
+    eprintln!("e-stop over {trials} trials: {estop}");
+    let status = status_under_load(&bin).await?;
+    eprintln!("GET /status with 20 clients: {status}");
+    let trench = trenches(&bin).await?;
+    eprintln!("trenches at --sim-speed 0: {trench}");
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&json!({"estop": estop, "status": status, "trench": trench}))?
+    );
+    Ok(())
+}
