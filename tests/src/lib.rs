@@ -156,19 +156,12 @@ impl Server {
 
     /// GET `path` with `token`; (status, JSON or text as a string value).
     pub async fn get(&self, token: &str, path: &str) -> (u16, Value) {
-        let r = self
-            .http
-            .get(format!("{}{path}", self.base))
-            .bearer_auth(token)
-            .send()
-            .await
-            .unwrap();
-        let status = r.status().as_u16();
-        let text = r.text().await.unwrap();
-        (
-            status,
-            serde_json::from_str(&text).unwrap_or(Value::String(text)),
+        answer(
+            self.http
+                .get(format!("{}{path}", self.base))
+                .bearer_auth(token),
         )
+        .await
     }
 
     /// POST `body` (JSON) to `path` with `token`.
@@ -182,13 +175,7 @@ impl Server {
                 .header("content-type", "application/json")
                 .body(body.to_string());
         }
-        let r = req.send().await.unwrap();
-        let status = r.status().as_u16();
-        let text = r.text().await.unwrap();
-        (
-            status,
-            serde_json::from_str(&text).unwrap_or(Value::String(text)),
-        )
+        answer(req).await
     }
 
     /// POST raw bytes with a content type.
@@ -199,21 +186,13 @@ impl Server {
         content_type: &str,
         body: Vec<u8>,
     ) -> (u16, Value) {
-        let r = self
+        let req = self
             .http
             .post(format!("{}{path}", self.base))
             .bearer_auth(token)
             .header("content-type", content_type)
-            .body(body)
-            .send()
-            .await
-            .unwrap();
-        let status = r.status().as_u16();
-        let text = r.text().await.unwrap();
-        (
-            status,
-            serde_json::from_str(&text).unwrap_or(Value::String(text)),
-        )
+            .body(body);
+        answer(req).await
     }
 
     /// The status.
@@ -304,6 +283,17 @@ impl Server {
             .ok()?
             .ok()
     }
+}
+
+/// Sends `req`: the status and the body as JSON (or as a JSON string when it is not).
+async fn answer(req: reqwest::RequestBuilder) -> (u16, Value) {
+    let r = req.send().await.unwrap();
+    let status = r.status().as_u16();
+    let text = r.text().await.unwrap();
+    (
+        status,
+        serde_json::from_str(&text).unwrap_or(Value::String(text)),
+    )
 }
 
 /// `excavator` with `args`, its stdout as JSON.

@@ -68,6 +68,29 @@ fn passes_in_range(name: &str, n: u32) -> Result<u32, ApiError> {
     }
 }
 
+/// The controller and cut plan of a command, defaults filled in, each value checked.
+fn cut_plan(
+    app: &AppState,
+    controller: Option<&str>,
+    rms_target_m: Option<f64>,
+    (passes_name, max_passes): (&str, Option<u32>),
+) -> Result<(ControllerKind, CutPlan), ApiError> {
+    let d = app.defaults;
+    Ok((
+        parse_controller(controller, d.controller)?,
+        CutPlan {
+            rms_target_m: in_range(
+                "rms_target_m",
+                rms_target_m.unwrap_or(d.rms_target_m),
+                0.0,
+                1.0,
+                "m",
+            )?,
+            max_passes: passes_in_range(passes_name, max_passes.unwrap_or(d.max_passes))?,
+        },
+    ))
+}
+
 async fn run(app: &AppState, command: Command, who: Who) -> Result<Option<i64>, ApiError> {
     match app.supervisor.command(command, who).await? {
         Answer::Accepted { id } => Ok(id),
@@ -127,7 +150,7 @@ pub async fn status(State(app): State<AppState>, _: Require<Viewer>) -> Json<Sta
 }
 
 /// `POST /commands/dig-pass`.
-#[derive(Debug, Deserialize, ToSchema)]
+#[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DigPassBody {
     /// p, pi, p-dob, p-ilc or p-dob-ilc (default p-dob-ilc).
@@ -161,7 +184,7 @@ pub async fn dig_pass(
 }
 
 /// `POST /commands/auto-cut`.
-#[derive(Debug, Deserialize, ToSchema)]
+#[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AutoCutBody {
     pub controller: Option<String>,
@@ -188,23 +211,13 @@ pub async fn auto_cut(
     Require(identity, _): Require<Operator>,
     MaybeJson(body): MaybeJson<AutoCutBody>,
 ) -> Result<(StatusCode, Json<CutStarted>), ApiError> {
-    let body = body.unwrap_or(AutoCutBody {
-        controller: None,
-        rms_target_m: None,
-        max_passes: None,
-    });
-    let d = app.defaults;
-    let controller = parse_controller(body.controller.as_deref(), d.controller)?;
-    let plan = CutPlan {
-        rms_target_m: in_range(
-            "rms_target_m",
-            body.rms_target_m.unwrap_or(d.rms_target_m),
-            0.0,
-            1.0,
-            "m",
-        )?,
-        max_passes: passes_in_range("max_passes", body.max_passes.unwrap_or(d.max_passes))?,
-    };
+    let body = body.unwrap_or_default();
+    let (controller, plan) = cut_plan(
+        &app,
+        body.controller.as_deref(),
+        body.rms_target_m,
+        ("max_passes", body.max_passes),
+    )?;
     let id = run(
         &app,
         Command::AutoCut { controller, plan },
@@ -216,7 +229,7 @@ pub async fn auto_cut(
 }
 
 /// `POST /commands/auto-trench`.
-#[derive(Debug, Deserialize, ToSchema)]
+#[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AutoTrenchBody {
     pub controller: Option<String>,
@@ -249,15 +262,14 @@ pub async fn auto_trench(
     Require(identity, _): Require<Operator>,
     MaybeJson(body): MaybeJson<AutoTrenchBody>,
 ) -> Result<(StatusCode, Json<TrenchStarted>), ApiError> {
-    let body = body.unwrap_or(AutoTrenchBody {
-        controller: None,
-        length_m: None,
-        tram_m: None,
-        rms_target_m: None,
-        max_passes_per_cut: None,
-    });
+    let body = body.unwrap_or_default();
     let d = app.defaults;
-    let controller = parse_controller(body.controller.as_deref(), d.controller)?;
+    let (controller, plan) = cut_plan(
+        &app,
+        body.controller.as_deref(),
+        body.rms_target_m,
+        ("max_passes_per_cut", body.max_passes_per_cut),
+    )?;
     let spec = TrenchSpec {
         length_m: in_range(
             "length_m",
@@ -267,27 +279,15 @@ pub async fn auto_trench(
             "m",
         )?,
         tram_m: in_range("tram_m", body.tram_m.unwrap_or(d.tram_m), 0.05, 5.0, "m")?,
-        rms_target_m: in_range(
-            "rms_target_m",
-            body.rms_target_m.unwrap_or(d.rms_target_m),
-            0.0,
-            1.0,
-            "m",
-        )?,
-        max_passes_per_cut: passes_in_range(
-            "max_passes_per_cut",
-            body.max_passes_per_cut.unwrap_or(d.max_passes),
-        )? as usize,
+        rms_target_m: plan.rms_target_m,
+        max_passes_per_cut: plan.max_passes as usize,
     };
     spec.validate(app.max_trench_length_m)
         .map_err(|e| ApiError::invalid(e.to_string()))?;
     let cuts = u32::try_from(spec.cuts(app.cut_length_m)).unwrap_or(u32::MAX);
     let command = Command::AutoTrench {
         controller,
-        plan: CutPlan {
-            rms_target_m: spec.rms_target_m,
-            max_passes: spec.max_passes_per_cut as u32,
-        },
+        plan,
         trench: TrenchPlan {
             length_m: spec.length_m,
             tram_m: spec.tram_m,
@@ -391,7 +391,7 @@ pub async fn abort(
 pub struct Empty {}
 
 /// `POST /estop`.
-#[derive(Debug, Deserialize, ToSchema)]
+#[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EStopBody {
     /// Why (kept in the event log).
@@ -468,6 +468,24 @@ fn limit(l: Option<i64>) -> Result<i64, ApiError> {
     }
 }
 
+/// A numeric `{id}` in the path (a bad one is a 400 with the JSON error).
+#[derive(Debug)]
+pub struct PathId(pub i64);
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for PathId {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, Self::Rejection> {
+        Path::<i64>::from_request_parts(parts, state)
+            .await
+            .map(|Path(id)| PathId(id))
+            .map_err(|e| ApiError::invalid_query(e.body_text()))
+    }
+}
+
 fn query<T>(q: Result<Query<T>, axum::extract::rejection::QueryRejection>) -> Result<T, ApiError> {
     q.map(|Query(t)| t)
         .map_err(|e| ApiError::invalid_query(e.body_text()))
@@ -493,9 +511,8 @@ pub async fn trenches(
 pub async fn trench(
     State(app): State<AppState>,
     _: Require<Viewer>,
-    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+    PathId(id): PathId,
 ) -> Result<Json<TrenchView>, ApiError> {
-    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
     app.store
         .trench(id)
         .await?
@@ -509,9 +526,8 @@ pub async fn trench(
 pub async fn cut(
     State(app): State<AppState>,
     _: Require<Viewer>,
-    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+    PathId(id): PathId,
 ) -> Result<Json<CutView>, ApiError> {
-    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
     app.store
         .cut(id)
         .await?
@@ -537,9 +553,8 @@ pub async fn passes(
 pub async fn pass(
     State(app): State<AppState>,
     _: Require<Viewer>,
-    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+    PathId(id): PathId,
 ) -> Result<Json<PassView>, ApiError> {
-    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
     app.store
         .pass(id)
         .await?
@@ -555,9 +570,8 @@ pub async fn pass(
 pub async fn samples_csv(
     State(app): State<AppState>,
     _: Require<Viewer>,
-    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+    PathId(id): PathId,
 ) -> Result<Response, ApiError> {
-    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
     let (columns, samples) = app
         .store
         .samples(id)
@@ -680,9 +694,8 @@ pub async fn create_token(
 pub async fn revoke_token(
     State(app): State<AppState>,
     _: Require<Manager>,
-    id: Result<Path<i64>, axum::extract::rejection::PathRejection>,
+    PathId(id): PathId,
 ) -> Result<StatusCode, ApiError> {
-    let Path(id) = id.map_err(|e| ApiError::invalid_query(e.body_text()))?;
     if app.store.revoke_token(&id.to_string()).await? {
         Ok(StatusCode::NO_CONTENT)
     } else {

@@ -109,30 +109,22 @@ impl Store {
     pub async fn recover(&self) -> Result<Recovery, StoreError> {
         let now = now_rfc3339();
         let mut tx = self.pool.begin().await?;
-        let passes = sqlx::query(
+        let mut affected = [0; 3];
+        for (n, sql) in affected.iter_mut().zip([
             "UPDATE passes SET outcome = 'aborted', abort_reason = 'restart', finished_at = ?1
              WHERE outcome IS NULL",
-        )
-        .bind(&now)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        let cuts = sqlx::query(
             "UPDATE cuts SET status = 'aborted', abort_reason = 'restart', finished_at = ?1
              WHERE status = 'running'",
-        )
-        .bind(&now)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        let trenches = sqlx::query(
             "UPDATE trenches SET status = 'aborted', abort_reason = 'restart', finished_at = ?1
              WHERE status = 'running'",
-        )
-        .bind(&now)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
+        ]) {
+            *n = sqlx::query(sql)
+                .bind(&now)
+                .execute(&mut *tx)
+                .await?
+                .rows_affected();
+        }
+        let [passes, cuts, trenches] = affected;
         tx.commit().await?;
         Ok(Recovery {
             passes,

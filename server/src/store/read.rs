@@ -4,13 +4,12 @@
 
 use serde::Serialize;
 use sqlx::Row;
-use sqlx::sqlite::SqliteRow;
 use utoipa::ToSchema;
 
 use super::{Samples, Store, StoreError};
 
 /// Per-joint fraction of the pass's ticks with the valve saturated.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, ToSchema, sqlx::FromRow)]
 pub struct Saturation {
     pub boom: Option<f64>,
     pub stick: Option<f64>,
@@ -18,7 +17,7 @@ pub struct Saturation {
 }
 
 /// One pass.
-#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema, sqlx::FromRow)]
 pub struct PassView {
     pub id: i64,
     /// 1-based index on its cut.
@@ -32,6 +31,7 @@ pub struct PassView {
     pub theta_rms_rad: Option<f64>,
     /// Deepest overshoot below the desired profile, m.
     pub overshoot_m: Option<f64>,
+    #[sqlx(flatten)]
     pub saturation: Saturation,
     pub duration_s: Option<f64>,
     /// Bank volume removed (simulated machine only), m³.
@@ -47,7 +47,7 @@ pub struct PassView {
 }
 
 /// One cut with its passes.
-#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema, sqlx::FromRow)]
 pub struct CutView {
     pub id: i64,
     /// 1-based index in its trench (1 for a lone auto cut).
@@ -62,11 +62,12 @@ pub struct CutView {
     pub abort_reason: Option<String>,
     pub started_at: String,
     pub finished_at: Option<String>,
+    #[sqlx(skip)]
     pub passes: Vec<PassView>,
 }
 
 /// One trench with its cuts.
-#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema, sqlx::FromRow)]
 pub struct TrenchView {
     pub id: i64,
     /// `running`, `completed`, `stopped` or `aborted`.
@@ -80,11 +81,12 @@ pub struct TrenchView {
     pub abort_reason: Option<String>,
     pub started_at: String,
     pub finished_at: Option<String>,
+    #[sqlx(skip)]
     pub cuts: Vec<CutView>,
 }
 
 /// A trench in the history list.
-#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema, sqlx::FromRow)]
 pub struct TrenchSummary {
     pub id: i64,
     pub status: String,
@@ -123,67 +125,26 @@ pub struct EventView {
 macro_rules! select_passes {
     ($tail:literal) => {
         concat!(
-            "SELECT id, idx, cut_id, trench_id, controller, dxy_rms_m, theta_rms_rad,
-                overshoot_m, saturation_boom, saturation_stick, saturation_bucket, duration_s,
-                soil_removed_m3, ilc_reset, outcome, abort_reason, started_at, finished_at
+            "SELECT id, idx AS \"index\", cut_id, trench_id, controller, dxy_rms_m,
+                theta_rms_rad, overshoot_m, saturation_boom AS boom, saturation_stick AS stick,
+                saturation_bucket AS bucket, duration_s, soil_removed_m3, ilc_reset, outcome,
+                abort_reason, started_at, finished_at
              FROM passes ",
             $tail
         )
     };
 }
 
-fn pass_view(r: &SqliteRow) -> Result<PassView, StoreError> {
-    Ok(PassView {
-        id: r.try_get("id")?,
-        index: r.try_get("idx")?,
-        cut_id: r.try_get("cut_id")?,
-        trench_id: r.try_get("trench_id")?,
-        controller: r.try_get("controller")?,
-        dxy_rms_m: r.try_get("dxy_rms_m")?,
-        theta_rms_rad: r.try_get("theta_rms_rad")?,
-        overshoot_m: r.try_get("overshoot_m")?,
-        saturation: Saturation {
-            boom: r.try_get("saturation_boom")?,
-            stick: r.try_get("saturation_stick")?,
-            bucket: r.try_get("saturation_bucket")?,
-        },
-        duration_s: r.try_get("duration_s")?,
-        soil_removed_m3: r.try_get("soil_removed_m3")?,
-        ilc_reset: r.try_get("ilc_reset")?,
-        outcome: r.try_get("outcome")?,
-        abort_reason: r.try_get("abort_reason")?,
-        started_at: r.try_get("started_at")?,
-        finished_at: r.try_get("finished_at")?,
-    })
-}
-
 /// `SELECT <every cut column> FROM cuts <tail>` as one static string.
 macro_rules! select_cuts {
     ($tail:literal) => {
         concat!(
-            "SELECT id, idx, trench_id, controller, rms_target_m, max_passes, status,
-                final_dxy_rms_m, abort_reason, started_at, finished_at
+            "SELECT id, idx AS \"index\", trench_id, controller, rms_target_m, max_passes,
+                status, final_dxy_rms_m, abort_reason, started_at, finished_at
              FROM cuts ",
             $tail
         )
     };
-}
-
-fn cut_view(r: &SqliteRow) -> Result<CutView, StoreError> {
-    Ok(CutView {
-        id: r.try_get("id")?,
-        index: r.try_get("idx")?,
-        trench_id: r.try_get("trench_id")?,
-        controller: r.try_get("controller")?,
-        rms_target_m: r.try_get("rms_target_m")?,
-        max_passes: r.try_get("max_passes")?,
-        status: r.try_get("status")?,
-        final_dxy_rms_m: r.try_get("final_dxy_rms_m")?,
-        abort_reason: r.try_get("abort_reason")?,
-        started_at: r.try_get("started_at")?,
-        finished_at: r.try_get("finished_at")?,
-        passes: Vec::new(),
-    })
 }
 
 impl Store {
@@ -193,7 +154,7 @@ impl Store {
         limit: i64,
         before: Option<i64>,
     ) -> Result<Vec<TrenchSummary>, StoreError> {
-        let rows = sqlx::query(
+        Ok(sqlx::query_as(
             "SELECT t.id, t.status, t.controller, t.length_m, t.cuts_planned, t.abort_reason,
                     t.started_at, t.finished_at,
                     (SELECT COUNT(*) FROM cuts c WHERE c.trench_id = t.id) AS cuts,
@@ -210,31 +171,12 @@ impl Store {
         .bind(before.unwrap_or(i64::MAX))
         .bind(limit)
         .fetch_all(self.pool())
-        .await?;
-        rows.iter()
-            .map(|r| {
-                Ok(TrenchSummary {
-                    id: r.try_get("id")?,
-                    status: r.try_get("status")?,
-                    controller: r.try_get("controller")?,
-                    length_m: r.try_get("length_m")?,
-                    cuts: r.try_get("cuts")?,
-                    cuts_planned: r.try_get("cuts_planned")?,
-                    passes: r.try_get("passes")?,
-                    final_dxy_rms_m: r.try_get("final_dxy_rms_m")?,
-                    passes_duration_s: r.try_get("passes_duration_s")?,
-                    estops: r.try_get("estops")?,
-                    abort_reason: r.try_get("abort_reason")?,
-                    started_at: r.try_get("started_at")?,
-                    finished_at: r.try_get("finished_at")?,
-                })
-            })
-            .collect()
+        .await?)
     }
 
     /// One trench with its cuts and their passes.
     pub async fn trench(&self, id: i64) -> Result<Option<TrenchView>, StoreError> {
-        let Some(r) = sqlx::query(
+        let Some(mut trench): Option<TrenchView> = sqlx::query_as(
             "SELECT id, status, controller, length_m, tram_m, rms_target_m, max_passes_per_cut,
                     cuts_planned, abort_reason, started_at, finished_at
              FROM trenches WHERE id = ?1",
@@ -245,80 +187,57 @@ impl Store {
         else {
             return Ok(None);
         };
-        let mut trench = TrenchView {
-            id: r.try_get("id")?,
-            status: r.try_get("status")?,
-            controller: r.try_get("controller")?,
-            length_m: r.try_get("length_m")?,
-            tram_m: r.try_get("tram_m")?,
-            rms_target_m: r.try_get("rms_target_m")?,
-            max_passes_per_cut: r.try_get("max_passes_per_cut")?,
-            cuts_planned: r.try_get("cuts_planned")?,
-            abort_reason: r.try_get("abort_reason")?,
-            started_at: r.try_get("started_at")?,
-            finished_at: r.try_get("finished_at")?,
-            cuts: Vec::new(),
-        };
-        let cuts = sqlx::query(select_cuts!("WHERE trench_id = ?1 ORDER BY idx, id"))
-            .bind(id)
-            .fetch_all(self.pool())
-            .await?;
-        let passes = sqlx::query(select_passes!("WHERE trench_id = ?1 ORDER BY id"))
-            .bind(id)
-            .fetch_all(self.pool())
-            .await?;
-        let passes = passes
-            .iter()
-            .map(pass_view)
-            .collect::<Result<Vec<_>, _>>()?;
-        for c in &cuts {
-            let mut cut = cut_view(c)?;
+        let mut cuts: Vec<CutView> =
+            sqlx::query_as(select_cuts!("WHERE trench_id = ?1 ORDER BY idx, id"))
+                .bind(id)
+                .fetch_all(self.pool())
+                .await?;
+        let passes: Vec<PassView> =
+            sqlx::query_as(select_passes!("WHERE trench_id = ?1 ORDER BY id"))
+                .bind(id)
+                .fetch_all(self.pool())
+                .await?;
+        for cut in &mut cuts {
             cut.passes = passes
                 .iter()
                 .filter(|p| p.cut_id == Some(cut.id))
                 .cloned()
                 .collect();
-            trench.cuts.push(cut);
         }
+        trench.cuts = cuts;
         Ok(Some(trench))
     }
 
     /// One cut with its passes.
     pub async fn cut(&self, id: i64) -> Result<Option<CutView>, StoreError> {
-        let Some(r) = sqlx::query(select_cuts!("WHERE id = ?1"))
+        let Some(mut cut): Option<CutView> = sqlx::query_as(select_cuts!("WHERE id = ?1"))
             .bind(id)
             .fetch_optional(self.pool())
             .await?
         else {
             return Ok(None);
         };
-        let mut cut = cut_view(&r)?;
-        let passes = sqlx::query(select_passes!("WHERE cut_id = ?1 ORDER BY idx, id"))
+        cut.passes = sqlx::query_as(select_passes!("WHERE cut_id = ?1 ORDER BY idx, id"))
             .bind(id)
             .fetch_all(self.pool())
             .await?;
-        cut.passes = passes.iter().map(pass_view).collect::<Result<_, _>>()?;
         Ok(Some(cut))
     }
 
     /// One pass.
     pub async fn pass(&self, id: i64) -> Result<Option<PassView>, StoreError> {
-        sqlx::query(select_passes!("WHERE id = ?1"))
+        Ok(sqlx::query_as(select_passes!("WHERE id = ?1"))
             .bind(id)
             .fetch_optional(self.pool())
-            .await?
-            .as_ref()
-            .map(pass_view)
-            .transpose()
+            .await?)
     }
 
     /// The newest passes (any trench), newest first.
     pub async fn recent_passes(&self, limit: i64) -> Result<Vec<PassView>, StoreError> {
-        let rows = sqlx::query(select_passes!("ORDER BY id DESC LIMIT ?1"))
+        Ok(sqlx::query_as(select_passes!("ORDER BY id DESC LIMIT ?1"))
             .bind(limit)
             .fetch_all(self.pool())
-            .await?;
-        rows.iter().map(pass_view).collect()
+            .await?)
     }
 
     /// A pass's samples and their column names.
@@ -384,7 +303,7 @@ impl Store {
 }
 
 /// One audited request.
-#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema, sqlx::FromRow)]
 pub struct AuditView {
     pub id: i64,
     pub at: String,
@@ -406,29 +325,13 @@ impl Store {
         limit: i64,
         before: Option<i64>,
     ) -> Result<Vec<AuditView>, StoreError> {
-        let rows = sqlx::query(
+        Ok(sqlx::query_as(
             "SELECT id, at, token_id, token_name, role, peer, method, route, status, message
              FROM audit WHERE id < ?1 ORDER BY id DESC LIMIT ?2",
         )
         .bind(before.unwrap_or(i64::MAX))
         .bind(limit)
         .fetch_all(self.pool())
-        .await?;
-        rows.iter()
-            .map(|r| {
-                Ok(AuditView {
-                    id: r.try_get("id")?,
-                    at: r.try_get("at")?,
-                    token_id: r.try_get("token_id")?,
-                    token_name: r.try_get("token_name")?,
-                    role: r.try_get("role")?,
-                    peer: r.try_get("peer")?,
-                    method: r.try_get("method")?,
-                    route: r.try_get("route")?,
-                    status: r.try_get("status")?,
-                    message: r.try_get("message")?,
-                })
-            })
-            .collect()
+        .await?)
     }
 }

@@ -281,25 +281,11 @@ pub async fn start(
                     MachineKind::Virtual { machine, speed } => match (speed, clock) {
                         (Some(speed), _) => {
                             let rig = VirtualRig::start(config, *machine, SimClock::new(speed)?)?;
-                            let control = Arc::clone(rig.control());
-                            worker(control).run(
-                                rig,
-                                |r| r.runner(),
-                                |r| {
-                                    let _ = r.finish();
-                                },
-                            );
+                            worker(Arc::clone(rig.control())).run(rig);
                         }
                         (None, Some(clock)) => {
                             let rig = VirtualRig::start(config, *machine, clock)?;
-                            let control = Arc::clone(rig.control());
-                            worker(control).run(
-                                rig,
-                                |r| r.runner(),
-                                |r| {
-                                    let _ = r.finish();
-                                },
-                            );
+                            worker(Arc::clone(rig.control())).run(rig);
                         }
                         (None, None) => anyhow::bail!("no clock"),
                     },
@@ -308,14 +294,7 @@ pub async fn start(
                             .map_err(|e| anyhow::anyhow!("--can {iface}: {e}"))?;
                         let clock = clock.ok_or_else(|| anyhow::anyhow!("no clock"))?;
                         let rig = Rig::start(config, clock, bus, None)?;
-                        let control = Arc::clone(rig.control());
-                        worker(control).run(
-                            rig,
-                            |r| r.runner(),
-                            |r| {
-                                let _ = r.finish();
-                            },
-                        );
+                        worker(Arc::clone(rig.control())).run(rig);
                     }
                 }
                 Ok(())
@@ -336,6 +315,37 @@ pub async fn start(
         transport,
         sim_speed,
     })
+}
+
+/// A started machine: a rig on a bus, or one whose bus ends at the virtual PLC.
+trait Machine {
+    type Clock: Clock;
+    fn runner(&mut self) -> &mut PassRunner<Self::Clock>;
+    fn stop(self);
+}
+
+impl<C: Clock + 'static> Machine for Rig<C> {
+    type Clock = C;
+    fn runner(&mut self) -> &mut PassRunner<C> {
+        Rig::runner(self)
+    }
+    fn stop(self) {
+        if let Err(err) = self.finish() {
+            tracing::error!(%err, "stopping the machine");
+        }
+    }
+}
+
+impl<C: Clock + 'static> Machine for VirtualRig<C> {
+    type Clock = C;
+    fn runner(&mut self) -> &mut PassRunner<C> {
+        VirtualRig::runner(self)
+    }
+    fn stop(self) {
+        if let Err(err) = self.finish() {
+            tracing::error!(%err, "stopping the virtual machine");
+        }
+    }
 }
 
 struct Worker {
@@ -454,26 +464,21 @@ impl Worker {
     }
 
     /// The thread's body over a started rig.
-    fn run<R, C: Clock>(
-        mut self,
-        mut rig: R,
-        runner: impl Fn(&mut R) -> &mut PassRunner<C>,
-        finish: impl FnOnce(R),
-    ) {
+    fn run<M: Machine>(mut self, mut rig: M) {
         if let Some((ready, control)) = self.ready.take() {
             let _ = ready.send(control);
         }
-        self.publish_scene(runner(&mut rig));
-        self.publish_terrain(runner(&mut rig));
+        self.publish_scene(rig.runner());
+        self.publish_terrain(rig.runner());
         loop {
             match self.jobs.try_recv() {
                 Ok(job) => {
-                    let r = runner(&mut rig);
+                    let r = rig.runner();
                     self.job(r, job);
                     self.publish_terrain(r);
                 }
                 Err(TryRecvError::Empty) => {
-                    let r = runner(&mut rig);
+                    let r = rig.runner();
                     if r.control().is_shutdown() {
                         break;
                     }
@@ -493,7 +498,7 @@ impl Worker {
                 Err(TryRecvError::Disconnected) => break,
             }
         }
-        finish(rig);
+        rig.stop();
     }
 
     fn job<C: Clock>(&mut self, runner: &mut PassRunner<C>, job: Job) {
