@@ -180,6 +180,9 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let mut allowed_origins = file.allow_origins.clone();
     allowed_origins.extend(args.allow_origins.iter().cloned());
 
+    // Every input is checked before anything touches the disk.
+    let soil = load_soil(&soil_name)?;
+
     // The history: open, migrate, repair what a killed process left.
     let store = Store::open(&db)
         .await
@@ -216,7 +219,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
 
     // The machine.
     let mut setup = Setup::thesis(defaults.controller, seed);
-    setup.soil = load_soil(&soil_name)?;
+    setup.soil = soil;
     let cut_length_m = setup.cut.length_m;
     let (kind, config) = match &can {
         Some(iface) => {

@@ -277,6 +277,17 @@ impl Writer {
         }
     }
 
+    /// An alarm raised or cleared, on the stream (the database may be what failed).
+    fn announce_alarm(&self, code: &str, raised: bool, message: &str) {
+        if let Some(stream) = &self.announce {
+            let text = serde_json::json!({
+                "type": "event", "kind": if raised { "alarm" } else { "alarm_cleared" },
+                "code": code, "message": message, "at": now_rfc3339(),
+            });
+            let _ = stream.send(std::sync::Arc::from(text.to_string()));
+        }
+    }
+
     async fn apply_with_retry(&mut self, mut op: WriteOp) {
         let ack = match &mut op {
             WriteOp::PassFinished { ack, .. } => ack.take(),
@@ -290,6 +301,7 @@ impl Writer {
                     self.stats.written.fetch_add(1, Ordering::Relaxed);
                     if self.alarms.clear("db_write_failed") {
                         tracing::info!("database writes resumed");
+                        self.announce_alarm("db_write_failed", false, "database writes resumed");
                     }
                     if let Some(ack) = ack {
                         let _ = ack.send(Ok(()));
@@ -298,11 +310,10 @@ impl Writer {
                 }
                 Err(err) => {
                     self.stats.errors.fetch_add(1, Ordering::Relaxed);
-                    if self.alarms.raise(
-                        "db_write_failed",
-                        format!("database writes are failing (retrying): {err}"),
-                    ) {
+                    let message = format!("database writes are failing (retrying): {err}");
+                    if self.alarms.raise("db_write_failed", message.clone()) {
                         tracing::error!(%err, "database write failed; retrying");
+                        self.announce_alarm("db_write_failed", true, &message);
                     }
                     if attempt >= MAX_ATTEMPTS {
                         self.stats.lost.fetch_add(1, Ordering::Relaxed);

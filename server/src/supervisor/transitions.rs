@@ -222,6 +222,9 @@ pub struct State {
     pub latch_reason: Option<String>,
     /// A reset has been sent to the machine and not answered yet.
     pub reset_pending: bool,
+    /// An e-stop was asked of a running machine and the loop has not yet reported the
+    /// latch: a reset now could clear the flag before any tick saw it, so it waits.
+    pub estop_unconfirmed: bool,
     /// The activity in progress.
     pub activity: Option<Activity>,
     /// Ids used so far.
@@ -249,6 +252,7 @@ impl State {
                 "start-up: the machine is latched until an operator resets it".into(),
             ),
             reset_pending: false,
+            estop_unconfirmed: false,
             activity: None,
             ids,
             position_m: 0.0,
@@ -488,6 +492,9 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         Command::EStop { reason } => {
             fx.push(Effect::EStopMachine);
             let was = s.mode;
+            if !was.is_latched() {
+                s.estop_unconfirmed = true;
+            }
             latch_now(s, fx, Mode::Estopped, reason.clone(), AbortReason::Estop);
             fx.push(Effect::Event {
                 kind: "estop_requested",
@@ -508,6 +515,11 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             }
             if s.reset_pending {
                 return refuse("a reset is already being handled");
+            }
+            if s.estop_unconfirmed {
+                return refuse(
+                    "the e-stop has not reached the machine yet (within a tick or two); reset again in a moment",
+                );
             }
             s.reset_pending = true;
             fx.push(Effect::ResetMachine);
@@ -906,6 +918,8 @@ fn latched(s: &mut State, fx: &mut Vec<Effect>, latch: Latch) {
         Latch::EStop { message } => (Mode::Estopped, message, AbortReason::Estop, "estop"),
         Latch::Fault { message } => (Mode::Fault, message, AbortReason::Fault, "fault"),
     };
+    // The loop has latched: whatever e-stop was on its way has reached it.
+    s.estop_unconfirmed = false;
     latch_now(s, fx, mode, message.clone(), abort);
     fx.push(Effect::Event { kind, message });
 }
@@ -1224,6 +1238,28 @@ mod tests {
             Some(Reply::Refused { reason }) => assert!(reason.contains("tram forward"), "{reason}"),
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn a_reset_waits_until_the_loop_has_latched_for_the_estop() {
+        let s = idle();
+        let s = step(&s, Input::Command(Command::EStop { reason: "x".into() })).state;
+        let r = step(&s, Input::Command(Command::Reset));
+        assert!(
+            matches!(r.reply, Some(Reply::Refused { .. })),
+            "{:?}",
+            r.reply
+        );
+        assert!(r.effects.is_empty());
+        let s = step(
+            &s,
+            Input::Latched(Latch::EStop {
+                message: "api".into(),
+            }),
+        )
+        .state;
+        let r = step(&s, Input::Command(Command::Reset));
+        assert_eq!(r.reply, Some(Reply::Deferred));
     }
 
     fn arb_input() -> impl Strategy<Value = Input> {

@@ -45,9 +45,18 @@ async fn estop_trials(bin: &std::path::Path, trials: usize) -> anyhow::Result<Va
     let server = Server::start_binary(bin, &dir.join("b.db"), &["--sim-speed", "real"]).await?;
     let token = server.operator().to_owned();
     for k in 0..trials {
-        let (code, body) = server.post(&token, "/api/v1/estop/reset", None).await;
-        if code != 200 {
-            bail!("reset {k}: {code} {body}");
+        // A reset is refused until the loop has latched for the last e-stop.
+        let mut attempts = 0;
+        loop {
+            let (code, body) = server.post(&token, "/api/v1/estop/reset", None).await;
+            match code {
+                200 => break,
+                409 if attempts < 100 => {
+                    attempts += 1;
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+                _ => bail!("reset {k}: {code} {body}"),
+            }
         }
         // Let the reset settle into an idle tick or two, as an operator would.
         tokio::time::sleep(Duration::from_millis(15)).await;

@@ -1,0 +1,156 @@
+//! `excavator serve` and `excavator token` refuse bad input with a clear message before
+//! anything starts, and the token commands work on a service's database.
+
+#![allow(clippy::unwrap_used)]
+
+use std::process::Command;
+
+use excavator_e2e::{Server, binary, exclusive, scratch};
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(binary()).args(args).output().unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn serve_refuses_bad_options_with_the_reason() {
+    let dir = scratch("cli-bad");
+    let bad_config = dir.join("bad.toml");
+    std::fs::write(&bad_config, "listen = \"127.0.0.1:0\"\nspeed = 3\n").unwrap();
+    let bad_defaults = dir.join("defaults.toml");
+    std::fs::write(&bad_defaults, "[defaults]\ncontroller = \"pid\"\n").unwrap();
+    let db = dir.join("x.db");
+    let db = db.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["serve", "--sim-speed", "-1", "--db", db],
+            "--sim-speed",
+        ),
+        (
+            vec!["serve", "--sim-speed", "fast", "--db", db],
+            "--sim-speed expects a number",
+        ),
+        (
+            vec!["serve", "--db", "/nonexistent-dir/x.db"],
+            "does not exist",
+        ),
+        (
+            vec![
+                "serve",
+                "--db",
+                db,
+                "--config",
+                bad_config.to_str().unwrap(),
+            ],
+            "unknown field `speed`",
+        ),
+        (
+            vec![
+                "serve",
+                "--db",
+                db,
+                "--config",
+                bad_defaults.to_str().unwrap(),
+            ],
+            "defaults.controller",
+        ),
+        (
+            vec!["serve", "--db", db, "--config", "/nonexistent.toml"],
+            "reading the config file",
+        ),
+        (
+            vec![
+                "serve",
+                "--db",
+                db,
+                "--can",
+                "vcan-none",
+                "--sim-speed",
+                "2",
+            ],
+            "cannot be used with --can",
+        ),
+        (
+            vec![
+                "serve",
+                "--db",
+                db,
+                "--soil",
+                "peat",
+                "--listen",
+                "127.0.0.1:0",
+            ],
+            "unknown soil",
+        ),
+        (
+            vec!["token", "create", "--db", db, "--role", "admin"],
+            "unknown role",
+        ),
+        (
+            vec![
+                "token",
+                "create",
+                "--db",
+                "/nonexistent-dir/x.db",
+                "--role",
+                "viewer",
+            ],
+            "no database",
+        ),
+    ];
+    for (args, expected) in cases {
+        let (ok, _, stderr) = run(&args);
+        assert!(!ok, "{args:?} succeeded");
+        assert!(stderr.contains(expected), "{args:?}: {stderr}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tokens_are_created_listed_and_revoked_while_the_service_runs() {
+    let _turn = exclusive().await;
+    let dir = scratch("cli-tokens");
+    let db = dir.join("t.db");
+    let server = Server::start(&db, &["--sim-speed", "1"]).await.unwrap();
+    let db = db.to_str().unwrap();
+    let (ok, stdout, _) = run(&[
+        "token",
+        "create",
+        "--db",
+        db,
+        "--role",
+        "manager",
+        "--name",
+        "site manager",
+    ]);
+    assert!(ok);
+    let token = stdout.lines().last().unwrap().trim().to_owned();
+    assert!(token.starts_with("exc_") && token.len() > 60, "{token}");
+    assert_eq!(server.get(&token, "/api/v1/tokens").await.0, 200);
+    let (ok, stdout, _) = run(&["token", "list", "--db", db, "--json"]);
+    assert!(ok);
+    let list: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let names: Vec<&str> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["first operator", "site manager"]);
+    assert!(!stdout.contains(&token), "a listing never shows a secret");
+    // The database holds only hashes.
+    let raw = std::fs::read(db).unwrap();
+    let wal = std::fs::read(format!("{db}-wal")).unwrap_or_default();
+    let needle = token.as_bytes();
+    assert!(!raw.windows(needle.len()).any(|w| w == needle));
+    assert!(!wal.windows(needle.len()).any(|w| w == needle));
+    let (ok, _, _) = run(&["token", "revoke", "--db", db, "site manager"]);
+    assert!(ok);
+    assert_eq!(server.get(&token, "/api/v1/tokens").await.0, 401);
+    let (ok, _, stderr) = run(&["token", "revoke", "--db", db, "site manager"]);
+    assert!(!ok);
+    assert!(stderr.contains("no active token"), "{stderr}");
+}
