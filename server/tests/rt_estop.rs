@@ -69,6 +69,21 @@ fn api_estop_is_on_the_bus_at_the_next_tick() {
 }
 
 #[test]
+fn an_estop_cleared_by_a_reset_before_any_tick_saw_it_still_latches() {
+    let mut m = Manual::moving(ControllerKind::PDobIlc, 2, 60);
+    // E-stop, then a reset, both between two ticks: the e-stop wins.
+    m.control().estop();
+    m.control().reset();
+    let t = m.step();
+    assert!(estop_on_the_bus(&t), "{:?}", t.events);
+    assert!(matches!(estop_fault(&t), Some(LoopFault::EStop { .. })));
+    assert!(t.state.is_latched());
+    // Only a reset after the latch brings it back, and nothing resumes.
+    let t = m.reset_to_idle();
+    assert_eq!(t.plan_id, None);
+}
+
+#[test]
 fn api_estop_from_another_thread_is_neutral_within_2_ticks_on_the_real_clock() {
     let (mut config, mut machine) = virtual_setup(&Setup::thesis(ControllerKind::P, 1));
     config.loop_policy = RtPolicy::NONE;

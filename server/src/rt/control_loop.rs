@@ -347,6 +347,9 @@ pub struct TickTelemetry {
 #[derive(Debug, Default)]
 pub struct LoopControl {
     estop: AtomicBool,
+    /// E-stops asked so far: an e-stop that a reset cleared before any tick saw the
+    /// flag still latches the next tick.
+    estop_requests: AtomicU64,
     estop_request_tick: AtomicU64,
     reset_seq: AtomicU64,
     abort_seq: AtomicU64,
@@ -361,6 +364,7 @@ impl LoopControl {
         self.estop_request_tick
             .store(self.tick.load(Ordering::Acquire), Ordering::Release);
         self.estop.store(true, Ordering::Release);
+        self.estop_requests.fetch_add(1, Ordering::AcqRel);
     }
 
     /// Whether the e-stop flag is set.
@@ -512,6 +516,7 @@ pub struct ControlLoop<B: CanBus> {
     tap: Option<FrameTap>,
     seen_reset: u64,
     seen_abort: u64,
+    seen_estop_requests: u64,
     estop_seen: bool,
     bus_disconnected: bool,
     tick: u64,
@@ -538,6 +543,7 @@ impl<B: CanBus> ControlLoop<B> {
         })?;
         let seen_reset = ends.control.reset_seq.load(Ordering::Acquire);
         let seen_abort = ends.control.abort_seq.load(Ordering::Acquire);
+        let seen_estop_requests = ends.control.estop_requests.load(Ordering::Acquire);
         Ok(Self {
             config,
             calibration: encoders,
@@ -555,6 +561,7 @@ impl<B: CanBus> ControlLoop<B> {
             tap: None,
             seen_reset,
             seen_abort,
+            seen_estop_requests,
             estop_seen: false,
             bus_disconnected: false,
             tick: 0,
@@ -794,7 +801,12 @@ impl<B: CanBus> ControlLoop<B> {
         // flag: `reset` clears the flag before it counts, so a reset seen here is
         // never refused for a flag it has already cleared.
         let reset_seq = control.reset_seq.load(Ordering::Acquire);
-        let estop_flag = control.estop.load(Ordering::Acquire);
+        // An e-stop asked since the last tick counts even if a reset already cleared
+        // its flag: the e-stop wins.
+        let estop_requests = control.estop_requests.load(Ordering::Acquire);
+        let unseen_estop = estop_requests != self.seen_estop_requests;
+        self.seen_estop_requests = estop_requests;
+        let estop_flag = control.estop.load(Ordering::Acquire) || unseen_estop;
         if estop_flag != self.estop_seen {
             self.estop_seen = estop_flag;
             events.push(LoopEvent::EStopFlag { set: estop_flag });
