@@ -35,6 +35,11 @@ async fn a_trench_through_the_service_digs_like_the_lockstep_simulation() {
         .wait_for(LONG, "the trench to finish", |s| s["state"] == "idle")
         .await;
     assert!(s["active"].is_null());
+    // Three trams of 0.9 m back, exactly.
+    assert!(
+        (s["position_m"].as_f64().unwrap() + 2.7).abs() < 1e-9,
+        "{s}"
+    );
     // The history follows the live state (the writer is asynchronous).
     let mut t = Value::Null;
     for _ in 0..500 {

@@ -198,8 +198,10 @@ impl PlanContext {
             }
             PlanSpec::Tram { dx_m, .. } => {
                 let models = self.setup.controller.models;
+                // A reference of n samples runs n ticks: `ticks` of them at full track
+                // command cover the distance exactly.
                 let (ticks, _) = control_core::sequence::tram_ticks(dx_m);
-                let duration_s = f64::from(ticks.max(1)) * CONTROL_PERIOD_S;
+                let duration_s = f64::from(ticks.max(2) - 1) * CONTROL_PERIOD_S;
                 let reference = JointReference::transit(
                     from_rad,
                     from_rad,

@@ -152,25 +152,18 @@ impl Store {
 
     /// Revokes the token with this id or name; false if there is none (or it already is).
     pub async fn revoke_token(&self, id_or_name: &str) -> Result<bool, StoreError> {
-        let now = now_rfc3339();
-        let affected = match id_or_name.parse::<i64>() {
-            Ok(id) => sqlx::query(
-                "UPDATE tokens SET revoked_at = ?2 WHERE id = ?1 AND revoked_at IS NULL",
-            )
-            .bind(id)
-            .bind(&now)
-            .execute(self.pool())
-            .await?
-            .rows_affected(),
-            Err(_) => sqlx::query(
-                "UPDATE tokens SET revoked_at = ?2 WHERE name = ?1 AND revoked_at IS NULL",
-            )
-            .bind(id_or_name)
-            .bind(&now)
-            .execute(self.pool())
-            .await?
-            .rows_affected(),
-        };
+        // A number names the id; anything else the name (a numeric name by its id).
+        let id = id_or_name.parse::<i64>().ok();
+        let affected = sqlx::query(
+            "UPDATE tokens SET revoked_at = ?3
+             WHERE revoked_at IS NULL AND (id = ?1 OR (?1 IS NULL AND name = ?2))",
+        )
+        .bind(id)
+        .bind(id_or_name)
+        .bind(now_rfc3339())
+        .execute(self.pool())
+        .await?
+        .rows_affected();
         Ok(affected > 0)
     }
 

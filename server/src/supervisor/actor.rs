@@ -489,7 +489,7 @@ impl Actor {
                 }
                 self.event(
                     "tram",
-                    format!("tramming {dx_m:.2} m to the next cut"),
+                    format!("tramming {dx_m:+.2} m along the trench line"),
                     json!({"dx_m": dx_m}),
                     ids,
                 );

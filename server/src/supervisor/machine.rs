@@ -374,7 +374,8 @@ impl Worker {
                 });
             }
         }
-        let dt = t.period_s;
+        // Dead reckoning at the nominal period (the tracks have no odometer).
+        let dt = control_core::CONTROL_PERIOD_S;
         let tracks = [t.valves.track_left_ma, t.valves.track_right_ma];
         let track = 0.5 * (tracks[0] + tracks[1]);
         if track != 0.0 {

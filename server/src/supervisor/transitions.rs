@@ -936,6 +936,18 @@ mod tests {
         step(&s, Input::ResetAnswered(Ok(()))).state
     }
 
+    /// The running pass ends with `dxy_rms_m`.
+    fn end_pass(s: &State, dxy_rms_m: f64) -> Step {
+        let id = s.activity.and_then(|a| a.pass_id).unwrap();
+        step(
+            s,
+            Input::PassEnded {
+                pass_id: id,
+                end: PassEnd::Completed { dxy_rms_m },
+            },
+        )
+    }
+
     fn plan() -> CutPlan {
         CutPlan {
             rms_target_m: 0.05,
@@ -1033,14 +1045,7 @@ mod tests {
         )));
         let mut s = r.state;
         for (k, dxy) in [0.2, 0.1].into_iter().enumerate() {
-            let id = s.activity.and_then(|a| a.pass_id).unwrap();
-            let r = step(
-                &s,
-                Input::PassEnded {
-                    pass_id: id,
-                    end: PassEnd::Completed { dxy_rms_m: dxy },
-                },
-            );
+            let r = end_pass(&s, dxy);
             assert_eq!(starts(&r.effects), 1, "pass {}", k + 2);
             assert!(
                 r.effects.iter().any(|e| matches!(
@@ -1054,14 +1059,7 @@ mod tests {
             );
             s = r.state;
         }
-        let id = s.activity.and_then(|a| a.pass_id).unwrap();
-        let r = step(
-            &s,
-            Input::PassEnded {
-                pass_id: id,
-                end: PassEnd::Completed { dxy_rms_m: 0.09 },
-            },
-        );
+        let r = end_pass(&s, 0.09);
         assert!(r.effects.iter().any(|e| matches!(
             e,
             Effect::CutEnded {
@@ -1079,14 +1077,7 @@ mod tests {
                 plan: plan(),
             }),
         );
-        let id = r.state.activity.and_then(|a| a.pass_id).unwrap();
-        let r = step(
-            &r.state,
-            Input::PassEnded {
-                pass_id: id,
-                end: PassEnd::Completed { dxy_rms_m: 0.04 },
-            },
-        );
+        let r = end_pass(&r.state, 0.04);
         assert!(r.effects.iter().any(|e| matches!(
             e,
             Effect::CutEnded {
@@ -1107,14 +1098,7 @@ mod tests {
             }),
         )
         .state;
-        let id = s.activity.and_then(|a| a.pass_id).unwrap();
-        let r = step(
-            &s,
-            Input::PassEnded {
-                pass_id: id,
-                end: PassEnd::Completed { dxy_rms_m: 0.01 },
-            },
-        );
+        let r = end_pass(&s, 0.01);
         assert_eq!(r.state.mode, Mode::Tramming);
         assert!(r.effects.contains(&Effect::Tram { dx_m: -0.9 }));
         s = r.state;
@@ -1138,14 +1122,7 @@ mod tests {
                 .iter()
                 .any(|e| matches!(e, Effect::CutStarted { index: 2, .. }))
         );
-        let id = r.state.activity.and_then(|a| a.pass_id).unwrap();
-        let r = step(
-            &r.state,
-            Input::PassEnded {
-                pass_id: id,
-                end: PassEnd::Completed { dxy_rms_m: 0.01 },
-            },
-        );
+        let r = end_pass(&r.state, 0.01);
         assert!(r.effects.iter().any(|e| matches!(
             e,
             Effect::TrenchEnded {

@@ -173,7 +173,18 @@ async fn trenches(bin: &std::path::Path) -> anyhow::Result<Value> {
         server.wait_idle(Duration::from_secs(600)).await;
         seconds.push(t.elapsed().as_secs_f64());
         rss.push(rss_kib(pid).unwrap_or(0));
-        let (_, tr) = server.get(&token, &format!("/api/v1/trenches/{id}")).await;
+        // The history follows the live state once the writer has committed.
+        let mut tr = Value::Null;
+        for _ in 0..500 {
+            tr = server
+                .get(&token, &format!("/api/v1/trenches/{id}"))
+                .await
+                .1;
+            if tr["status"] != "running" {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
         passes.push(tr["cuts"].as_array().map_or(0, |c| {
             c.iter()
                 .map(|c| c["passes"].as_array().map_or(0, Vec::len))
