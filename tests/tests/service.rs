@@ -243,15 +243,24 @@ async fn kill_9_mid_pass_leaves_a_sound_database_and_a_latched_machine() {
             s["active"]["pass_index"].as_u64() == Some(2)
         })
         .await;
-    let (_, before) = server.get(&token, &format!("/api/v1/cuts/{cut_id}")).await;
-    let finished: Vec<i64> = before["passes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|p| p["outcome"] == "completed")
-        .map(|p| p["id"].as_i64().unwrap())
-        .collect();
-    assert!(!finished.is_empty(), "{before}");
+    // What the API acknowledges as finished (the writer commits a moment after the
+    // live state moves on).
+    let mut finished: Vec<i64> = Vec::new();
+    for _ in 0..500 {
+        let (_, before) = server.get(&token, &format!("/api/v1/cuts/{cut_id}")).await;
+        finished = before["passes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| p["outcome"] == "completed")
+            .map(|p| p["id"].as_i64().unwrap())
+            .collect();
+        if !finished.is_empty() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    assert!(!finished.is_empty(), "no pass acknowledged before the kill");
     server.kill9().await;
 
     let mut server = Server::start(&db, &[]).await.unwrap();
