@@ -265,6 +265,9 @@ pub async fn start(
         MachineKind::Can { iface } => (format!("SocketCAN {iface}"), None, Some(RealClock::new()?)),
     };
     let clock = realtime;
+    // Answered once: the loop's flags when the rig runs, or why it could not start.
+    let ready_tx = Arc::new(std::sync::Mutex::new(Some(ready_tx)));
+    let failed = Arc::clone(&ready_tx);
     let thread = std::thread::Builder::new()
         .name("machine".into())
         .spawn(move || {
@@ -301,11 +304,15 @@ pub async fn start(
             })();
             if let Err(err) = result {
                 tracing::error!("machine thread: {err:#}");
+                if let Some(tx) = failed.lock().ok().and_then(|mut t| t.take()) {
+                    let _ = tx.send(Err(format!("{err:#}")));
+                }
             }
         })?;
     let control = ready_rx
         .await
-        .map_err(|_| anyhow::anyhow!("the machine could not start (see the log)"))?;
+        .map_err(|_| anyhow::anyhow!("the machine thread ended before it started"))?
+        .map_err(|e| anyhow::anyhow!("the machine could not start: {e}"))?;
     Ok(MachineHandle {
         jobs: jobs_tx,
         control,
@@ -348,13 +355,15 @@ impl<C: Clock + 'static> Machine for VirtualRig<C> {
     }
 }
 
+type ReadySender = Arc<std::sync::Mutex<Option<oneshot::Sender<Result<Arc<LoopControl>, String>>>>>;
+
 struct Worker {
     jobs: Receiver<Job>,
     reports: mpsc::Sender<Report>,
     live: broadcast::Sender<Live>,
     geometry: ArmGeometry,
     odometer_m: f64,
-    ready: Option<(oneshot::Sender<Arc<LoopControl>>, Arc<LoopControl>)>,
+    ready: Option<(ReadySender, Arc<LoopControl>)>,
 }
 
 impl Worker {
@@ -466,8 +475,10 @@ impl Worker {
 
     /// The thread's body over a started rig.
     fn run<M: Machine>(mut self, mut rig: M) {
-        if let Some((ready, control)) = self.ready.take() {
-            let _ = ready.send(control);
+        if let Some((ready, control)) = self.ready.take()
+            && let Some(tx) = ready.lock().ok().and_then(|mut t| t.take())
+        {
+            let _ = tx.send(Ok(control));
         }
         self.publish_scene(rig.runner());
         self.publish_terrain(rig.runner());
