@@ -12,12 +12,11 @@
 //! "pd_dob_ilc_lowest_fields": m}` (m: fields where PD-DOB-ILC has the lowest error).
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, anyhow, bail};
 use clap::Args;
+use excavator_sim::experiments::parallel_map_on;
 use excavator_sim::tillage::{
     FieldGrid, FieldResult, RmsRange, Sweep, THESIS_FIELD_COUNT, THESIS_ITERATIONS, TillageConfig,
     TillageController, lowest_count, summarize,
@@ -192,50 +191,13 @@ fn run_parallel(
     indices: &[usize],
     threads: usize,
 ) -> anyhow::Result<Vec<FieldResult>> {
-    let next = AtomicUsize::new(0);
-    let slots: Mutex<Vec<Option<FieldResult>>> = Mutex::new(vec![None; indices.len()]);
-    let first_error: Mutex<Option<anyhow::Error>> = Mutex::new(None);
-    std::thread::scope(|scope| {
-        for _ in 0..threads.max(1) {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= indices.len() {
-                        break;
-                    }
-                    match sweep.run_field(indices[i]) {
-                        Ok(result) => {
-                            if let Ok(mut s) = slots.lock() {
-                                s[i] = Some(result);
-                            }
-                        }
-                        Err(err) => {
-                            if let Ok(mut e) = first_error.lock() {
-                                e.get_or_insert(
-                                    anyhow!(err).context(format!("field {}", indices[i])),
-                                );
-                            }
-                            next.store(indices.len(), Ordering::Relaxed);
-                            break;
-                        }
-                    }
-                }
-            });
-        }
-    });
-    if let Some(err) = first_error
-        .into_inner()
-        .map_err(|_| anyhow!("a worker panicked"))?
-    {
-        return Err(err);
-    }
-    slots
-        .into_inner()
-        .map_err(|_| anyhow!("a worker panicked"))?
-        .into_iter()
-        .enumerate()
-        .map(|(i, r)| r.ok_or_else(|| anyhow!("field {} was not simulated", indices[i])))
-        .collect()
+    parallel_map_on(threads, indices, |&i| {
+        sweep
+            .run_field(i)
+            .map_err(|err| anyhow!(err).context(format!("field {i}")))
+    })
+    .into_iter()
+    .collect()
 }
 
 mod plot {
