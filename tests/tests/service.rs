@@ -561,7 +561,11 @@ async fn two_dig_pass_requests_at_once_one_runs_one_is_refused() {
 async fn the_stream_delivers_telemetry_events_and_finished_passes() {
     let _turn = exclusive().await;
     let dir = scratch("stream");
-    let server = Server::start(&dir.join("w.db"), &[]).await.unwrap();
+    // 10x: 250 telemetry messages a second, which a client keeps up with on a busy
+    // machine (as fast as possible it would be dropped as slow, as designed).
+    let server = Server::start(&dir.join("w.db"), &["--sim-speed", "10"])
+        .await
+        .unwrap();
     let url = format!("ws://{}/api/v1/stream", server.addr);
     // A foreign Origin is refused; no token is refused.
     let mut req = url.as_str().into_client_request().unwrap();

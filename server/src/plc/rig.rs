@@ -119,6 +119,8 @@ impl<C: Clock + 'static> VirtualRig<C> {
         let plc = VirtualPlc::new(plc_bus, excavator, machine.plc_config);
         let control = plc.control();
         let probe = plc.probe();
+        // The terrain is known before anyone asks for it.
+        probe.update_terrain(plc.machine());
         let summary = Arc::new(OnceLock::new());
         let policy = machine.plc_policy;
         let out = Arc::clone(&summary);

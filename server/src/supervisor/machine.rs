@@ -465,7 +465,11 @@ impl Worker {
 
     /// Publishes the terrain, where the machine knows it.
     fn publish_terrain<C: Clock>(&self, runner: &PassRunner<C>) {
-        if let Some(points_m) = runner.ground_truth().and_then(|t| t.terrain_m()) {
+        if let Some(points_m) = runner
+            .ground_truth()
+            .and_then(|t| t.terrain_m())
+            .filter(|p| !p.is_empty())
+        {
             let _ = self.live.send(Live::Terrain(Arc::new(TerrainView {
                 base_x_m: self.odometer_m,
                 points_m,
