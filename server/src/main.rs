@@ -1,29 +1,40 @@
-//! `excavator`: the autonomous excavation product's binary. Today it carries the
-//! command-line tools over control-core (analysis of the thesis's controllers); the
-//! service (`serve`) grows here on the same shape.
+//! `excavator`: the autonomous excavation product's binary — the service (`serve`),
+//! its tokens, and the command-line tools over control-core and the simulated machine.
 
 use std::process::ExitCode;
 
 use clap::Parser;
+use tracing_subscriber::EnvFilter;
 
 mod cli;
 
-/// Logs go to stderr (stdout carries the JSON); `EXCAVATOR_LOG` sets the level
-/// (error, warn, info, debug, trace; default warn).
-fn init_logging() {
-    let level = std::env::var("EXCAVATOR_LOG")
-        .ok()
-        .and_then(|l| l.parse::<tracing::Level>().ok())
-        .unwrap_or(tracing::Level::WARN);
-    tracing_subscriber::fmt()
+/// Logs go to stderr (stdout carries the JSON and the service's URL). `EXCAVATOR_LOG`
+/// is a filter (`info`, `excavator=debug,sqlx=warn`, …); the default is `info` for the
+/// service, `warn` for the tools. `--log-format json` writes one JSON object a line.
+fn init_logging(format: cli::LogFormat, default: &str) {
+    let filter = EnvFilter::try_from_env("EXCAVATOR_LOG")
+        .unwrap_or_else(|_| EnvFilter::new(format!("{default},sqlx=warn,tower_http=warn")));
+    let builder = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
-        .with_max_level(level)
-        .init();
+        .with_env_filter(filter);
+    match format {
+        cli::LogFormat::Text => builder.init(),
+        cli::LogFormat::Json => builder
+            .json()
+            .with_current_span(true)
+            .with_span_list(false)
+            .init(),
+    }
 }
 
 fn main() -> ExitCode {
-    init_logging();
     let args = cli::Cli::parse();
+    let default = if matches!(args.command, cli::Command::Serve(_)) {
+        "info"
+    } else {
+        "warn"
+    };
+    init_logging(args.log_format, default);
     match cli::run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {

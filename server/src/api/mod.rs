@@ -44,6 +44,8 @@ pub struct AppState {
     pub allowed_origins: Arc<Vec<String>>,
     /// The latest scene and terrain messages of the stream.
     pub scene: Arc<std::sync::Mutex<SceneCache>>,
+    /// The Prometheus recorder (`GET /metrics`), when installed.
+    pub metrics: Option<metrics_exporter_prometheus::PrometheusHandle>,
 }
 
 /// The latest `scene` and `terrain` stream messages, as sent.
@@ -149,7 +151,9 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
                 }
             }),
         )
+        .route("/metrics", axum::routing::get(metrics_text))
         .fallback(|| async { error::ApiError::not_found("no such route").into_response() })
+        .layer(axum::middleware::from_fn(count_request))
         .layer(DefaultBodyLimit::max(BODY_LIMIT_BYTES))
         .layer(SetResponseHeaderLayer::if_not_present(
             header::X_CONTENT_TYPE_OPTIONS,
@@ -157,6 +161,55 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         ))
         .layer(TraceLayer::new_for_http())
         .with_state(state);
-    let _ = StatusCode::OK;
     (router, api)
+}
+
+/// Counts every request by route (the matched pattern, never the raw path), method and
+/// status, with its latency.
+async fn count_request(
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    let route = req
+        .extensions()
+        .get::<axum::extract::MatchedPath>()
+        .map_or_else(|| "unmatched".to_owned(), |m| m.as_str().to_owned());
+    let method = req.method().as_str().to_owned();
+    let started = std::time::Instant::now();
+    let response = next.run(req).await;
+    let status = response.status().as_u16().to_string();
+    metrics::counter!(crate::telemetry::HTTP_REQUESTS, "route" => route.clone(), "method" => method, "status" => status).increment(1);
+    metrics::histogram!(crate::telemetry::HTTP_LATENCY, "route" => route)
+        .record(started.elapsed().as_secs_f64());
+    response
+}
+
+/// `GET /metrics`: the Prometheus text format (no token, like any scrape target;
+/// nothing in it is secret).
+async fn metrics_text(
+    axum::extract::State(app): axum::extract::State<AppState>,
+) -> axum::response::Response {
+    let Some(handle) = &app.metrics else {
+        return error::ApiError::not_found("metrics are not enabled").into_response();
+    };
+    use std::sync::atomic::Ordering::Relaxed;
+    metrics::gauge!(crate::telemetry::WS_CLIENTS)
+        .set(app.stream_stats.clients.load(Relaxed) as f64);
+    metrics::counter!(crate::telemetry::WS_DROPPED)
+        .absolute(app.stream_stats.dropped.load(Relaxed));
+    metrics::gauge!(crate::telemetry::DB_QUEUE_DEPTH).set(app.writes.depth() as f64);
+    metrics::counter!(crate::telemetry::DB_WRITE_ERRORS)
+        .absolute(app.writes.stats().errors.load(Relaxed));
+    metrics::counter!(crate::telemetry::DB_WRITES_REFUSED)
+        .absolute(app.writes.stats().refused.load(Relaxed));
+    handle.run_upkeep();
+    (
+        StatusCode::OK,
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        handle.render(),
+    )
+        .into_response()
 }

@@ -17,6 +17,16 @@ mod validate;
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// Log lines for people (`text`) or one JSON object a line (`json`), on stderr.
+    #[arg(long, global = true, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// How logs are written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
 }
 
 #[derive(Debug, Subcommand)]

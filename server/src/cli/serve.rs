@@ -182,6 +182,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
 
     // Every input is checked before anything touches the disk.
     let soil = load_soil(&soil_name)?;
+    let metrics = excavator::telemetry::install().context("installing the metrics recorder")?;
 
     // The history: open, migrate, repair what a killed process left.
     let store = Store::open(&db)
@@ -319,6 +320,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         cut_length_m,
         allowed_origins: Arc::new(allowed_origins),
         scene,
+        metrics: Some(metrics),
     };
     let (api_router, _) = api::router(state);
     let web = args

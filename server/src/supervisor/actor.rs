@@ -458,6 +458,8 @@ impl Actor {
                 ));
                 let job = Job::Pass {
                     pass_id,
+                    cut_id,
+                    trench_id,
                     controller,
                     ilc_reset,
                 };
@@ -564,6 +566,8 @@ impl Actor {
                 } else {
                     reason
                 };
+                metrics::counter!(crate::telemetry::TRENCHES, "outcome" => end.as_str())
+                    .increment(1);
                 self.writes.push(WriteOp::TrenchEnded {
                     id,
                     status: end.as_str(),
@@ -595,7 +599,21 @@ impl Actor {
         }
         let details = json!({"by": who.name, "role": who.role, "peer": who.peer});
         let is_reset = matches!(command, Command::Reset);
-        match self.apply(Input::Command(command), details) {
+        let name = command.name();
+        let answer = self.apply(Input::Command(command), details);
+        // One line per command with its outcome (the audit log has the HTTP side).
+        match &answer {
+            Some(Reply::Refused { reason }) => {
+                tracing::info!(command = name, by = %who.name, role = %who.role, peer = %who.peer, outcome = "refused", reason = %reason, "command")
+            }
+            Some(Reply::Accepted { id }) => {
+                tracing::info!(command = name, by = %who.name, role = %who.role, peer = %who.peer, outcome = "accepted", id, "command")
+            }
+            Some(Reply::Deferred) | None => {
+                tracing::info!(command = name, by = %who.name, role = %who.role, peer = %who.peer, outcome = "pending", "command")
+            }
+        }
+        match answer {
             Some(Reply::Accepted { id }) => {
                 let _ = reply.send(Answer::Accepted { id });
             }
@@ -641,6 +659,12 @@ impl Actor {
                         requested_tick,
                         latched_tick,
                     } => {
+                        let source = match origin {
+                            EStopSource::Api => "api",
+                            EStopSource::Radio => "radio",
+                        };
+                        metrics::counter!(crate::telemetry::ESTOPS, "source" => source)
+                            .increment(1);
                         let latency_ticks = latched_tick.saturating_sub(requested_tick);
                         let requested_us = match origin {
                             EStopSource::Api => {
@@ -652,6 +676,10 @@ impl Actor {
                             Some(us) if us <= time_us => (time_us - us) as f64 / 1000.0,
                             _ => latency_ticks as f64 * control_core::CONTROL_PERIOD_S * 1000.0,
                         };
+                        if origin == EStopSource::Api {
+                            metrics::histogram!(crate::telemetry::ESTOP_LATENCY)
+                                .record(latency_ms / 1000.0);
+                        }
                         (
                             Latch::EStop {
                                 message: format!(
@@ -659,7 +687,7 @@ impl Actor {
                                 ),
                             },
                             json!({
-                                "source": match origin { EStopSource::Api => "api", EStopSource::Radio => "radio" },
+                                "source": source,
                                 "latency_ticks": latency_ticks,
                                 "latency_ms": latency_ms,
                                 "requested_tick": requested_tick,
@@ -724,6 +752,16 @@ impl Actor {
             other => other,
         };
         let metrics = done.outcome.as_ref().map(|o| o.metrics);
+        let controller = activity.map_or("unknown", |a| a.controller.as_str());
+        metrics::counter!(
+            crate::telemetry::PASSES,
+            "outcome" => if reason.is_some() { "aborted" } else { "completed" },
+            "controller" => controller
+        )
+        .increment(1);
+        if let (None, Some(m)) = (reason, metrics) {
+            metrics::gauge!(crate::telemetry::LAST_PASS_DXY).set(m.dxy_rms_m);
+        }
         let row = PassRow {
             id: done.pass_id,
             outcome: if reason.is_some() {

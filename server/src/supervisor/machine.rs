@@ -46,6 +46,8 @@ pub enum Job {
     /// One pass with `controller`, after forgetting what the ILC learned if `ilc_reset`.
     Pass {
         pass_id: i64,
+        cut_id: Option<i64>,
+        trench_id: Option<i64>,
         controller: ControllerKind,
         ilc_reset: bool,
     },
@@ -372,8 +374,9 @@ impl Worker {
         let _ = self.reports.blocking_send(report);
     }
 
-    /// Looks at one telemetry sample: live frame, latch report.
+    /// Looks at one telemetry sample: metrics, live frame, latch report.
     fn observe(&mut self, t: &TickTelemetry) {
+        crate::telemetry::record_tick(t);
         for event in t.events.iter() {
             if let LoopEvent::Latched { fault } = event {
                 self.report(Report::Latched {
@@ -525,9 +528,14 @@ impl Worker {
             }
             Job::Pass {
                 pass_id,
+                cut_id,
+                trench_id,
                 controller,
                 ilc_reset,
             } => {
+                let span = tracing::info_span!("pass", pass_id, cut_id, trench_id, %controller);
+                let _span = span.enter();
+                tracing::info!(ilc_reset, "pass starting");
                 if ilc_reset {
                     runner.reset_learning();
                 }
@@ -553,9 +561,19 @@ impl Worker {
                         error: Some(err.to_string()),
                     },
                 };
+                match (&done.outcome, done.aborted) {
+                    (Some(o), None) => {
+                        tracing::info!(dxy_rms_m = o.metrics.dxy_rms_m, "pass completed")
+                    }
+                    (_, reason) => {
+                        tracing::warn!(?reason, error = done.error.as_deref(), "pass aborted")
+                    }
+                }
                 self.report(Report::PassDone(Box::new(done)));
             }
             Job::Tram { dx_m } => {
+                let span = tracing::info_span!("tram", dx_m);
+                let _span = span.enter();
                 let start_m = self.odometer_m;
                 let mut result = runner
                     .tram(dx_m, Some(&mut |t, _| self.observe(t)))

@@ -294,6 +294,22 @@ pub enum Command {
     Reset,
 }
 
+impl Command {
+    /// The command's name in logs.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::DigPass { .. } => "dig_pass",
+            Command::AutoCut { .. } => "auto_cut",
+            Command::AutoTrench { .. } => "auto_trench",
+            Command::Stop => "stop",
+            Command::Abort => "abort",
+            Command::Tram { .. } => "tram",
+            Command::EStop { .. } => "estop",
+            Command::Reset => "reset",
+        }
+    }
+}
+
 /// Why the loop latched, as the machine reports it.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Latch {

@@ -1,0 +1,124 @@
+//! The service's Prometheus metrics (`GET /metrics`, text format), recorded with the
+//! `metrics` facade: one place that names and describes every series. Nothing here is
+//! called from the control tick; the machine thread records the loop's figures from its
+//! telemetry, the actor the passes and e-stops, the API its requests.
+
+use metrics::{
+    Unit, counter, describe_counter, describe_gauge, describe_histogram, gauge, histogram,
+};
+use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
+
+use crate::rt::TickTelemetry;
+
+pub const LOOP_LATENESS: &str = "excavator_loop_lateness_seconds";
+pub const LOOP_PERIOD: &str = "excavator_loop_period_seconds";
+pub const LOOP_MISSED: &str = "excavator_loop_missed_deadlines_total";
+pub const CAN_FRAMES: &str = "excavator_can_frames_total";
+pub const CAN_BUS_LOAD: &str = "excavator_can_bus_load_ratio";
+pub const PASSES: &str = "excavator_passes_total";
+pub const TRENCHES: &str = "excavator_trenches_total";
+pub const ESTOPS: &str = "excavator_estops_total";
+pub const ESTOP_LATENCY: &str = "excavator_estop_latency_seconds";
+pub const LAST_PASS_DXY: &str = "excavator_last_pass_dxy_rms_meters";
+pub const HTTP_REQUESTS: &str = "excavator_http_requests_total";
+pub const HTTP_LATENCY: &str = "excavator_http_request_duration_seconds";
+pub const WS_CLIENTS: &str = "excavator_ws_clients";
+pub const WS_DROPPED: &str = "excavator_ws_dropped_clients_total";
+pub const DB_QUEUE_DEPTH: &str = "excavator_db_write_queue_depth";
+pub const DB_WRITE_ERRORS: &str = "excavator_db_write_errors_total";
+pub const DB_WRITES_REFUSED: &str = "excavator_db_writes_refused_total";
+
+/// Installs the Prometheus recorder (once per process) and describes every series.
+pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildError> {
+    let handle = PrometheusBuilder::new()
+        .set_buckets_for_metric(
+            metrics_exporter_prometheus::Matcher::Full(LOOP_LATENESS.into()),
+            &[
+                25e-6, 50e-6, 100e-6, 200e-6, 500e-6, 1e-3, 2e-3, 5e-3, 10e-3,
+            ],
+        )?
+        .set_buckets_for_metric(
+            metrics_exporter_prometheus::Matcher::Full(LOOP_PERIOD.into()),
+            &[
+                0.009, 0.0095, 0.0099, 0.01, 0.0101, 0.0105, 0.011, 0.015, 0.02,
+            ],
+        )?
+        .set_buckets_for_metric(
+            metrics_exporter_prometheus::Matcher::Full(ESTOP_LATENCY.into()),
+            &[0.001, 0.005, 0.01, 0.015, 0.02, 0.03, 0.05, 0.1],
+        )?
+        .set_buckets(&[
+            0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0,
+        ])?
+        .install_recorder()?;
+    describe_histogram!(
+        LOOP_LATENESS,
+        Unit::Seconds,
+        "How late each control tick woke after its absolute deadline."
+    );
+    describe_histogram!(
+        LOOP_PERIOD,
+        Unit::Seconds,
+        "The measured period handed to the controller."
+    );
+    describe_counter!(LOOP_MISSED, "Control ticks that missed their deadline.");
+    describe_counter!(CAN_FRAMES, "CAN frames by direction, kind and result.");
+    describe_gauge!(
+        CAN_BUS_LOAD,
+        "Bus load of our frames at 100 Hz (worst-case bit stuffing, from the DBC)."
+    );
+    describe_counter!(PASSES, "Passes by outcome and controller.");
+    describe_counter!(TRENCHES, "Trenches by outcome.");
+    describe_counter!(ESTOPS, "E-stops by source (api, radio).");
+    describe_histogram!(
+        ESTOP_LATENCY,
+        Unit::Seconds,
+        "API e-stop request to the tick that commanded neutral."
+    );
+    describe_gauge!(
+        LAST_PASS_DXY,
+        "The last completed pass's bucket-tip RMS error d_xy (eq 3.3)."
+    );
+    describe_counter!(HTTP_REQUESTS, "HTTP requests by route, method and status.");
+    describe_histogram!(
+        HTTP_LATENCY,
+        Unit::Seconds,
+        "HTTP request latency by route."
+    );
+    describe_gauge!(WS_CLIENTS, "Clients of the WebSocket stream.");
+    describe_counter!(WS_DROPPED, "Stream clients dropped for being slow.");
+    describe_gauge!(
+        DB_QUEUE_DEPTH,
+        "Writes waiting in the database writer's queue."
+    );
+    describe_counter!(
+        DB_WRITE_ERRORS,
+        "Failed database write attempts (each retried)."
+    );
+    describe_counter!(
+        DB_WRITES_REFUSED,
+        "Writes refused because the queue was full."
+    );
+    gauge!(CAN_BUS_LOAD).set(crate::can::codec::bus_load(crate::can::codec::BITRATE_BPS));
+    Ok(handle)
+}
+
+/// The loop's figures from one telemetry sample (machine thread, 100 Hz).
+pub fn record_tick(t: &TickTelemetry) {
+    histogram!(LOOP_LATENESS).record(t.lateness_ns as f64 * 1e-9);
+    histogram!(LOOP_PERIOD).record(t.period_s);
+    if t.missed_deadlines > 0 {
+        counter!(LOOP_MISSED).increment(u64::from(t.missed_deadlines));
+    }
+    counter!(CAN_FRAMES, "direction" => "received", "result" => "accepted").absolute(t.rx_accepted);
+    counter!(CAN_FRAMES, "direction" => "received", "result" => "rejected").absolute(t.rx_rejected);
+    counter!(CAN_FRAMES, "direction" => "sent", "result" => "failed").absolute(t.tx_failed);
+    // Every tick sends the controller heartbeat and the arm and drive commands.
+    for kind in [
+        "controller_heartbeat",
+        "valve_command_arm",
+        "valve_command_drive",
+    ] {
+        counter!(CAN_FRAMES, "direction" => "sent", "kind" => kind).increment(1);
+    }
+}

@@ -1,0 +1,166 @@
+//! What the people running the site watch (issue 10): `GET /metrics` in the Prometheus
+//! text format, read with a parser; and the structured logs (`--log-format json`).
+
+#![allow(clippy::unwrap_used)]
+
+use std::time::Duration;
+
+use excavator_e2e::{Server, exclusive, scratch};
+use prometheus_parse::{Scrape, Value};
+use serde_json::json;
+
+fn scrape(text: &str) -> Scrape {
+    Scrape::parse(text.lines().map(|l| Ok(l.to_owned()))).unwrap()
+}
+
+fn value(s: &Scrape, metric: &str, labels: &[(&str, &str)]) -> Option<f64> {
+    s.samples
+        .iter()
+        .filter(|x| x.metric == metric)
+        .find(|x| labels.iter().all(|(k, v)| x.labels.get(k) == Some(*v)))
+        .map(|x| match &x.value {
+            Value::Counter(v) | Value::Gauge(v) | Value::Untyped(v) => *v,
+            Value::Histogram(buckets) => buckets.last().map_or(0.0, |b| b.count),
+            Value::Summary(_) => f64::NAN,
+        })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_scrape_cleanly_and_count_what_happened() {
+    let _turn = exclusive().await;
+    let dir = scratch("metrics");
+    let server = Server::start(
+        &dir.join("m.db"),
+        &["--sim-speed", "0", "--log-format", "json"],
+    )
+    .await
+    .unwrap();
+    server.reset().await;
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(json!({"controller": "p-dob-ilc"})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    server.wait_idle(Duration::from_secs(120)).await;
+    let (code, _) = server.post(server.operator(), "/api/v1/estop", None).await;
+    assert_eq!(code, 200);
+    server
+        .wait_for(Duration::from_secs(10), "estopped", |s| {
+            s["state"] == "estopped"
+        })
+        .await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+
+    let r = server
+        .http
+        .get(format!("{}/metrics", server.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert!(
+        r.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/plain")
+    );
+    let text = r.text().await.unwrap();
+    let s = scrape(&text);
+    // The loop's period and lateness histograms, fed every tick.
+    assert!(
+        value(&s, "excavator_loop_lateness_seconds", &[]).unwrap() > 1000.0,
+        "{text}"
+    );
+    assert!(value(&s, "excavator_loop_period_seconds", &[]).unwrap() > 1000.0);
+    // CAN frames by direction and result; the DBC's bus load.
+    assert!(
+        value(
+            &s,
+            "excavator_can_frames_total",
+            &[("direction", "received"), ("result", "accepted")]
+        )
+        .unwrap()
+            > 1000.0
+    );
+    assert!(
+        value(
+            &s,
+            "excavator_can_frames_total",
+            &[("direction", "sent"), ("kind", "valve_command_arm")]
+        )
+        .unwrap()
+            > 1000.0
+    );
+    let load = value(&s, "excavator_can_bus_load_ratio", &[]).unwrap();
+    assert!((0.2..0.5).contains(&load), "{load}");
+    // The pass, its RMS, the e-stop and its latency.
+    assert_eq!(
+        value(
+            &s,
+            "excavator_passes_total",
+            &[("outcome", "completed"), ("controller", "p-dob-ilc")]
+        ),
+        Some(1.0)
+    );
+    let dxy = value(&s, "excavator_last_pass_dxy_rms_meters", &[]).unwrap();
+    assert!(dxy > 0.0 && dxy < 1.0, "{dxy}");
+    assert_eq!(
+        value(&s, "excavator_estops_total", &[("source", "api")]),
+        Some(1.0)
+    );
+    assert_eq!(value(&s, "excavator_estop_latency_seconds", &[]), Some(1.0));
+    // The API by route (the pattern, not the raw path) and status.
+    assert!(
+        value(
+            &s,
+            "excavator_http_requests_total",
+            &[("route", "/api/v1/status"), ("status", "200")]
+        )
+        .unwrap()
+            >= 1.0
+    );
+    assert!(
+        value(
+            &s,
+            "excavator_http_requests_total",
+            &[("route", "/api/v1/commands/dig-pass"), ("status", "202")]
+        )
+        .is_some()
+    );
+    assert!(
+        value(
+            &s,
+            "excavator_http_request_duration_seconds",
+            &[("route", "/api/v1/estop")]
+        )
+        .is_some()
+    );
+    // The stream's clients and the writer's queue.
+    assert_eq!(value(&s, "excavator_ws_clients", &[]), Some(0.0));
+    assert!(value(&s, "excavator_db_write_queue_depth", &[]).is_some());
+    assert_eq!(value(&s, "excavator_db_write_errors_total", &[]), Some(0.0));
+
+    // Logs: one JSON object a line; a line per command with its outcome; the pass's
+    // lines carry its id.
+    let log = server.log();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .filter(|l| l.starts_with('{'))
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert!(lines.len() > 5, "{log}");
+    let command = lines
+        .iter()
+        .find(|l| l["fields"]["command"] == "dig_pass")
+        .unwrap_or_else(|| panic!("no command line in {log}"));
+    assert_eq!(command["fields"]["outcome"], "accepted");
+    assert_eq!(command["fields"]["by"], "first operator");
+    let done = lines
+        .iter()
+        .find(|l| l["fields"]["message"] == "pass completed")
+        .unwrap_or_else(|| panic!("no pass line in {log}"));
+    assert_eq!(done["span"]["pass_id"], 1, "{done}");
+}
