@@ -703,6 +703,8 @@ async fn the_openapi_document_lists_every_route() {
         ("/api/v1/passes/{id}/samples.csv", "get"),
         ("/api/v1/events", "get"),
         ("/api/v1/audit", "get"),
+        ("/api/v1/sim/faults", "get"),
+        ("/api/v1/sim/faults", "post"),
         ("/api/v1/tokens", "get"),
         ("/api/v1/tokens", "post"),
         ("/api/v1/tokens/{id}", "delete"),

@@ -44,6 +44,8 @@ pub struct AppState {
     pub allowed_origins: Arc<Vec<String>>,
     /// The latest scene and terrain messages of the stream.
     pub scene: Arc<std::sync::Mutex<SceneCache>>,
+    /// The virtual PLC's fault injection (simulated machine only).
+    pub sim_faults: Option<Arc<crate::plc::PlcControl>>,
     /// The Prometheus recorder (`GET /metrics`), when installed.
     pub metrics: Option<metrics_exporter_prometheus::PrometheusHandle>,
 }
@@ -75,7 +77,7 @@ impl SceneCache {
     modifiers(&BearerAuth),
     tags(
         (name = "service"), (name = "status"), (name = "commands"), (name = "estop"),
-        (name = "history"), (name = "stream"), (name = "tokens")
+        (name = "history"), (name = "stream"), (name = "tokens"), (name = "simulation")
     )
 )]
 struct ApiDoc;
@@ -114,6 +116,7 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(routes::samples_csv))
         .routes(routes!(routes::events))
         .routes(routes!(routes::audit))
+        .routes(routes!(routes::sim_faults, routes::inject_sim_faults))
         .routes(routes!(routes::list_tokens, routes::create_token))
         .routes(routes!(routes::revoke_token))
         .routes(routes!(stream::stream))

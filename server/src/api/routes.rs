@@ -779,3 +779,80 @@ pub async fn scene(State(app): State<AppState>, _: Require<Viewer>) -> Response 
     );
     ([(header::CONTENT_TYPE, "application/json")], body).into_response()
 }
+
+/// The simulated machine's fault injection (the virtual PLC's buttons).
+#[derive(Debug, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SimFaults {
+    /// Press (true) or release (false) the radio e-stop.
+    pub radio_estop: Option<bool>,
+    /// The PLC falls silent: no frame at all.
+    pub plc_silent: Option<bool>,
+    /// The encoder feedback frames stop.
+    pub encoders_muted: Option<bool>,
+    /// The PLC status frame (its heartbeat) stops.
+    pub status_muted: Option<bool>,
+}
+
+/// The virtual PLC's fault state.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SimFaultState {
+    pub radio_estop: bool,
+    pub plc_silent: bool,
+    pub encoders_muted: bool,
+    pub status_muted: bool,
+}
+
+fn fault_state(plc: &crate::plc::PlcControl) -> SimFaultState {
+    SimFaultState {
+        radio_estop: plc.is_radio_estop_pressed(),
+        plc_silent: plc.is_silent(),
+        encoders_muted: plc.encoders_muted(),
+        status_muted: plc.status_muted(),
+    }
+}
+
+/// The simulated machine's injected faults.
+#[utoipa::path(get, path = "/api/v1/sim/faults", tag = "simulation", security(("bearer" = [])),
+    responses((status = 200, body = SimFaultState), (status = 404, body = ErrorBody)))]
+pub async fn sim_faults(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+) -> Result<Json<SimFaultState>, ApiError> {
+    let plc = app
+        .sim_faults
+        .as_ref()
+        .ok_or_else(|| ApiError::not_found("no simulated machine: the service runs real PLCs"))?;
+    Ok(Json(fault_state(plc)))
+}
+
+/// Injects faults into the simulated machine (its radio e-stop, silence of the PLC or of
+/// one of its frames), for training and tests; a real machine has none (404).
+#[utoipa::path(post, path = "/api/v1/sim/faults", tag = "simulation", security(("bearer" = [])),
+    request_body = SimFaults,
+    responses((status = 200, body = SimFaultState), (status = 404, body = ErrorBody), (status = 403, body = ErrorBody)))]
+pub async fn inject_sim_faults(
+    State(app): State<AppState>,
+    _: Require<Manager>,
+    ApiJson(body): ApiJson<SimFaults>,
+) -> Result<Json<SimFaultState>, ApiError> {
+    let plc = app
+        .sim_faults
+        .as_ref()
+        .ok_or_else(|| ApiError::not_found("no simulated machine: the service runs real PLCs"))?;
+    match body.radio_estop {
+        Some(true) => plc.press_radio_estop(),
+        Some(false) => plc.release_radio_estop(),
+        None => {}
+    }
+    if let Some(v) = body.plc_silent {
+        plc.set_silent(v);
+    }
+    if let Some(v) = body.encoders_muted {
+        plc.set_encoders_muted(v);
+    }
+    if let Some(v) = body.status_muted {
+        plc.set_status_muted(v);
+    }
+    Ok(Json(fault_state(plc)))
+}

@@ -252,6 +252,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let (live_tx, mut live_rx) = broadcast::channel(LIVE_CAPACITY);
     let machine = machine::start(kind, config, reports_tx, live_tx).await?;
     let transport = machine.transport.clone();
+    let sim_faults = machine.plc.clone();
 
     let (supervisor, supervisor_task) = actor::spawn(SupervisorParts {
         machine,
@@ -321,6 +322,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         allowed_origins: Arc::new(allowed_origins),
         scene,
         metrics: Some(metrics),
+        sim_faults,
     };
     let (api_router, _) = api::router(state);
     let web = args

@@ -114,6 +114,21 @@ impl PlcControl {
         self.mute_status.store(muted, Ordering::Release);
     }
 
+    /// Whether the PLC sends nothing.
+    pub fn is_silent(&self) -> bool {
+        self.mute_all.load(Ordering::Acquire)
+    }
+
+    /// Whether the encoder frames are muted.
+    pub fn encoders_muted(&self) -> bool {
+        self.mute_encoders.load(Ordering::Acquire)
+    }
+
+    /// Whether the status frame is muted.
+    pub fn status_muted(&self) -> bool {
+        self.mute_status.load(Ordering::Acquire)
+    }
+
     /// Asks the PLC thread to return at its next wake-up.
     pub fn shutdown(&self) {
         self.shutdown.store(true, Ordering::Release);

@@ -23,7 +23,7 @@ use tokio::sync::{broadcast, mpsc, oneshot};
 use super::transitions::AbortReason;
 use crate::can::SocketCanBus;
 use crate::clock::{Clock, RealClock, SimClock};
-use crate::plc::{VirtualMachine, VirtualRig};
+use crate::plc::{PlcControl, VirtualMachine, VirtualRig};
 use crate::rt::{
     LoopControl, LoopEvent, LoopFault, LoopState, PassRunner, Rig, RigConfig, RunError,
     TickTelemetry,
@@ -190,6 +190,8 @@ pub struct MachineHandle {
     pub transport: String,
     /// Simulated-time speed factor, if any.
     pub sim_speed: Option<f64>,
+    /// The virtual PLC's buttons and fault injection (simulated machine only).
+    pub plc: Option<Arc<PlcControl>>,
 }
 
 impl MachineHandle {
@@ -273,24 +275,26 @@ pub async fn start(
     let thread = std::thread::Builder::new()
         .name("machine".into())
         .spawn(move || {
-            let worker = |control: Arc<LoopControl>| Worker {
+            let worker = |started: Started| Worker {
                 jobs: jobs_rx,
                 reports,
                 live,
                 geometry,
                 odometer_m: 0.0,
-                ready: Some((ready_tx, control)),
+                ready: Some((ready_tx, started)),
             };
             let result: anyhow::Result<()> = (|| {
                 match kind {
                     MachineKind::Virtual { machine, speed } => match (speed, clock) {
                         (Some(speed), _) => {
                             let rig = VirtualRig::start(config, *machine, SimClock::new(speed)?)?;
-                            worker(Arc::clone(rig.control())).run(rig);
+                            let plc = Some(Arc::clone(rig.plc_control()));
+                            worker((Arc::clone(rig.control()), plc)).run(rig);
                         }
                         (None, Some(clock)) => {
                             let rig = VirtualRig::start(config, *machine, clock)?;
-                            worker(Arc::clone(rig.control())).run(rig);
+                            let plc = Some(Arc::clone(rig.plc_control()));
+                            worker((Arc::clone(rig.control()), plc)).run(rig);
                         }
                         (None, None) => anyhow::bail!("no clock"),
                     },
@@ -299,7 +303,7 @@ pub async fn start(
                             .map_err(|e| anyhow::anyhow!("--can {iface}: {e}"))?;
                         let clock = clock.ok_or_else(|| anyhow::anyhow!("no clock"))?;
                         let rig = Rig::start(config, clock, bus, None)?;
-                        worker(Arc::clone(rig.control())).run(rig);
+                        worker((Arc::clone(rig.control()), None)).run(rig);
                     }
                 }
                 Ok(())
@@ -311,7 +315,7 @@ pub async fn start(
                 }
             }
         })?;
-    let control = ready_rx
+    let (control, plc) = ready_rx
         .await
         .map_err(|_| anyhow::anyhow!("the machine thread ended before it started"))?
         .map_err(|e| anyhow::anyhow!("the machine could not start: {e}"))?;
@@ -323,6 +327,7 @@ pub async fn start(
         thread: Some(thread),
         transport,
         sim_speed,
+        plc,
     })
 }
 
@@ -357,7 +362,10 @@ impl<C: Clock + 'static> Machine for VirtualRig<C> {
     }
 }
 
-type ReadySender = Arc<std::sync::Mutex<Option<oneshot::Sender<Result<Arc<LoopControl>, String>>>>>;
+/// What a started machine hands back: the loop's flags, and the virtual PLC's buttons
+/// and fault injection when the machine is simulated.
+type Started = (Arc<LoopControl>, Option<Arc<PlcControl>>);
+type ReadySender = Arc<std::sync::Mutex<Option<oneshot::Sender<Result<Started, String>>>>>;
 
 struct Worker {
     jobs: Receiver<Job>,
@@ -365,7 +373,7 @@ struct Worker {
     live: broadcast::Sender<Live>,
     geometry: ArmGeometry,
     odometer_m: f64,
-    ready: Option<(ReadySender, Arc<LoopControl>)>,
+    ready: Option<(ReadySender, Started)>,
 }
 
 impl Worker {
@@ -482,10 +490,10 @@ impl Worker {
 
     /// The thread's body over a started rig.
     fn run<M: Machine>(mut self, mut rig: M) {
-        if let Some((ready, control)) = self.ready.take()
+        if let Some((ready, started)) = self.ready.take()
             && let Some(tx) = ready.lock().ok().and_then(|mut t| t.take())
         {
-            let _ = tx.send(Ok(control));
+            let _ = tx.send(Ok(started));
         }
         self.publish_scene(rig.runner());
         self.publish_terrain(rig.runner());

@@ -1,0 +1,165 @@
+//! Faults injected into the simulated machine through the API (the virtual PLC's radio
+//! e-stop, silence of its feedback): each latches the machine the same way as the API
+//! e-stop, records the right event, aborts the pass, and never resumes by itself.
+
+#![allow(clippy::unwrap_used)]
+
+use std::time::Duration;
+
+use excavator_e2e::{Server, exclusive, scratch};
+use serde_json::{Value, json};
+
+const LONG: Duration = Duration::from_secs(120);
+
+async fn event(server: &Server, kind: &str) -> Value {
+    for _ in 0..500 {
+        let (_, events) = server
+            .get(server.operator(), &format!("/api/v1/events?kind={kind}"))
+            .await;
+        if let Some(e) = events.as_array().and_then(|a| a.first()) {
+            return e.clone();
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("no {kind} event\n{}", server.log());
+}
+
+async fn pass_outcome(server: &Server, id: i64) -> Value {
+    for _ in 0..500 {
+        let (_, p) = server
+            .get(server.operator(), &format!("/api/v1/passes/{id}"))
+            .await;
+        if !p["outcome"].is_null() {
+            return p;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("pass {id} never ended");
+}
+
+async fn dig(server: &Server) -> i64 {
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(json!({})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    server
+        .wait_for(LONG, "digging", |s| s["state"] == "digging")
+        .await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    body["pass_id"].as_i64().unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_radio_estop_mid_pass_latches_and_refuses_a_reset_while_pressed() {
+    let _turn = exclusive().await;
+    let dir = scratch("radio");
+    let server = Server::start(&dir.join("r.db"), &["--sim-speed", "5"])
+        .await
+        .unwrap();
+    let manager = server.create_token("manager", "safety officer");
+    server.reset().await;
+    let pass = dig(&server).await;
+    let (code, body) = server
+        .post(
+            &manager,
+            "/api/v1/sim/faults",
+            Some(json!({"radio_estop": true})),
+        )
+        .await;
+    assert_eq!(code, 200, "{body}");
+    assert_eq!(body["radio_estop"], true);
+    server
+        .wait_for(LONG, "estopped", |s| s["state"] == "estopped")
+        .await;
+    let e = event(&server, "estop").await;
+    assert_eq!(e["source"], "radio", "{e}");
+    let p = pass_outcome(&server, pass).await;
+    assert_eq!(
+        (p["outcome"].as_str(), p["abort_reason"].as_str()),
+        (Some("aborted"), Some("estop"))
+    );
+    // Pressed: the reset is refused with the reason.
+    let (code, body) = server
+        .post(server.operator(), "/api/v1/estop/reset", None)
+        .await;
+    assert_eq!(code, 409, "{body}");
+    assert!(
+        body["error"]["message"].as_str().unwrap().contains("radio"),
+        "{body}"
+    );
+    assert_eq!(server.status().await["state"], "estopped");
+    // Released: an operator resets it; nothing resumes.
+    server
+        .post(
+            &manager,
+            "/api/v1/sim/faults",
+            Some(json!({"radio_estop": false})),
+        )
+        .await;
+    server.reset().await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let s = server.status().await;
+    assert_eq!(s["state"], "idle");
+    assert!(s["active"].is_null());
+    // Only a manager injects faults.
+    let (code, _) = server
+        .post(
+            server.operator(),
+            "/api/v1/sim/faults",
+            Some(json!({"plc_silent": true})),
+        )
+        .await;
+    assert_eq!(code, 403);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn feedback_silence_mid_pass_is_a_latched_fault_that_waits_for_a_reset() {
+    let _turn = exclusive().await;
+    let dir = scratch("silence");
+    let server = Server::start(&dir.join("s.db"), &["--sim-speed", "5"])
+        .await
+        .unwrap();
+    let manager = server.create_token("manager", "test engineer");
+    server.reset().await;
+    let pass = dig(&server).await;
+    server
+        .post(
+            &manager,
+            "/api/v1/sim/faults",
+            Some(json!({"encoders_muted": true})),
+        )
+        .await;
+    let s = server
+        .wait_for(LONG, "fault", |s| s["state"] == "fault")
+        .await;
+    assert!(
+        s["estop"]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("encoder feedback stale"),
+        "{s}"
+    );
+    let e = event(&server, "fault").await;
+    assert!(e["message"].as_str().unwrap().contains("stale"), "{e}");
+    let p = pass_outcome(&server, pass).await;
+    assert_eq!(
+        (p["outcome"].as_str(), p["abort_reason"].as_str()),
+        (Some("aborted"), Some("fault"))
+    );
+    // Feedback back: still latched (no automatic resume) until a reset.
+    server
+        .post(
+            &manager,
+            "/api/v1/sim/faults",
+            Some(json!({"encoders_muted": false})),
+        )
+        .await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(server.status().await["state"], "fault");
+    server.reset().await;
+    assert!(server.status().await["active"].is_null());
+}
