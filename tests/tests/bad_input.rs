@@ -24,7 +24,7 @@ impl Rng {
 fn random_value(rng: &mut Rng, depth: u32) -> Value {
     match rng.next() % if depth > 2 { 6 } else { 8 } {
         0 => Value::Null,
-        1 => json!(rng.next() % 2 == 0),
+        1 => json!(rng.next().is_multiple_of(2)),
         2 => json!(*rng.pick(&[0.0, -1.0, 1e308, -1e-9, 0.05, 3.6, 12.0, 1e6])),
         3 => json!(*rng.pick(&[0i64, -1, 1, 12, 101, i64::MAX, i64::MIN])),
         4 => json!(*rng.pick(&[
