@@ -35,6 +35,12 @@ elif ! python3 -c 'import cantools, crccheck' 2>/dev/null; then
   python3 -c 'import cantools, crccheck' 2>/dev/null || missing "could not install cantools (pip install cantools)"
 fi
 
+echo "==> test tools: rerun-sdk 0.36.3 (rerun rrd verify)"
+if ! rerun --version 2>/dev/null | grep -q '0\.36\.3'; then
+  python3 -m pip install --quiet 'rerun-sdk==0.36.3' || true
+  rerun --version 2>/dev/null | grep -q '0\.36\.3' || missing "could not install rerun-sdk 0.36.3 (pip install rerun-sdk==0.36.3)"
+fi
+
 echo "==> cargo fmt --check"
 cargo fmt --all --check
 

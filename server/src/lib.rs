@@ -11,6 +11,7 @@
 //! - [`plc`]: the virtual PLC that runs the simulator behind the same frames, and its
 //!   wiring to the loop.
 //! - [`store`]: the SQLite history (sqlx), its one writer and the access tokens.
+//! - [`recording`]: Rerun streams and recordings, fed from the service's stream.
 //! - [`telemetry`]: the Prometheus metrics, named and described in one place.
 //! - [`supervisor`]: the state of the service, its pure transitions, and the machine
 //!   thread that drives the realtime path.
@@ -19,6 +20,7 @@ pub mod api;
 pub mod can;
 pub mod clock;
 pub mod plc;
+pub mod recording;
 pub mod rt;
 pub mod store;
 pub mod supervisor;

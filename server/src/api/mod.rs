@@ -46,6 +46,8 @@ pub struct AppState {
     pub scene: Arc<std::sync::Mutex<SceneCache>>,
     /// The virtual PLC's fault injection (simulated machine only).
     pub sim_faults: Option<Arc<crate::plc::PlcControl>>,
+    /// Where the Rerun recordings are written (`--rerun-save`).
+    pub recordings: Option<std::path::PathBuf>,
     /// The Prometheus recorder (`GET /metrics`), when installed.
     pub metrics: Option<metrics_exporter_prometheus::PrometheusHandle>,
 }
@@ -110,6 +112,7 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(routes::estop_reset))
         .routes(routes!(routes::trenches))
         .routes(routes!(routes::trench))
+        .routes(routes!(routes::trench_recording))
         .routes(routes!(routes::cut))
         .routes(routes!(routes::passes))
         .routes(routes!(routes::pass))

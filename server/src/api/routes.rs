@@ -513,11 +513,52 @@ pub async fn trench(
     _: Require<Viewer>,
     PathId(id): PathId,
 ) -> Result<Json<TrenchView>, ApiError> {
-    app.store
+    let mut trench = app
+        .store
         .trench(id)
         .await?
-        .map(Json)
-        .ok_or_else(|| ApiError::not_found(format!("no trench {id}")))
+        .ok_or_else(|| ApiError::not_found(format!("no trench {id}")))?;
+    if let Some(dir) = &app.recordings
+        && crate::recording::trench_file(dir, id).is_file()
+    {
+        trench.recording = Some(format!("/api/v1/trenches/{id}/recording.rrd"));
+    }
+    Ok(Json(trench))
+}
+
+/// The trench's Rerun recording (`serve --rerun-save DIR`), to open in a Rerun viewer.
+#[utoipa::path(get, path = "/api/v1/trenches/{id}/recording.rrd", tag = "history", security(("bearer" = [])),
+    params(("id" = i64, Path)),
+    responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>), (status = 404, body = ErrorBody)))]
+pub async fn trench_recording(
+    State(app): State<AppState>,
+    _: Require<Viewer>,
+    PathId(id): PathId,
+) -> Result<Response, ApiError> {
+    let path = app
+        .recordings
+        .as_ref()
+        .map(|dir| crate::recording::trench_file(dir, id))
+        .filter(|p| p.is_file())
+        .ok_or_else(|| {
+            ApiError::not_found(format!(
+                "no recording of trench {id} (start the service with --rerun-save DIR)"
+            ))
+        })?;
+    let bytes = tokio::fs::read(&path)
+        .await
+        .map_err(|e| ApiError::unavailable(format!("reading the recording: {e}")))?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_owned()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"trench-{id}.rrd\""),
+            ),
+        ],
+        bytes,
+    )
+        .into_response())
 }
 
 /// One cut with its passes.

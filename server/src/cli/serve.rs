@@ -55,6 +55,12 @@ pub struct ServeArgs {
     /// The dashboard's files (default: web/dist when it exists).
     #[arg(long)]
     web: Option<PathBuf>,
+    /// Stream live to a Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long)]
+    rerun_connect: Option<String>,
+    /// Write one Rerun recording (.rrd) per trench, lone cut or lone pass into DIR.
+    #[arg(long, value_name = "DIR")]
+    rerun_save: Option<PathBuf>,
 }
 
 fn parse_speed(s: &str) -> Result<f64, String> {
@@ -192,6 +198,14 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let max = store.max_ids().await?;
     let alarms = Alarms::default();
     let (stream_tx, _) = broadcast::channel(STREAM_CAPACITY);
+    // Subscribed before the machine starts, so it sees the scene and every pass.
+    let recorder = excavator::recording::start(
+        excavator::recording::RecordingConfig {
+            connect: args.rerun_connect.clone(),
+            save_dir: args.rerun_save.clone(),
+        },
+        &stream_tx,
+    )?;
     let (writer, writes) = Writer::new(store.clone(), alarms.clone());
     let writer_task = tokio::spawn(writer.announce_to(stream_tx.clone()).run());
     if recovery.passes + recovery.cuts + recovery.trenches > 0 {
@@ -323,6 +337,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         scene,
         metrics: Some(metrics),
         sim_faults,
+        recordings: args.rerun_save.clone(),
     };
     let (api_router, _) = api::router(state);
     let web = args
@@ -385,6 +400,10 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     drop(supervisor);
     let _ = tokio::time::timeout(std::time::Duration::from_secs(2), writer_task).await;
     store.close().await;
+    // The recorder stops at the stream's `shutdown` message, its files complete.
+    if let Some(recorder) = recorder {
+        let _ = tokio::task::spawn_blocking(move || recorder.join()).await;
+    }
     eprintln!("excavator serve: stopped");
     Ok(())
 }

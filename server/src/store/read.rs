@@ -83,6 +83,9 @@ pub struct TrenchView {
     pub finished_at: Option<String>,
     #[sqlx(skip)]
     pub cuts: Vec<CutView>,
+    /// Where its Rerun recording downloads from (with `--rerun-save`), if there is one.
+    #[sqlx(skip)]
+    pub recording: Option<String>,
 }
 
 /// A trench in the history list.
