@@ -118,6 +118,7 @@ pub enum DobKind {
 
 /// Feedback gains of one joint.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct JointGains {
     /// Proportional gain K_p, mA/rad (Table 4.1).
     pub kp_ma_per_rad: f64,

@@ -19,6 +19,7 @@ use crate::joint::{Joint, JointModel};
 
 /// Linear observer gains of eq (4.9).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LinearDobGains {
     /// Position correction gain L1, 1/s.
     pub l1_per_s: f64,
@@ -72,6 +73,7 @@ impl LinearDobGains {
 
 /// Robust observer gains of eq (4.10): correction `i` is `M_i tanh(e / γ_i)`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RobustDobGains {
     /// Correction amplitudes M1 (rad/s), M2 (rad/s²), M3 (mA/s).
     pub m: [f64; 3],

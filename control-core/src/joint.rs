@@ -49,6 +49,7 @@ pub fn rad_to_deg(value_rad: f64) -> f64 {
 
 /// First-order joint model of eq (3.1).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct JointModel {
     /// Velocity gain K_v, rad/s per mA.
     pub kv_rad_per_s_per_ma: f64,

@@ -16,6 +16,7 @@ pub mod ilc;
 pub mod joint;
 pub mod kinematics;
 pub mod metrics;
+pub mod profile;
 pub mod sensors;
 pub mod sequence;
 pub mod trajectory;

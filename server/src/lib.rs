@@ -10,6 +10,7 @@
 //!   of a pass, recording and replay.
 //! - [`plc`]: the virtual PLC that runs the simulator behind the same frames, and its
 //!   wiring to the loop.
+//! - [`profile`]: machine profiles (`--machine FILE|thesis`) read and written as TOML.
 //! - [`store`]: the SQLite history (sqlx), its one writer and the access tokens.
 //! - [`supervisor`]: the state of the service, its pure transitions, and the machine
 //!   thread that drives the realtime path.
@@ -18,6 +19,7 @@ pub mod api;
 pub mod can;
 pub mod clock;
 pub mod plc;
+pub mod profile;
 pub mod rt;
 pub mod store;
 pub mod supervisor;

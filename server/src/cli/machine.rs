@@ -23,7 +23,7 @@ use excavator::rt::{LoopFault, PassReport, PassRunner, Rig, RigReport};
 use excavator_sim::lockstep::Setup;
 use serde::Serialize;
 
-use super::sim::PassJson;
+use super::sim::{MachineArg, PassJson};
 
 /// The DBC's bus load at 100 Hz must stay under this (SERVICE.md, issue 4).
 const BUS_LOAD_LIMIT: f64 = 0.5;
@@ -79,6 +79,8 @@ pub struct RunPassArgs {
     /// virtual PLC.
     #[arg(long)]
     can: Option<String>,
+    #[command(flatten)]
+    machine: MachineArg,
     /// Print JSON (a contract for scripts).
     #[arg(long)]
     json: bool,
@@ -127,7 +129,9 @@ pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.candump {
         super::check_output_path(path)?;
     }
-    let (mut config, machine) = virtual_setup(&Setup::thesis(args.controller, args.seed));
+    let mut setup = Setup::thesis(args.controller, args.seed);
+    args.machine.apply(&mut setup)?;
+    let (mut config, machine) = virtual_setup(&setup);
     config.candump = args.candump.clone();
     let started = Instant::now();
     if let Some(iface) = &args.can {

@@ -9,6 +9,8 @@ use clap::Args;
 use control_core::CONTROL_PERIOD_S;
 use control_core::controller::{ControllerKind, UnknownController};
 use control_core::joint::Joint;
+use control_core::profile::MachineProfile;
+use excavator::profile::{DEFAULT_MACHINE, load_machine};
 use excavator_sim::experiments::{CompareJson, compare, identify_joints};
 use excavator_sim::lockstep::{
     Lockstep, MAX_PASSES_PER_CUT, MAX_TRENCH_LENGTH_M, PassOutcome, Setup, TrenchSpec, trench,
@@ -33,9 +35,36 @@ pub struct SoilArgs {
     /// Length of the cut from first contact to the start of the lift, m (thesis: 1.2).
     #[arg(long)]
     cut_length_m: Option<f64>,
-    /// Cut-off of the ILC's zero-phase Q-filter, Hz (section 5.4.2).
+    /// Cut-off of the ILC's zero-phase Q-filter, Hz (section 5.4.2); overrides the
+    /// machine profile's.
     #[arg(long)]
     q_filter_hz: Option<f64>,
+    #[command(flatten)]
+    machine: MachineArg,
+}
+
+/// `--machine FILE|thesis`: the machine profile the controllers run with (issue 12).
+#[derive(Debug, Clone, Args)]
+pub struct MachineArg {
+    /// Machine profile: "thesis" (Tables 3.1, 4.1, 4.2 as printed) or a TOML file
+    /// written by `excavator tune` (e.g. deploy/machines/pc05-sim.toml).
+    #[arg(long = "machine", default_value = DEFAULT_MACHINE)]
+    pub name: String,
+}
+
+impl MachineArg {
+    /// The profile, validated; a bad or incomplete one is an error naming the field.
+    pub fn load(&self) -> anyhow::Result<MachineProfile> {
+        Ok(load_machine(&self.name)?)
+    }
+
+    /// `setup` with this profile's controller parameters and Q-filter.
+    pub fn apply(&self, setup: &mut Setup) -> anyhow::Result<()> {
+        let profile = self.load()?;
+        setup.controller = profile.controller_config(setup.controller.kind);
+        setup.q_filter = profile.q_filter();
+        Ok(())
+    }
 }
 
 impl SoilArgs {
@@ -47,6 +76,7 @@ impl SoilArgs {
     /// Builds the setup of `controller` on `seed`; every bad value is a clear error.
     pub fn setup(&self, controller: ControllerKind, seed: u64) -> anyhow::Result<Setup> {
         let mut setup = Setup::thesis(controller, seed);
+        self.machine.apply(&mut setup)?;
         setup.soil = load_soil(&self.soil)?;
         if let Some(d) = self.cut_depth_m {
             if !(d.is_finite() && d > 0.0) {

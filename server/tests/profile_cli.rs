@@ -1,0 +1,135 @@
+//! Machine profiles at the binary's edge (issue 12): TOML round trip, `--machine thesis`
+//! identical to the defaults, a profile file identical to the profile it was written
+//! from, and bad or incomplete profiles refused with an error naming the field.
+#![allow(clippy::unwrap_used)]
+
+mod cli_common;
+use cli_common::{excavator, json, stderr};
+
+use control_core::profile::{JointMode, MachineProfile};
+use excavator::profile::{ParseError, parse_profile, profile_toml};
+use serde_json::Value;
+
+fn without_wall_time(mut v: Value) -> Value {
+    v.as_object_mut().unwrap().remove("wall_time_s");
+    v
+}
+
+fn temp_file(name: &str, text: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("excavator-profile-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn profiles_round_trip_through_toml_exactly() {
+    let mut p = MachineProfile::thesis();
+    assert_eq!(parse_profile(&profile_toml(&p).unwrap()).unwrap(), p);
+    // With the optional identification fields and awkward floats.
+    p.delay_s = Some(0.0123456789);
+    p.joints.boom.mode = Some(JointMode {
+        mode_rad_per_s: 16.123456789012345,
+        mode_damping: 0.1 + 0.2,
+    });
+    p.joints.stick.gains.kp_ma_per_rad = 1.0 / 3.0;
+    let text = profile_toml(&p).unwrap();
+    assert_eq!(parse_profile(&text).unwrap(), p, "{text}");
+}
+
+#[test]
+fn incomplete_or_unknown_fields_are_refused_naming_them() {
+    let text = profile_toml(&MachineProfile::thesis()).unwrap();
+    let missing = text.replacen("kp_ma_per_rad = 631.0\n", "", 1);
+    assert_ne!(missing, text);
+    let err = parse_profile(&missing).unwrap_err();
+    assert!(matches!(err, ParseError::Toml(_)));
+    assert!(err.to_string().contains("kp_ma_per_rad"), "{err}");
+
+    let typo = text.replacen("tau_s", "tau_ms", 1);
+    let err = parse_profile(&typo).unwrap_err().to_string();
+    assert!(err.contains("tau_ms"), "{err}");
+
+    let negative = text.replacen("kp_ma_per_rad = 631.0", "kp_ma_per_rad = -631.0", 1);
+    let err = parse_profile(&negative).unwrap_err().to_string();
+    assert!(err.contains("joints.stick.gains.kp_ma_per_rad"), "{err}");
+}
+
+#[test]
+fn machine_thesis_is_the_default_bit_for_bit() {
+    let base = [
+        "sim",
+        "--controller",
+        "p-dob-ilc",
+        "--passes",
+        "2",
+        "--seed",
+        "3",
+    ];
+    let default = json(&[&base[..], &["--json"]].concat());
+    let thesis = json(&[&base[..], &["--machine", "thesis", "--json"]].concat());
+    assert_eq!(
+        without_wall_time(default),
+        without_wall_time(thesis.clone())
+    );
+    // The thesis profile written to a file and read back digs the same bits.
+    let path = temp_file(
+        "thesis.toml",
+        &profile_toml(&MachineProfile::thesis()).unwrap(),
+    );
+    let file = json(&[&base[..], &["--machine", path.to_str().unwrap(), "--json"]].concat());
+    assert_eq!(without_wall_time(file), without_wall_time(thesis));
+
+    let run = |more: &[&str]| {
+        let mut args = vec![
+            "run-pass",
+            "--controller",
+            "p-ilc",
+            "--seed",
+            "2",
+            "--sim-speed",
+            "0",
+            "--json",
+        ];
+        args.extend_from_slice(more);
+        let mut v = json(&args);
+        v.as_object_mut().unwrap().remove("machine");
+        without_wall_time(v)
+    };
+    assert_eq!(run(&[]), run(&["--machine", "thesis"]));
+}
+
+#[test]
+fn compare_machine_thesis_is_the_default() {
+    let base = ["compare", "--seeds", "1-1", "--passes", "2", "--json"];
+    let default = json(&base);
+    let thesis = json(&[&base[..], &["--machine", "thesis"]].concat());
+    assert_eq!(without_wall_time(default), without_wall_time(thesis));
+}
+
+#[test]
+fn bad_machine_arguments_are_clear_errors() {
+    let out = excavator(&["sim", "--controller", "p", "--machine", "no-such-machine"]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("unknown machine profile"), "{err}");
+
+    let mut p = MachineProfile::thesis();
+    p.joints.bucket.linear_dob.l1_per_s = 0.0;
+    let path = temp_file("bad.toml", &profile_toml(&p).unwrap());
+    for cmd in [
+        &["sim", "--controller", "p"][..],
+        &["run-pass", "--controller", "p", "--sim-speed", "0"][..],
+        &["compare", "--seeds", "1-1"][..],
+        &["validate"][..],
+    ] {
+        let out = excavator(&[cmd, &["--machine", path.to_str().unwrap()]].concat());
+        assert!(!out.status.success(), "{cmd:?}");
+        let err = stderr(&out);
+        assert!(
+            err.contains("joints.bucket.linear_dob.l1_per_s"),
+            "{cmd:?}: {err}"
+        );
+    }
+}
