@@ -133,3 +133,56 @@ fn bad_machine_arguments_are_clear_errors() {
         );
     }
 }
+
+/// The JSON contract of `excavator tune` (issue 12), and its profile loads back.
+#[test]
+fn tune_json_contract_and_its_profile_runs() {
+    let dir = std::env::temp_dir().join(format!("excavator-tune-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("tuned.toml");
+    let v = json(&[
+        "tune",
+        "--out",
+        out.to_str().unwrap(),
+        "--seed",
+        "2",
+        "--json",
+    ]);
+    assert_eq!(v["profile"], out.to_str().unwrap());
+    for key in ["q_filter_hz", "delay_s"] {
+        assert!(v[key].as_f64().unwrap() > 0.0, "{key}");
+    }
+    for joint in ["boom", "stick", "bucket"] {
+        let j = &v["joints"][joint];
+        for key in [
+            "kv_deg_per_s_per_ma",
+            "tau_s",
+            "kp_ma_per_rad",
+            "dob_cutoff_rad_per_s",
+        ] {
+            assert!(j[key].as_f64().unwrap() > 0.0, "{joint}.{key}");
+        }
+        for key in ["mode_rad_per_s", "mode_damping"] {
+            assert!(j.get(key).is_some(), "{joint}.{key} (a number or null)");
+        }
+    }
+    let text = std::fs::read_to_string(&out).unwrap();
+    let profile = parse_profile(&text).unwrap();
+    // serde_json's float parsing may differ in the last bit; the TOML is exact.
+    let kp = v["joints"]["boom"]["kp_ma_per_rad"].as_f64().unwrap();
+    assert!((profile.joints.boom.gains.kp_ma_per_rad / kp - 1.0).abs() < 1e-12);
+    let sim = json(&[
+        "sim",
+        "--controller",
+        "p-dob-ilc",
+        "--passes",
+        "1",
+        "--machine",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(sim["passes"][0]["dxy_rms_m"].as_f64().unwrap().is_finite());
+    let out = excavator(&["tune", "--soil", "no-such-soil"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("unknown soil"));
+}

@@ -16,6 +16,7 @@ pub mod hydraulics;
 pub mod lockstep;
 pub mod soil;
 pub mod tillage;
+pub mod tune;
 pub mod validation;
 
 use rand::SeedableRng;

@@ -9,6 +9,7 @@ mod plot;
 mod serve;
 mod sim;
 mod tillage;
+mod tune;
 mod validate;
 
 /// Autonomous trench digging with a hydraulic excavator (P-DOB-ILC).
@@ -43,6 +44,10 @@ pub enum Command {
     /// The 1D tillage benchmark of section 5.3 (Table 5.1, Fig 5.8): five controllers
     /// over a sweep of stiction fields.
     Tillage(tillage::TillageArgs),
+    /// Tune the controllers to the machine (issue 12): identify eq (3.1), the hydraulic
+    /// mode and the delay, place K_p, the observer, the Q-filter and PI, and write a
+    /// machine profile.
+    Tune(tune::TuneArgs),
     /// One pass through the whole realtime path: control loop thread, CAN codec,
     /// virtual PLC and simulator (or real PLCs with --can).
     RunPass(machine::RunPassArgs),
@@ -65,6 +70,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Compare(args) => sim::run_compare(args),
         Command::Identify(args) => sim::run_identify(args),
         Command::Validate(args) => validate::run(args),
+        Command::Tune(args) => tune::run(args),
         Command::RunPass(args) => machine::run_pass(args),
         Command::Replay(args) => machine::replay(args),
         Command::Bench(args) => machine::bench(args),

@@ -1,0 +1,603 @@
+//! `excavator tune` (issue 12): the thesis's tuning procedure, automated, on the
+//! simulated machine, through what a real machine measures (12-bit encoders, the
+//! commands sent). Per joint:
+//!
+//! 1. Eq (3.1) from open-loop ±3 mA free-motion steps (the small-signal K_v, τ) and from
+//!    a P-controlled pass of the cut at digging speed (section 3.1.4; the model the
+//!    profile's feedforward, observer and ILC use). The loop delay is the dead time of
+//!    the steps. The dominant hydraulic mode, which eq (3.1) lacks, comes from a relay
+//!    experiment (the automated "until oscillations were observed" of section 4.1): the
+//!    limit cycle's frequency and amplitude give the phase and gain of the joint there,
+//!    and the mode (ω_n, ζ) is what the step model plus the delay leave unexplained.
+//! 2. K_p: the largest gain with gain margin [`GAIN_MARGIN`] and phase margin
+//!    [`PHASE_MARGIN_DEG`] on that model, checked by a closed-loop step on the machine.
+//! 3. The observer of eq (4.9): three error poles at the mode over [`DOB_MODE_FACTOR`];
+//!    the robust one of eq (4.10) with the thesis's γ and `M_i = L_i γ`.
+//! 4. The Q-filter: the cut-off below which the pass-to-pass prediction error's spectrum
+//!    stays under the disturbance's (section 5.4.2, Fig 5.9), lowered until the ILC's
+//!    convergence condition (eq 2.35 in the frequency domain, below) holds on the
+//!    identified model with margin [`ILC_CONVERGENCE_MAX`].
+//! 5. PI: K_i with its corner a decade below the crossover; the anti-windup threshold of
+//!    eq (4.5) at the valve limit.
+//!
+//! Eq (2.35) for our update `u_{j+1} = Q (P̂⁻¹ y_j − v_j)` (eq 5.1) with the true joint
+//! `P = P̂ Δ` under feedback C: the prediction evolves as `u_{j+1} = Q (1 − Δ) S u_j + …`
+//! with `S = 1/(1 + C P)`, so it converges when `|Q(jω) (1 − Δ(jω)) S(jω)| < 1` for all ω
+//! (for long passes the eigenvalue condition of eq 2.35 becomes this one).
+
+use std::f64::consts::PI;
+
+use control_core::analysis::observer::dob_report;
+use control_core::analysis::psd::welch;
+use control_core::controller::{ControllerKind, JointGains};
+use control_core::dob::{LinearDobGains, RobustDobGains};
+use control_core::filter::Butterworth;
+use control_core::ilc::{QFilter, disturbance_estimate};
+use control_core::joint::{Joint, JointModel, derivative, identify};
+use control_core::profile::{JointMode, MachineProfile, QFilterProfile};
+use control_core::{CONTROL_PERIOD_S, ParamError, VALVE_LIMIT_MA};
+use serde::Serialize;
+
+use crate::Excavator;
+use crate::experiments::ExperimentError;
+use crate::lockstep::{Lockstep, Setup};
+
+/// K_p keeps the loop this far (a factor) below its ultimate gain on the identified model.
+pub const GAIN_MARGIN: f64 = 2.0;
+/// … and at least this phase margin.
+pub const PHASE_MARGIN_DEG: f64 = 45.0;
+/// The observer's error poles sit at the hydraulic mode divided by this.
+pub const DOB_MODE_FACTOR: f64 = 3.0;
+/// Eq (2.35) must hold with `max |Q (1 − Δ) S|` at most this.
+pub const ILC_CONVERGENCE_MAX: f64 = 0.9;
+/// Relay amplitude of the mode experiment, mA, and its hysteresis, rad (two encoder
+/// counts, so quantisation does not chatter the relay).
+const RELAY_MA: f64 = 2.0;
+const RELAY_HYSTERESIS_RAD: f64 = 2.0 * control_core::sensors::ENCODER_RESOLUTION_RAD;
+/// The delay of the model the gains are placed on, s: the zero-order hold of the 100 Hz
+/// loop (half a period). The steps' dead time (reported beside it) also contains the
+/// mode's and the spool's lag; a delay fitted jointly with the mode from two relay
+/// points was ill-conditioned (it traded the delay for an undamped mode), so the mode
+/// is fitted on this delay.
+pub const LOOP_DELAY_S: f64 = 0.5 * CONTROL_PERIOD_S;
+/// Amplitude of the identification steps, mA.
+const STEP_MA: f64 = 3.0;
+/// Size of the closed-loop check step, rad.
+const CHECK_STEP_RAD: f64 = 0.05;
+
+/// What was measured and placed for one joint.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointTuning {
+    pub kv_deg_per_s_per_ma: f64,
+    pub tau_s: f64,
+    /// `null` where the relay's phase is explained by eq (3.1) and the delay alone.
+    pub mode_rad_per_s: Option<f64>,
+    pub mode_damping: Option<f64>,
+    pub kp_ma_per_rad: f64,
+    pub dob_cutoff_rad_per_s: f64,
+    /// Extension: eq (3.1) from the open-loop steps.
+    pub step_kv_deg_per_s_per_ma: f64,
+    pub step_tau_s: f64,
+    /// Extension: command-to-first-count dead time of the free-motion step, less the time
+    /// eq (3.1) needs to move one count, s (an upper bound of the loop delay).
+    pub step_dead_time_s: f64,
+    /// Extension: the relay's limit cycle (ultimate gain and frequency).
+    pub ultimate_gain_ma_per_rad: f64,
+    pub ultimate_rad_per_s: f64,
+    /// Extension: margins of K_p on the identified model.
+    pub gain_margin: f64,
+    pub phase_margin_deg: f64,
+    /// Extension: the check step on the machine at K_p: overshoot (fraction of the step)
+    /// and the RMS error over its last second, rad.
+    pub step_overshoot: f64,
+    pub step_residual_rms_rad: f64,
+    /// Extension: the observer's settling time (`analyze dob`), s.
+    pub dob_settling_s: f64,
+    pub ki_ma_per_rad_s: f64,
+    /// Extension: `max_ω |Q (1 − Δ) S|` of eq (2.35) at the chosen Q-filter (< 1: converges).
+    pub ilc_convergence_max: f64,
+}
+
+/// `excavator tune --json`'s joints.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TunedJoints {
+    pub boom: JointTuning,
+    pub stick: JointTuning,
+    pub bucket: JointTuning,
+}
+
+/// Everything `tune` found, and the profile it makes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Tuning {
+    pub q_filter_hz: f64,
+    pub delay_s: f64,
+    pub joints: TunedJoints,
+    /// Extension: the cut-off the prediction-error spectrum alone gives, Hz (before eq 2.35).
+    pub spectrum_q_filter_hz: f64,
+    #[serde(skip)]
+    pub profile: MachineProfile,
+}
+
+/// Identified model of one joint beyond eq (3.1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Plant {
+    model: JointModel,
+    delay_s: f64,
+    mode: Option<JointMode>,
+}
+
+impl Plant {
+    /// Command (mA) to joint angle (rad) at `omega`.
+    fn response(&self, omega: f64) -> (f64, f64) {
+        let (mut mag, mut phase) = (
+            self.model.kv_rad_per_s_per_ma
+                / (omega * (1.0 + (omega * self.model.tau_s).powi(2)).sqrt()),
+            -PI / 2.0 - (omega * self.model.tau_s).atan() - omega * self.delay_s,
+        );
+        if let Some(m) = self.mode {
+            let (m_mag, m_phase) = mode_response(m, omega);
+            mag *= m_mag;
+            phase += m_phase;
+        }
+        (mag, phase)
+    }
+
+    /// Δ = P / P̂ for a profile model `nominal`: complex (re, im).
+    fn delta(&self, nominal: &JointModel, omega: f64) -> (f64, f64) {
+        let (pm, pp) = self.response(omega);
+        let nm =
+            nominal.kv_rad_per_s_per_ma / (omega * (1.0 + (omega * nominal.tau_s).powi(2)).sqrt());
+        let np = -PI / 2.0 - (omega * nominal.tau_s).atan();
+        let (m, p) = (pm / nm, pp - np);
+        (m * p.cos(), m * p.sin())
+    }
+}
+
+fn mode_response(m: JointMode, omega: f64) -> (f64, f64) {
+    let wn = m.mode_rad_per_s;
+    let re = 1.0 - (omega / wn).powi(2);
+    let im = 2.0 * m.mode_damping * omega / wn;
+    (1.0 / re.hypot(im), -im.atan2(re))
+}
+
+/// A log grid of frequencies for margins and eq (2.35), rad/s.
+fn omegas() -> impl Iterator<Item = f64> {
+    let (lo, hi, n) = (0.05_f64, PI / CONTROL_PERIOD_S, 4000);
+    (0..n).map(move |i| lo * (hi / lo).powf(i as f64 / (n - 1) as f64))
+}
+
+/// Gain and phase margin (deg) of `kp` on `plant`, and the crossover, rad/s.
+fn margins(plant: &Plant, kp: f64) -> (f64, f64, f64) {
+    let mut gm = f64::INFINITY;
+    let mut pm = f64::INFINITY;
+    let mut crossover = f64::NAN;
+    let mut prev: Option<(f64, f64)> = None;
+    for w in omegas() {
+        let (mag, phase) = plant.response(w);
+        let l = kp * mag;
+        if let Some((lp, php)) = prev {
+            if lp >= 1.0 && l < 1.0 {
+                pm = pm.min((180.0 + phase.to_degrees()).min(180.0 + php.to_degrees()));
+                crossover = w;
+            }
+            if php > -PI && phase <= -PI {
+                gm = gm.min(1.0 / l);
+            }
+        }
+        prev = Some((l, phase));
+    }
+    (gm, pm, crossover)
+}
+
+/// The largest K_p meeting both margins (bisection on a monotone criterion).
+fn largest_kp(plant: &Plant) -> f64 {
+    let ok = |kp: f64| {
+        let (gm, pm, _) = margins(plant, kp);
+        gm >= GAIN_MARGIN && pm >= PHASE_MARGIN_DEG
+    };
+    let (mut lo, mut hi) = (1.0_f64, 1.0e5_f64);
+    for _ in 0..60 {
+        let mid = (lo * hi).sqrt();
+        if ok(mid) { lo = mid } else { hi = mid }
+    }
+    lo
+}
+
+/// A machine in free motion (ground far below) at the start of the cut.
+fn free_machine(setup: &Setup) -> Result<(Excavator, [f64; 3]), ParamError> {
+    let reference = setup.reference()?;
+    let q0 = reference.joints.angles(0);
+    let mut machine = Excavator::new(
+        setup.machine,
+        setup.soil.clone(),
+        q0,
+        0.0,
+        setup.cut.surface_y_m - 10.0,
+        setup.seed,
+    )?;
+    for _ in 0..50 {
+        machine.step([0.0; 3], CONTROL_PERIOD_S);
+    }
+    let hold = machine.measured_rad();
+    Ok((machine, hold))
+}
+
+/// Holds the other joints at `hold` with the P gains of `kp` while `f` drives `joint`.
+fn hold_others(measured: [f64; 3], hold: [f64; 3], kp: [f64; 3], joint: usize) -> [f64; 3] {
+    let mut u = [0.0; 3];
+    for i in 0..3 {
+        if i != joint {
+            u[i] = (kp[i] * (hold[i] - measured[i])).clamp(-VALVE_LIMIT_MA, VALVE_LIMIT_MA);
+        }
+    }
+    u
+}
+
+/// Eq (3.1) from ±3 mA steps through the encoders, and the dead time of the first step.
+fn step_model(
+    setup: &Setup,
+    joint: usize,
+    hold_kp: [f64; 3],
+) -> Result<(JointModel, f64), ExperimentError> {
+    let (mut machine, hold) = free_machine(setup)?;
+    let n = 200;
+    let mut command = Vec::with_capacity(n);
+    let mut position = Vec::with_capacity(n);
+    for k in 0..n {
+        let y = machine.measured_rad();
+        let mut u = hold_others(y, hold, hold_kp, joint);
+        u[joint] = match k {
+            0..50 => STEP_MA,
+            50..100 => -STEP_MA,
+            100..150 => STEP_MA,
+            _ => -STEP_MA,
+        };
+        command.push(u[joint]);
+        position.push(y[joint]);
+        machine.step(u, CONTROL_PERIOD_S);
+    }
+    let lowpass = Butterworth::lowpass(2, 5.0, 1.0 / CONTROL_PERIOD_S)?;
+    let velocity = lowpass.filtfilt(&derivative(&position, CONTROL_PERIOD_S))?;
+    let id = identify(&lowpass.filtfilt(&command)?, &velocity, CONTROL_PERIOD_S)?;
+    // Dead time: the first sample the joint has moved by an encoder count, less the
+    // time eq (3.1) needs to move it that far (K_v u t²/(2τ) for t ≪ τ).
+    let count = control_core::sensors::ENCODER_RESOLUTION_RAD;
+    let moved = position
+        .iter()
+        .position(|p| (p - position[0]).abs() >= count)
+        .ok_or(ExperimentError::Empty("the joint did not move in the step"))?;
+    let model_time_s =
+        (2.0 * id.model.tau_s * count / (id.model.kv_rad_per_s_per_ma * STEP_MA)).sqrt();
+    let delay_s = (moved as f64 * CONTROL_PERIOD_S - model_time_s).max(0.0);
+    Ok((id.model, delay_s))
+}
+
+/// The relay's limit cycle: (amplitude rad, frequency rad/s).
+fn relay(
+    setup: &Setup,
+    joint: usize,
+    hold_kp: [f64; 3],
+    hysteresis_rad: f64,
+) -> Result<(f64, f64), ExperimentError> {
+    let (mut machine, hold) = free_machine(setup)?;
+    let n = 600;
+    let mut position = Vec::with_capacity(n);
+    let mut sign = 1.0;
+    for _ in 0..n {
+        let y = machine.measured_rad();
+        let mut u = hold_others(y, hold, hold_kp, joint);
+        let e = hold[joint] - y[joint];
+        if e > hysteresis_rad {
+            sign = 1.0;
+        } else if e < -hysteresis_rad {
+            sign = -1.0;
+        }
+        u[joint] = sign * RELAY_MA;
+        position.push(y[joint]);
+        machine.step(u, CONTROL_PERIOD_S);
+    }
+    // The last 4 s: the cycle has settled. Period from upward mean crossings.
+    let tail = &position[n - 400..];
+    let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+    let crossings: Vec<usize> = (1..tail.len())
+        .filter(|&k| tail[k - 1] < mean && tail[k] >= mean)
+        .collect();
+    if crossings.len() < 3 {
+        return Err(ExperimentError::Empty("the relay produced no limit cycle"));
+    }
+    let cycles = (crossings.len() - 1) as f64;
+    let period_s =
+        (crossings[crossings.len() - 1] - crossings[0]) as f64 * CONTROL_PERIOD_S / cycles;
+    let (lo, hi) = tail
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &p| {
+            (a.min(p), b.max(p))
+        });
+    Ok((0.5 * (hi - lo), 2.0 * PI / period_s))
+}
+
+/// The mode (ω_n, ζ) that makes `model` with `delay_s` pass through the relay's point:
+/// phase `−π + asin(ε/a)` and gain `π a / (4 h)` at ω_u (the relay's describing function).
+fn fit_mode(model: &JointModel, delay_s: f64, point: RelayPoint) -> Option<JointMode> {
+    let omega_u = point.omega_rad_per_s;
+    let base = Plant {
+        model: *model,
+        delay_s,
+        mode: None,
+    };
+    let (mag0, phase0) = base.response(omega_u);
+    let (target_mag, target_phase) = point.target();
+    let (m, phi) = (target_mag / mag0, target_phase - phase0);
+    if phi >= 0.0 || !m.is_finite() || m <= 0.0 {
+        return None;
+    }
+    // 1/M = (1 − x²) + j 2ζx with x = ω/ω_n.
+    let x2 = 1.0 - phi.cos() / m;
+    if x2 <= 0.0 {
+        return None;
+    }
+    let x = x2.sqrt();
+    let zeta = -phi.sin() / (2.0 * m * x);
+    Some(JointMode {
+        mode_rad_per_s: omega_u / x,
+        mode_damping: zeta,
+    })
+}
+
+/// One relay experiment's limit cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RelayPoint {
+    hysteresis_rad: f64,
+    amplitude_rad: f64,
+    omega_rad_per_s: f64,
+}
+
+impl RelayPoint {
+    /// The joint's response there, from the describing function of the relay.
+    fn target(&self) -> (f64, f64) {
+        (
+            PI * self.amplitude_rad / (4.0 * RELAY_MA),
+            -PI + (self.hysteresis_rad / self.amplitude_rad)
+                .clamp(0.0, 1.0)
+                .asin(),
+        )
+    }
+}
+
+/// A closed-loop step of `kp` on the machine: (overshoot fraction, residual RMS rad).
+fn check_step(
+    setup: &Setup,
+    joint: usize,
+    kp: f64,
+    hold_kp: [f64; 3],
+) -> Result<(f64, f64), ExperimentError> {
+    let (mut machine, hold) = free_machine(setup)?;
+    let target = hold[joint] + CHECK_STEP_RAD;
+    let n = 300;
+    let mut peak: f64 = 0.0;
+    let mut tail = 0.0;
+    for k in 0..n {
+        let y = machine.measured_rad();
+        let mut u = hold_others(y, hold, hold_kp, joint);
+        let e = target - y[joint];
+        u[joint] = (kp * e).clamp(-VALVE_LIMIT_MA, VALVE_LIMIT_MA);
+        peak = peak.max(y[joint] - hold[joint]);
+        if k >= n - 100 {
+            tail += e * e;
+        }
+        machine.step(u, CONTROL_PERIOD_S);
+    }
+    Ok((
+        (peak / CHECK_STEP_RAD - 1.0).max(0.0),
+        (tail / 100.0).sqrt(),
+    ))
+}
+
+/// Eq (4.9)'s error poles all at −p on `model`: `τ (s + p)³`.
+fn dob_gains(model: &JointModel, p: f64) -> LinearDobGains {
+    let (kv, tau) = (model.kv_rad_per_s_per_ma, model.tau_s);
+    let p = p.max(1.0 / (3.0 * tau) * 1.05);
+    let l1 = 3.0 * p - 1.0 / tau;
+    LinearDobGains {
+        l1_per_s: l1,
+        l2_per_s2: 3.0 * p * p - l1 / tau,
+        l3_ma_per_rad_s: p * p * p * tau / kv,
+    }
+}
+
+/// `max_ω |Q (1 − Δ) S|` for a zero-phase Butterworth of `order` at `cutoff_hz`.
+fn ilc_convergence(
+    plant: &Plant,
+    nominal: &JointModel,
+    kp: f64,
+    order: usize,
+    cutoff_hz: f64,
+) -> f64 {
+    let wc = 2.0 * PI * cutoff_hz;
+    omegas()
+        .map(|w| {
+            // filtfilt: the magnitude squared of the Butterworth, zero phase.
+            let q = 1.0 / (1.0 + (w / wc).powi(2 * order as i32));
+            let (dr, di) = plant.delta(nominal, w);
+            let (mag, phase) = plant.response(w);
+            let (lr, li) = (kp * mag * phase.cos(), kp * mag * phase.sin());
+            let s = 1.0 / (1.0 + lr).hypot(li);
+            q * (1.0 - dr).hypot(di) * s
+        })
+        .fold(0.0, f64::max)
+}
+
+/// The Q-filter cut-off from the pass-to-pass prediction error (section 5.4.2): P
+/// passes in soil, the disturbance estimate `d̂_j = P̂⁻¹ y_j − v_j` of passes 2 and 3,
+/// and the lowest frequency where PSD(d̂_3 − d̂_2) reaches PSD(d̂_2), Hz (the lowest
+/// over the joints).
+fn spectrum_cutoff_hz(setup: &Setup, models: &[JointModel; 3]) -> Result<f64, ExperimentError> {
+    let mut sim = Lockstep::new(setup.with_controller(ControllerKind::P, setup.seed))?;
+    let mut estimates = Vec::new();
+    for _ in 0..3 {
+        sim.run_pass()?;
+        let r = sim.last_record().ok_or(ExperimentError::NothingRecorded)?;
+        let d: Vec<Vec<f64>> = (0..3)
+            .map(|j| {
+                disturbance_estimate(
+                    &models[j],
+                    &r.measured_rad[j],
+                    &r.valve_ma[j],
+                    CONTROL_PERIOD_S,
+                    &QFilter::Identity,
+                )
+            })
+            .collect::<Result<_, _>>()?;
+        estimates.push(d);
+    }
+    let fs = 1.0 / CONTROL_PERIOD_S;
+    let mut cutoff = f64::INFINITY;
+    for j in 0..3 {
+        let (d2, d3) = (&estimates[1][j], &estimates[2][j]);
+        let n = d2.len().min(d3.len());
+        let err: Vec<f64> = (0..n).map(|k| d3[k] - d2[k]).collect();
+        let signal = welch(&d2[..n], fs, 256)?;
+        let error = welch(&err, fs, 256)?;
+        let f = signal
+            .freq_hz
+            .iter()
+            .zip(signal.density.iter().zip(&error.density))
+            .skip(1)
+            .find(|(_, (s, e))| e >= s)
+            .map_or(fs / 4.0, |(f, _)| *f);
+        cutoff = cutoff.min(f);
+    }
+    Ok(cutoff)
+}
+
+/// Runs the procedure on the simulated machine of `setup` (its soil and seed for the
+/// digging passes) and returns the figures and the profile, dated `date`.
+pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, ExperimentError> {
+    let thesis = MachineProfile::thesis();
+    let hold_kp = Joint::ALL.map(|j| thesis.joints.get(j).gains.kp_ma_per_rad);
+    // Eq (3.1) at digging speed: a P-controlled pass of the cut in free motion.
+    let pass = crate::experiments::identify_joints(
+        setup.with_controller(ControllerKind::P, setup.seed),
+        false,
+    )?;
+    let mut profile = MachineProfile {
+        machine: machine_name.to_owned(),
+        date: date.to_owned(),
+        source: "excavator tune (issue 12)".to_owned(),
+        ..thesis.clone()
+    };
+    let mut plants = Vec::with_capacity(3);
+    let mut figures = Vec::with_capacity(3);
+    let mut delays = Vec::with_capacity(3);
+    for joint in Joint::ALL {
+        let j = joint.index();
+        let (step, dead_time_s) = step_model(setup, j, hold_kp)?;
+        let (amplitude, omega_u) = relay(setup, j, hold_kp, RELAY_HYSTERESIS_RAD)?;
+        let point = RelayPoint {
+            hysteresis_rad: RELAY_HYSTERESIS_RAD,
+            amplitude_rad: amplitude,
+            omega_rad_per_s: omega_u,
+        };
+        let delay_s = LOOP_DELAY_S;
+        let mode = fit_mode(&step, delay_s, point);
+        let plant = Plant {
+            model: step,
+            delay_s,
+            mode,
+        };
+        let kp = largest_kp(&plant);
+        let (gm, pm, crossover) = margins(&plant, kp);
+        let (overshoot, residual) = check_step(setup, j, kp, hold_kp)?;
+        let id = &pass[joint.name()];
+        let model = JointModel::new(id.kv_deg_per_s_per_ma.to_radians(), id.tau_s)?;
+        let dob_pole = mode.map_or(omega_u, |m| m.mode_rad_per_s) / DOB_MODE_FACTOR;
+        let linear = dob_gains(&model, dob_pole);
+        let report = dob_report(&model, &linear);
+        let gamma = RobustDobGains::thesis_gamma_rad(joint);
+        let ki = kp * crossover / 10.0;
+        let jp = profile.joints.get_mut(joint);
+        jp.model = model;
+        jp.gains = JointGains {
+            kp_ma_per_rad: kp,
+            ki_ma_per_rad_s: ki,
+            integral_threshold_ma: VALVE_LIMIT_MA,
+        };
+        jp.linear_dob = linear;
+        jp.robust_dob = RobustDobGains {
+            m: [
+                linear.l1_per_s * gamma,
+                linear.l2_per_s2 * gamma,
+                linear.l3_ma_per_rad_s * gamma,
+            ],
+            gamma_rad: [gamma; 3],
+        };
+        jp.mode = mode;
+        plants.push(plant);
+        delays.push(delay_s);
+        figures.push(JointTuning {
+            kv_deg_per_s_per_ma: id.kv_deg_per_s_per_ma,
+            tau_s: id.tau_s,
+            mode_rad_per_s: mode.map(|m| m.mode_rad_per_s),
+            mode_damping: mode.map(|m| m.mode_damping),
+            kp_ma_per_rad: kp,
+            dob_cutoff_rad_per_s: report.cutoff_rad_per_s,
+            step_kv_deg_per_s_per_ma: step.kv_rad_per_s_per_ma.to_degrees(),
+            step_tau_s: step.tau_s,
+            step_dead_time_s: dead_time_s,
+            ultimate_gain_ma_per_rad: 4.0 * RELAY_MA / (PI * amplitude),
+            ultimate_rad_per_s: omega_u,
+            gain_margin: gm,
+            phase_margin_deg: pm,
+            step_overshoot: overshoot,
+            step_residual_rms_rad: residual,
+            dob_settling_s: report.settling_s,
+            ki_ma_per_rad_s: ki,
+            ilc_convergence_max: f64::NAN,
+        });
+    }
+    let delay_s = delays.iter().copied().fold(0.0, f64::max);
+    debug_assert_eq!(delay_s, LOOP_DELAY_S);
+    profile.delay_s = Some(delay_s);
+    let models = [
+        profile.joints.boom.model,
+        profile.joints.stick.model,
+        profile.joints.bucket.model,
+    ];
+    let spectrum_hz = spectrum_cutoff_hz(setup, &models)?;
+    // Lower the cut-off (in 5 % steps) until eq (2.35) holds on every joint.
+    let order = 2;
+    let kps: Vec<f64> = figures.iter().map(|f| f.kp_ma_per_rad).collect();
+    let worst = |fc: f64| {
+        (0..3)
+            .map(|j| ilc_convergence(&plants[j], &models[j], kps[j], order, fc))
+            .collect::<Vec<_>>()
+    };
+    let mut cutoff_hz = spectrum_hz.min(10.0);
+    while worst(cutoff_hz).iter().any(|&c| c > ILC_CONVERGENCE_MAX) && cutoff_hz > 0.1 {
+        cutoff_hz *= 0.95;
+    }
+    for (f, c) in figures.iter_mut().zip(worst(cutoff_hz)) {
+        f.ilc_convergence_max = c;
+    }
+    profile.q_filter = QFilterProfile { order, cutoff_hz };
+    profile
+        .validate()
+        .map_err(|_| ExperimentError::Empty("the tuned profile is invalid"))?;
+    let mut figures = figures.into_iter();
+    let mut next = || {
+        figures
+            .next()
+            .ok_or(ExperimentError::Empty("missing joint"))
+    };
+    Ok(Tuning {
+        q_filter_hz: cutoff_hz,
+        delay_s,
+        joints: TunedJoints {
+            boom: next()?,
+            stick: next()?,
+            bucket: next()?,
+        },
+        spectrum_q_filter_hz: spectrum_hz,
+        profile,
+    })
+}

@@ -1,0 +1,128 @@
+//! `excavator tune` on the simulated machine (issue 12): the identified values are
+//! within stated tolerances of what the simulator is known to be, K_p meets its margins
+//! on the identified model and on a step on the machine, the observer sits below the
+//! mode, and the Q-filter satisfies the ILC's convergence condition (eq 2.35).
+#![allow(clippy::unwrap_used)]
+
+use control_core::Joint;
+use control_core::analysis::observer::dob_report;
+use control_core::controller::ControllerKind;
+use control_core::sensors::ENCODER_RESOLUTION_RAD;
+use excavator_sim::lockstep::{Setup, step_identification};
+use excavator_sim::tune::{
+    DOB_MODE_FACTOR, GAIN_MARGIN, ILC_CONVERGENCE_MAX, JointTuning, PHASE_MARGIN_DEG, Tuning, tune,
+};
+
+fn tuned() -> (Setup, Tuning) {
+    let setup = Setup::thesis(ControllerKind::P, 1);
+    let t = tune(&setup, "test", "2026-12-16").unwrap();
+    (setup, t)
+}
+
+fn joints(t: &Tuning) -> [(Joint, &JointTuning); 3] {
+    [
+        (Joint::Boom, &t.joints.boom),
+        (Joint::Stick, &t.joints.stick),
+        (Joint::Bucket, &t.joints.bucket),
+    ]
+}
+
+/// The simulator's valves are sized to Table 3.1's K_v as identified from ±3 mA steps
+/// on the true joint velocity (docs/simulation.md, calibration 1): the tuner, through
+/// the 12-bit encoders, must find the same within 10 %; the digging-speed pass's K_v
+/// within 30 % of Table 3.1 (the simulator's pass K_v is 19–25 % low, documented).
+#[test]
+fn identified_models_match_the_simulator() {
+    let (setup, t) = tuned();
+    for (joint, j) in joints(&t) {
+        let truth = step_identification(&setup, joint).unwrap();
+        let kv_truth_deg = truth.model.kv_rad_per_s_per_ma.to_degrees();
+        let err = (j.step_kv_deg_per_s_per_ma / kv_truth_deg - 1.0).abs();
+        assert!(
+            err < 0.10,
+            "{joint:?}: steps K_v {} vs {kv_truth_deg}",
+            j.step_kv_deg_per_s_per_ma
+        );
+        let thesis = control_core::JointModel::thesis(joint)
+            .kv_rad_per_s_per_ma
+            .to_degrees();
+        assert!(
+            (j.kv_deg_per_s_per_ma / thesis - 1.0).abs() < 0.30,
+            "{joint:?}"
+        );
+        assert!((0.01..0.2).contains(&j.tau_s), "{joint:?} τ {}", j.tau_s);
+    }
+    // The boom's hydraulic mode (docs/simulation.md: near 16 rad/s from the simulated
+    // line losses and oil compliance). The relay fit places it above the relay's
+    // phase-crossover frequency; the tolerance is wide: 10–40 rad/s.
+    let boom = &t.joints.boom;
+    let mode = boom.mode_rad_per_s.unwrap();
+    assert!((10.0..40.0).contains(&mode), "boom mode {mode}");
+    assert!(mode > boom.ultimate_rad_per_s);
+    assert!((0.0..1.0).contains(&boom.mode_damping.unwrap()));
+    assert!(t.delay_s > 0.0 && t.delay_s < 0.05);
+}
+
+#[test]
+fn gains_meet_their_margins_on_the_model_and_on_the_machine() {
+    let (_, t) = tuned();
+    for (joint, j) in joints(&t) {
+        assert!(
+            j.gain_margin >= GAIN_MARGIN - 1e-3,
+            "{joint:?} GM {}",
+            j.gain_margin
+        );
+        assert!(j.phase_margin_deg >= PHASE_MARGIN_DEG - 0.5, "{joint:?}");
+        // Backed off from the relay's ultimate gain ("until oscillations were observed").
+        assert!(j.kp_ma_per_rad < j.ultimate_gain_ma_per_rad, "{joint:?}");
+        // The step on the machine settles: bounded overshoot, residual within two counts.
+        assert!(
+            j.step_overshoot < 0.25,
+            "{joint:?} overshoot {}",
+            j.step_overshoot
+        );
+        assert!(
+            j.step_residual_rms_rad < 2.0 * ENCODER_RESOLUTION_RAD,
+            "{joint:?}"
+        );
+        assert!(j.ki_ma_per_rad_s > 0.0);
+    }
+}
+
+#[test]
+fn observer_sits_below_the_mode_and_is_stable() {
+    let (_, t) = tuned();
+    for (joint, j) in joints(&t) {
+        let p = t.profile.joints.get(joint);
+        let report = dob_report(&p.model, &p.linear_dob);
+        assert!(report.stable, "{joint:?}");
+        assert_eq!(report.cutoff_rad_per_s, j.dob_cutoff_rad_per_s);
+        if let Some(mode) = j.mode_rad_per_s {
+            assert!(
+                j.dob_cutoff_rad_per_s < mode / DOB_MODE_FACTOR * 1.5,
+                "{joint:?}: cut-off {} vs mode {mode}",
+                j.dob_cutoff_rad_per_s
+            );
+        }
+        assert_eq!(
+            p.robust_dob.small_signal().l3_ma_per_rad_s,
+            p.linear_dob.l3_ma_per_rad_s
+        );
+    }
+}
+
+#[test]
+fn q_filter_satisfies_eq_2_35_and_the_profile_is_valid() {
+    let (_, t) = tuned();
+    assert!(t.q_filter_hz > 0.0 && t.q_filter_hz <= t.spectrum_q_filter_hz);
+    for (joint, j) in joints(&t) {
+        assert!(j.ilc_convergence_max < ILC_CONVERGENCE_MAX, "{joint:?}");
+    }
+    t.profile.validate().unwrap();
+    assert_eq!(t.profile.q_filter.cutoff_hz, t.q_filter_hz);
+    assert_eq!(t.profile.delay_s, Some(t.delay_s));
+    assert_eq!(
+        t.profile.joints.boom.gains.kp_ma_per_rad,
+        t.joints.boom.kp_ma_per_rad
+    );
+}
