@@ -5,9 +5,10 @@ use std::collections::BTreeMap;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
+use control_core::Joint;
 use control_core::analysis::{self, NoisyChannelParams};
-use control_core::dob::LinearDobGains;
-use control_core::{Joint, JointModel};
+
+use super::sim::MachineArg;
 
 #[derive(Debug, Args)]
 pub struct AnalyzeArgs {
@@ -26,6 +27,8 @@ enum Analysis {
         /// Use K_v in deg/s/mA as printed in Table 3.1 (shows why the conversion matters).
         #[arg(long)]
         kv_in_degrees: bool,
+        #[command(flatten)]
+        machine: MachineArg,
     },
     /// The noisy-channel example of eq (2.24): attenuation of the sensitivity-like
     /// function against the channel-capacity bound, in Table 2.1's units and sign.
@@ -52,15 +55,19 @@ pub fn run(args: AnalyzeArgs) -> anyhow::Result<()> {
         Analysis::Dob {
             json,
             kv_in_degrees,
+            machine,
         } => {
+            // The profile's linear observer (eq 4.9) on its model; `thesis`: Table 4.2.
+            let profile = machine.load()?;
             let mut reports = BTreeMap::new();
             for joint in Joint::ALL {
-                let mut model = JointModel::thesis(joint);
+                let p = profile.joints.get(joint);
+                let mut model = p.model;
                 if kv_in_degrees {
                     model.kv_rad_per_s_per_ma =
                         control_core::joint::rad_to_deg(model.kv_rad_per_s_per_ma);
                 }
-                let report = analysis::dob_report(&model, &LinearDobGains::thesis(joint));
+                let report = analysis::dob_report(&model, &p.linear_dob);
                 reports.insert(joint.name(), report);
             }
             if json {
