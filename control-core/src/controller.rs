@@ -554,8 +554,9 @@ impl JointController {
     }
 }
 
-/// The three joint controllers and the pass they are executing.
-#[derive(Debug)]
+/// The three joint controllers and the pass they are executing. Clone copies a pass in
+/// progress (the oracle diagnostic of the simulator replays a pass from a snapshot).
+#[derive(Debug, Clone)]
 pub struct ArmController {
     config: ControllerConfig,
     joints: [JointController; 3],

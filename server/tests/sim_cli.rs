@@ -224,3 +224,29 @@ swell_factor = 1.2
     assert!(err.contains("parsing soil file"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `compare --oracle` adds `"oracle": {"mean_dxy_rms_m_by_pass": [...]}` (issue 12) and
+/// nothing else changes; without it the field is absent.
+#[test]
+fn compare_oracle_json_contract() {
+    let base = ["compare", "--seeds", "1-1", "--passes", "2", "--json"];
+    let plain = json(&base);
+    assert!(plain.get("oracle").is_none());
+    let mut with = json(&[&base[..], &["--oracle"]].concat());
+    let o = with["oracle"]["mean_dxy_rms_m_by_pass"]
+        .as_array()
+        .unwrap()
+        .clone();
+    assert_eq!(o.len(), 2);
+    // The oracle's first attempt is the P-ILC pass, so its pass 1 is no worse.
+    let p_ilc = plain["controllers"]["p-ilc"]["mean_dxy_rms_m_by_pass"][0]
+        .as_f64()
+        .unwrap();
+    assert!(o[0].as_f64().unwrap() <= p_ilc);
+    let obj = with.as_object_mut().unwrap();
+    obj.remove("oracle");
+    obj.remove("wall_time_s");
+    let mut plain = plain;
+    plain.as_object_mut().unwrap().remove("wall_time_s");
+    assert_eq!(with, plain);
+}

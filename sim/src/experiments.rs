@@ -89,6 +89,47 @@ pub struct CompareJson {
     pub seeds: Vec<u64>,
     /// Set by the caller, which owns the clock.
     pub wall_time_s: f64,
+    /// Extension (`compare --oracle`, issue 12): the oracle bound.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub oracle: Option<OracleJson>,
+}
+
+/// The oracle bound of issue 12: the best any predictive controller told the pass's own
+/// disturbance could dig on this machine (`Lockstep::run_oracle_pass`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OracleJson {
+    pub mean_dxy_rms_m_by_pass: Vec<f64>,
+    /// Extension: attempts per pass.
+    pub attempts: usize,
+}
+
+/// Attempts per pass of the oracle.
+pub const ORACLE_ATTEMPTS: usize = 4;
+
+/// The oracle bound over `seeds` of `base` (its soil, cut, filter and gains), `passes`
+/// passes each, run as P-ILC with [`ORACLE_ATTEMPTS`] attempts per pass.
+pub fn oracle(base: &Setup, seeds: &[u64], passes: usize) -> Result<OracleJson, ExperimentError> {
+    if passes == 0 || seeds.is_empty() {
+        return Err(ExperimentError::Empty(
+            "the oracle needs at least one seed and one pass",
+        ));
+    }
+    let runs = parallel_map(seeds, |&seed| -> Result<Vec<f64>, ParamError> {
+        let mut sim = Lockstep::new(base.with_controller(ControllerKind::PIlc, seed))?;
+        (0..passes)
+            .map(|_| {
+                sim.run_oracle_pass(ORACLE_ATTEMPTS)
+                    .map(|o| o.metrics.dxy_rms_m)
+            })
+            .collect()
+    });
+    let runs: Vec<Vec<f64>> = runs.into_iter().collect::<Result<_, _>>()?;
+    Ok(OracleJson {
+        mean_dxy_rms_m_by_pass: (0..passes)
+            .map(|p| runs.iter().map(|r| r[p]).sum::<f64>() / runs.len() as f64)
+            .collect(),
+        attempts: ORACLE_ATTEMPTS,
+    })
 }
 
 /// The five controllers on every seed of `base` (its soil, cut and filter), `passes`
@@ -149,6 +190,7 @@ pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson
         controllers,
         seeds: seeds.to_vec(),
         wall_time_s: f64::NAN,
+        oracle: None,
     })
 }
 

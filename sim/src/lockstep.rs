@@ -79,8 +79,9 @@ impl Setup {
     }
 }
 
-/// A cut in progress on the simulated machine.
-#[derive(Debug)]
+/// A cut in progress on the simulated machine (Clone: a snapshot, deterministic to
+/// continue).
+#[derive(Debug, Clone)]
 pub struct Lockstep {
     setup: Setup,
     machine: Excavator,
@@ -252,6 +253,37 @@ impl Lockstep {
             soil_removed_m3,
             faulted,
         })
+    }
+
+    /// The oracle's pass (issue 12; a diagnostic, never a product controller): from this
+    /// very machine and soil state the pass is dug `attempts` times, the first with the
+    /// prediction learned so far (what P-ILC would dig), each later one with the ILC
+    /// prediction learned from the previous attempt at this same pass — a controller
+    /// told this pass's disturbance as eq (5.1) estimates it. The best attempt (lowest
+    /// d_xy) is kept and the cut continues from it. Needs an ILC controller.
+    pub fn run_oracle_pass(&mut self, attempts: usize) -> Result<PassOutcome, ParamError> {
+        let snapshot = self.clone();
+        let mut ilc = self.ilc.clone();
+        let mut best: Option<(PassOutcome, Lockstep)> = None;
+        for _ in 0..attempts.max(1) {
+            let mut attempt = snapshot.clone();
+            attempt.ilc = ilc;
+            let outcome = attempt.run_pass()?;
+            ilc = attempt.ilc.clone();
+            let better = best
+                .as_ref()
+                .is_none_or(|(b, _)| outcome.metrics.dxy_rms_m < b.metrics.dxy_rms_m);
+            if better {
+                best = Some((outcome, attempt));
+            }
+        }
+        match best {
+            Some((outcome, state)) => {
+                *self = state;
+                Ok(outcome)
+            }
+            None => Err(ParamError::Degenerate("the oracle dug no attempt")),
+        }
     }
 
     /// Tram by `dx_m` (negative: backwards) to start a new cut; the ILC is reset.

@@ -11,7 +11,7 @@ use control_core::controller::{ControllerKind, UnknownController};
 use control_core::joint::Joint;
 use control_core::profile::MachineProfile;
 use excavator::profile::{DEFAULT_MACHINE, load_machine};
-use excavator_sim::experiments::{CompareJson, compare, identify_joints};
+use excavator_sim::experiments::{CompareJson, compare, identify_joints, oracle};
 use excavator_sim::lockstep::{
     Lockstep, MAX_PASSES_PER_CUT, MAX_TRENCH_LENGTH_M, PassOutcome, Setup, TrenchSpec, trench,
 };
@@ -345,6 +345,10 @@ pub struct CompareArgs {
     /// Write the simulated Figure 6.4 as SVG.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Also dig the oracle bound (issue 12): P-ILC told each pass's own disturbance, a
+    /// diagnostic of how much any controller could gain on this machine.
+    #[arg(long)]
+    oracle: bool,
     #[arg(long)]
     json: bool,
 }
@@ -383,6 +387,9 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
     let base = args.soil.setup(ControllerKind::P, seeds[0])?;
     let started = Instant::now();
     let mut out = compare(&base, &seeds, args.passes)?;
+    if args.oracle {
+        out.oracle = Some(oracle(&base, &seeds, args.passes)?);
+    }
     out.wall_time_s = started.elapsed().as_secs_f64();
     if let Some(plot) = &args.plot {
         super::plot::figure_6_4(plot, &out.controllers, seeds.len())?;
@@ -406,6 +413,14 @@ fn print_compare(out: &CompareJson, seeds: &str) {
             .map(|v| format!("{v:.3}"))
             .collect();
         println!("  {name:<10} {}", row.join(" "));
+    }
+    if let Some(o) = &out.oracle {
+        let row: Vec<String> = o
+            .mean_dxy_rms_m_by_pass
+            .iter()
+            .map(|v| format!("{v:.3}"))
+            .collect();
+        println!("  {:<10} {}", "oracle", row.join(" "));
     }
     println!(
         "RI: p-ilc vs p {:.0} %, p-dob-ilc vs p-dob {:.0} %, p-dob-ilc vs p-ilc {:.0} % (thesis 45, 29, 25)",
