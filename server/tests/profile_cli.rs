@@ -186,3 +186,13 @@ fn tune_json_contract_and_its_profile_runs() {
     assert!(!out.status.success());
     assert!(stderr(&out).contains("unknown soil"));
 }
+
+/// The shipped profile of the simulated PC05-7 is valid.
+#[test]
+fn shipped_profile_loads() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/machines/pc05-sim.toml"
+    );
+    excavator::profile::load_machine(path).unwrap();
+}
