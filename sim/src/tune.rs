@@ -475,20 +475,8 @@ fn spectrum_cutoff_hz(setup: &Setup, models: &[JointModel; 3]) -> Result<f64, Ex
 pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, ExperimentError> {
     let thesis = MachineProfile::thesis();
     let hold_kp = Joint::ALL.map(|j| thesis.joints.get(j).gains.kp_ma_per_rad);
-    // Eq (3.1) at digging speed: a P-controlled pass of the cut in free motion.
-    let pass = crate::experiments::identify_joints(
-        setup.with_controller(ControllerKind::P, setup.seed),
-        false,
-    )?;
-    let mut profile = MachineProfile {
-        machine: machine_name.to_owned(),
-        date: date.to_owned(),
-        source: "excavator tune (issue 12)".to_owned(),
-        ..thesis.clone()
-    };
-    let mut plants = Vec::with_capacity(3);
-    let mut figures = Vec::with_capacity(3);
-    let mut delays = Vec::with_capacity(3);
+    // Steps 1 and 2 per joint: eq (3.1) from steps, the mode from the relay, K_p.
+    let mut measured = Vec::with_capacity(3);
     for joint in Joint::ALL {
         let j = joint.index();
         let (step, dead_time_s) = step_model(setup, j, hold_kp)?;
@@ -498,14 +486,37 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
             amplitude_rad: amplitude,
             omega_rad_per_s: omega_u,
         };
-        let delay_s = LOOP_DELAY_S;
-        let mode = fit_mode(&step, delay_s, point);
+        let mode = fit_mode(&step, LOOP_DELAY_S, point);
         let plant = Plant {
             model: step,
-            delay_s,
+            delay_s: LOOP_DELAY_S,
             mode,
         };
         let kp = largest_kp(&plant);
+        measured.push((step, dead_time_s, amplitude, omega_u, mode, plant, kp));
+    }
+    // Eq (3.1) at digging speed (section 3.1.4): a pass of the cut in free motion under
+    // P at the K_p just placed — the gains the model will run with. (At Table 4.1's
+    // gains the bucket's limit cycle and the boom's near-instability bias the fit: K_v
+    // comes out 19–25 % low, docs/simulation.md.)
+    let mut id_setup = setup.with_controller(ControllerKind::P, setup.seed);
+    for (g, m) in id_setup.controller.gains.iter_mut().zip(&measured) {
+        g.kp_ma_per_rad = m.6;
+    }
+    let pass = crate::experiments::identify_joints(id_setup, false)?;
+    let mut profile = MachineProfile {
+        machine: machine_name.to_owned(),
+        date: date.to_owned(),
+        source: "excavator tune (issue 12)".to_owned(),
+        delay_s: Some(LOOP_DELAY_S),
+        ..thesis.clone()
+    };
+    let mut plants = Vec::with_capacity(3);
+    let mut figures = Vec::with_capacity(3);
+    for (joint, &(step, dead_time_s, amplitude, omega_u, mode, plant, kp)) in
+        Joint::ALL.into_iter().zip(&measured)
+    {
+        let j = joint.index();
         let (gm, pm, crossover) = margins(&plant, kp);
         let (overshoot, residual) = check_step(setup, j, kp, hold_kp)?;
         let id = &pass[joint.name()];
@@ -533,7 +544,6 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
         };
         jp.mode = mode;
         plants.push(plant);
-        delays.push(delay_s);
         figures.push(JointTuning {
             kv_deg_per_s_per_ma: id.kv_deg_per_s_per_ma,
             tau_s: id.tau_s,
@@ -555,9 +565,7 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
             ilc_convergence_max: f64::NAN,
         });
     }
-    let delay_s = delays.iter().copied().fold(0.0, f64::max);
-    debug_assert_eq!(delay_s, LOOP_DELAY_S);
-    profile.delay_s = Some(delay_s);
+    let delay_s = LOOP_DELAY_S;
     let models = [
         profile.joints.boom.model,
         profile.joints.stick.model,

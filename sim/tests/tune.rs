@@ -29,8 +29,8 @@ fn joints(t: &Tuning) -> [(Joint, &JointTuning); 3] {
 
 /// The simulator's valves are sized to Table 3.1's K_v as identified from ±3 mA steps
 /// on the true joint velocity (docs/simulation.md, calibration 1): the tuner, through
-/// the 12-bit encoders, must find the same within 10 %; the digging-speed pass's K_v
-/// within 30 % of Table 3.1 (the simulator's pass K_v is 19–25 % low, documented).
+/// the 12-bit encoders, must find the same within 10 %; the digging-speed pass at the
+/// tuned K_p likewise within 10 % of Table 3.1 (at Table 4.1's gains it is 19–25 % low).
 #[test]
 fn identified_models_match_the_simulator() {
     let (setup, t) = tuned();
