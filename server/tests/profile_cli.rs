@@ -196,3 +196,44 @@ fn shipped_profile_loads() {
     );
     excavator::profile::load_machine(path).unwrap();
 }
+
+/// The parts of chapter 6's ordering that hold with the tuned profile, on seeds 1–3 in
+/// clay (docs/simulation.md; they hold on seeds 1–7 and 8–14 too): the tuned observer
+/// helps (P-DOB beats P; with Table 4.2 it did not), P-DOB-ILC beats P-ILC (thesis
+/// RI 25 %), and every controller ends no worse than with the thesis's gains. The rest of
+/// the ordering (P-DOB-ILC best, P worst, RI(P-ILC, P) ≥ 30 %) does not hold on this
+/// machine, and the oracle bound says why.
+#[test]
+fn tuned_profile_orderings_that_hold_in_clay() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../deploy/machines/pc05-sim.toml"
+    );
+    let run = |machine: &str| {
+        json(&[
+            "compare",
+            "--seeds",
+            "1-3",
+            "--passes",
+            "7",
+            "--soil",
+            "clay",
+            "--machine",
+            machine,
+            "--json",
+        ])
+    };
+    let (tuned, thesis) = (run(path), run("thesis"));
+    let last = |v: &Value, k: &str| {
+        let xs = v["controllers"][k]["mean_dxy_rms_m_by_pass"]
+            .as_array()
+            .unwrap();
+        xs[xs.len() - 1].as_f64().unwrap()
+    };
+    assert!(last(&tuned, "p-dob") < last(&tuned, "p"));
+    assert!(last(&thesis, "p-dob") >= last(&thesis, "p"));
+    assert!(tuned["ri"]["p-dob-ilc_vs_p-ilc"].as_f64().unwrap() > 0.0);
+    for k in ["p", "pi", "p-dob", "p-ilc", "p-dob-ilc"] {
+        assert!(last(&tuned, k) <= last(&thesis, k), "{k}");
+    }
+}
