@@ -393,7 +393,8 @@ fn check_step(
     ))
 }
 
-/// Eq (4.9)'s error poles all at −p on `model`: `τ (s + p)³`.
+/// Eq (4.9)'s error poles all at −p on `model`: `τ (s + p)³`. L1 is positive only for
+/// `p > 1/(3τ)`, so slower poles are raised just above that.
 fn dob_gains(model: &JointModel, p: f64) -> LinearDobGains {
     let (kv, tau) = (model.kv_rad_per_s_per_ma, model.tau_s);
     let p = p.max(1.0 / (3.0 * tau) * 1.05);
