@@ -250,3 +250,23 @@ fn compare_oracle_json_contract() {
     plain.as_object_mut().unwrap().remove("wall_time_s");
     assert_eq!(with, plain);
 }
+
+/// `sim --free-motion`: the cut's passes with the ground far below (the tracking floor
+/// without soil, issue 12's decomposition); it cannot be combined with a trench.
+#[test]
+fn sim_free_motion_digs_nothing_and_tracks_closely() {
+    let v = json(&[
+        "sim",
+        "--controller",
+        "p",
+        "--passes",
+        "1",
+        "--free-motion",
+        "--json",
+    ]);
+    let p = &v["passes"][0];
+    assert_eq!(p["soil_removed_m3"].as_f64().unwrap(), 0.0);
+    assert!(p["dxy_rms_m"].as_f64().unwrap() < 0.02, "{p}");
+    let out = excavator(&["sim", "--controller", "p", "--free-motion", "--trench"]);
+    assert!(!out.status.success());
+}

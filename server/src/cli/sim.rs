@@ -141,6 +141,10 @@ pub struct SimArgs {
     /// Dig a whole trench (section 6.2.4) instead of one cut.
     #[arg(long)]
     trench: bool,
+    /// Run the cut's passes with the ground far below the arm (free motion, Fig 3.4 a):
+    /// the tracking floor without soil.
+    #[arg(long, conflicts_with = "trench")]
+    free_motion: bool,
     /// Trench length, m.
     #[arg(long, default_value_t = 3.6)]
     length_m: f64,
@@ -288,7 +292,11 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<()> {
             args.passes
         );
     }
-    let mut sim = Lockstep::new(setup)?;
+    let mut sim = if args.free_motion {
+        Lockstep::free_motion(setup)?
+    } else {
+        Lockstep::new(setup)?
+    };
     let mut passes = Vec::with_capacity(args.passes);
     for i in 0..args.passes {
         passes.push(PassJson::new(i + 1, &sim.run_pass()?));
