@@ -118,6 +118,7 @@ pub enum DobKind {
 
 /// Feedback gains of one joint.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct JointGains {
     /// Proportional gain K_p, mA/rad (Table 4.1).
     pub kp_ma_per_rad: f64,
@@ -553,8 +554,9 @@ impl JointController {
     }
 }
 
-/// The three joint controllers and the pass they are executing.
-#[derive(Debug)]
+/// The three joint controllers and the pass they are executing. Clone copies a pass in
+/// progress (the oracle diagnostic of the simulator replays a pass from a snapshot).
+#[derive(Debug, Clone)]
 pub struct ArmController {
     config: ControllerConfig,
     joints: [JointController; 3],

@@ -1,6 +1,6 @@
 //! `excavator`: the autonomous excavation service as a library — the machine
-//! interface over CAN and everything the command-line tools and (later) the service
-//! share.
+//! interface over CAN, the service (supervisor, store, API, telemetry) and what the
+//! command-line tools share.
 //!
 //! - [`can`]: our CAN protocol (`deploy/excavator.dbc`): codec, receive checks,
 //!   transports, candump logs.
@@ -10,6 +10,7 @@
 //!   of a pass, recording and replay.
 //! - [`plc`]: the virtual PLC that runs the simulator behind the same frames, and its
 //!   wiring to the loop.
+//! - [`profile`]: machine profiles (`--machine FILE|thesis`) read and written as TOML.
 //! - [`store`]: the SQLite history (sqlx), its one writer and the access tokens.
 //! - [`recording`]: Rerun streams and recordings, fed from the service's stream.
 //! - [`telemetry`]: the Prometheus metrics, named and described in one place.
@@ -20,6 +21,7 @@ pub mod api;
 pub mod can;
 pub mod clock;
 pub mod plc;
+pub mod profile;
 pub mod recording;
 pub mod rt;
 pub mod store;

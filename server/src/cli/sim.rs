@@ -9,7 +9,9 @@ use clap::Args;
 use control_core::CONTROL_PERIOD_S;
 use control_core::controller::{ControllerKind, UnknownController};
 use control_core::joint::Joint;
-use excavator_sim::experiments::{CompareJson, compare, identify_joints};
+use control_core::profile::MachineProfile;
+use excavator::profile::{DEFAULT_MACHINE, load_machine};
+use excavator_sim::experiments::{CompareJson, compare, identify_joints, oracle};
 use excavator_sim::lockstep::{
     Lockstep, MAX_PASSES_PER_CUT, MAX_TRENCH_LENGTH_M, PassOutcome, Setup, TrenchSpec, trench,
 };
@@ -33,9 +35,36 @@ pub struct SoilArgs {
     /// Length of the cut from first contact to the start of the lift, m (thesis: 1.2).
     #[arg(long)]
     cut_length_m: Option<f64>,
-    /// Cut-off of the ILC's zero-phase Q-filter, Hz (section 5.4.2).
+    /// Cut-off of the ILC's zero-phase Q-filter, Hz (section 5.4.2); overrides the
+    /// machine profile's.
     #[arg(long)]
     q_filter_hz: Option<f64>,
+    #[command(flatten)]
+    machine: MachineArg,
+}
+
+/// `--machine FILE|thesis`: the machine profile the controllers run with (issue 12).
+#[derive(Debug, Clone, Args)]
+pub struct MachineArg {
+    /// Machine profile: "thesis" (Tables 3.1, 4.1, 4.2 as printed) or a TOML file
+    /// written by `excavator tune` (e.g. deploy/machines/pc05-sim.toml).
+    #[arg(long = "machine", default_value = DEFAULT_MACHINE)]
+    pub name: String,
+}
+
+impl MachineArg {
+    /// The profile, validated; a bad or incomplete one is an error naming the field.
+    pub fn load(&self) -> anyhow::Result<MachineProfile> {
+        Ok(load_machine(&self.name)?)
+    }
+
+    /// `setup` with this profile's controller parameters and Q-filter.
+    pub fn apply(&self, setup: &mut Setup) -> anyhow::Result<()> {
+        let profile = self.load()?;
+        setup.controller = profile.controller_config(setup.controller.kind);
+        setup.q_filter = profile.q_filter();
+        Ok(())
+    }
 }
 
 impl SoilArgs {
@@ -47,6 +76,7 @@ impl SoilArgs {
     /// Builds the setup of `controller` on `seed`; every bad value is a clear error.
     pub fn setup(&self, controller: ControllerKind, seed: u64) -> anyhow::Result<Setup> {
         let mut setup = Setup::thesis(controller, seed);
+        self.machine.apply(&mut setup)?;
         setup.soil = load_soil(&self.soil)?;
         if let Some(d) = self.cut_depth_m {
             if !(d.is_finite() && d > 0.0) {
@@ -111,6 +141,10 @@ pub struct SimArgs {
     /// Dig a whole trench (section 6.2.4) instead of one cut.
     #[arg(long)]
     trench: bool,
+    /// Run the cut's passes with the ground far below the arm (free motion, Fig 3.4 a):
+    /// the tracking floor without soil.
+    #[arg(long, conflicts_with = "trench")]
+    free_motion: bool,
     /// Trench length, m.
     #[arg(long, default_value_t = 3.6)]
     length_m: f64,
@@ -258,7 +292,11 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<()> {
             args.passes
         );
     }
-    let mut sim = Lockstep::new(setup)?;
+    let mut sim = if args.free_motion {
+        Lockstep::free_motion(setup)?
+    } else {
+        Lockstep::new(setup)?
+    };
     let mut passes = Vec::with_capacity(args.passes);
     for i in 0..args.passes {
         passes.push(PassJson::new(i + 1, &sim.run_pass()?));
@@ -315,6 +353,10 @@ pub struct CompareArgs {
     /// Write the simulated Figure 6.4 as SVG.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Also dig the oracle bound (issue 12): P-ILC told each pass's own disturbance, a
+    /// diagnostic of how much any controller could gain on this machine.
+    #[arg(long)]
+    oracle: bool,
     #[arg(long)]
     json: bool,
 }
@@ -353,6 +395,9 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
     let base = args.soil.setup(ControllerKind::P, seeds[0])?;
     let started = Instant::now();
     let mut out = compare(&base, &seeds, args.passes)?;
+    if args.oracle {
+        out.oracle = Some(oracle(&base, &seeds, args.passes)?);
+    }
     out.wall_time_s = started.elapsed().as_secs_f64();
     if let Some(plot) = &args.plot {
         super::plot::figure_6_4(plot, &out.controllers, seeds.len())?;
@@ -376,6 +421,14 @@ fn print_compare(out: &CompareJson, seeds: &str) {
             .map(|v| format!("{v:.3}"))
             .collect();
         println!("  {name:<10} {}", row.join(" "));
+    }
+    if let Some(o) = &out.oracle {
+        let row: Vec<String> = o
+            .mean_dxy_rms_m_by_pass
+            .iter()
+            .map(|v| format!("{v:.3}"))
+            .collect();
+        println!("  {:<10} {}", "oracle", row.join(" "));
     }
     println!(
         "RI: p-ilc vs p {:.0} %, p-dob-ilc vs p-dob {:.0} %, p-dob-ilc vs p-ilc {:.0} % (thesis 45, 29, 25)",
