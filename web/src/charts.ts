@@ -1,0 +1,162 @@
+//! uPlot charts: per joint the valve command against the ±10 mA limits with the DOB
+//! estimate and the ILC prediction (a sliding window, redrawn once per animation
+//! frame), per-pass d_xy RMS bars with the target line, and the history charts.
+
+import uPlot from "uplot";
+import "uplot/dist/uPlot.min.css";
+import { Window } from "./logic";
+
+export const VALVE_LIMIT_MA = 10;
+/** 12 s of telemetry at 25 Hz. */
+const WINDOW_SAMPLES = 300;
+
+function width(el: HTMLElement): number {
+  return Math.max(200, Math.floor(el.clientWidth || 300));
+}
+
+/** Keeps a chart as wide as its box. */
+function follow(el: HTMLElement, plot: uPlot, height: number): void {
+  new ResizeObserver(() => plot.setSize({ width: width(el), height })).observe(el);
+}
+
+export class JointChart {
+  private plot: uPlot;
+  private win = new Window(WINDOW_SAMPLES, 6);
+  private dirty = false;
+  private raf = 0;
+
+  constructor(el: HTMLElement, title: string) {
+    const height = 150;
+    const opts: uPlot.Options = {
+      title,
+      width: width(el),
+      height,
+      legend: { show: true, live: false },
+      cursor: { show: false },
+      scales: { x: { time: false }, y: { range: [-12, 12] } },
+      axes: [
+        { label: "machine time, s", size: 30, labelSize: 14 },
+        { label: "mA", size: 40, labelSize: 14 },
+      ],
+      series: [
+        {},
+        { label: "command", stroke: "#d2401e", width: 2 },
+        { label: "DOB", stroke: "#1f5fbf", width: 1.5 },
+        { label: "ILC", stroke: "#2e8b57", width: 1.5 },
+        { label: "+10 mA", stroke: "#999", dash: [5, 4], width: 1 },
+        { label: "−10 mA", stroke: "#999", dash: [5, 4], width: 1, show: true },
+      ],
+    };
+    this.plot = new uPlot(opts, [[], [], [], [], [], []], el);
+    follow(el, this.plot, height);
+  }
+
+  push(timeS: number, command: number, dob: number, ilc: number): void {
+    this.win.push([timeS, command, dob, ilc, VALVE_LIMIT_MA, -VALVE_LIMIT_MA]);
+    this.dirty = true;
+    if (!this.raf) this.raf = requestAnimationFrame(() => this.flush());
+  }
+
+  clear(): void {
+    this.win.clear();
+    this.plot.setData([[], [], [], [], [], []]);
+  }
+
+  private flush(): void {
+    this.raf = 0;
+    if (!this.dirty) return;
+    this.dirty = false;
+    this.plot.setData(this.win.ordered() as uPlot.AlignedData);
+  }
+}
+
+/** Bars of d_xy RMS per pass (cm) with the target line. */
+export class RmsBars {
+  private plot: uPlot;
+  private values: number[] = [];
+  private target = 0.05;
+
+  constructor(el: HTMLElement, title = "d_xy RMS per pass") {
+    const height = 170;
+    const bars = uPlot.paths.bars!({ size: [0.6, 40] });
+    this.plot = new uPlot(
+      {
+        title,
+        width: width(el),
+        height,
+        cursor: { show: false },
+        legend: { show: true, live: false },
+        scales: { x: { time: false, range: (_u, lo, hi) => [lo - 0.6, hi + 0.6] }, y: { range: (_u, _lo, hi) => [0, Math.max(hi, this.target * 100) * 1.15] } },
+        axes: [
+          { label: "pass", size: 30, labelSize: 14, incrs: [1, 2, 5, 10], values: (_u, v) => v.map((x) => (Number.isInteger(x) ? String(x) : "")) },
+          { label: "cm", size: 40, labelSize: 14 },
+        ],
+        series: [
+          {},
+          { label: "d_xy RMS", fill: "#e57c5a", stroke: "#b5461f", paths: bars, points: { show: false } },
+          { label: "target", stroke: "#1f5fbf", dash: [6, 4], width: 2, points: { show: false } },
+        ],
+      },
+      [[], [], []],
+      el,
+    );
+    follow(el, this.plot, height);
+  }
+
+  set(valuesM: number[], targetM: number): void {
+    this.values = valuesM;
+    this.target = targetM;
+    const xs = this.values.map((_, i) => i + 1);
+    this.plot.setData([xs, this.values.map((v) => v * 100), xs.map(() => this.target * 100)]);
+  }
+
+  add(valueM: number, targetM: number): void {
+    this.set([...this.values, valueM], targetM);
+  }
+
+  get count(): number {
+    return this.values.length;
+  }
+}
+
+/** Figure 6.4-like: per-pass d_xy RMS (cm) and orientation RMS (deg) of each cut. */
+export function passMetricsChart(
+  el: HTMLElement,
+  cuts: { label: string; dxy_cm: (number | null)[]; theta_deg: (number | null)[] }[],
+  targetCm: number,
+): uPlot {
+  const n = Math.max(1, ...cuts.map((c) => c.dxy_cm.length));
+  const xs = Array.from({ length: n }, (_, i) => i + 1);
+  const palette = ["#d2401e", "#1f5fbf", "#2e8b57", "#8e44ad", "#c28e00", "#555", "#e91e63", "#00838f"];
+  const series: uPlot.Series[] = [{}];
+  const data: (number | null)[][] = [xs];
+  cuts.forEach((c, i) => {
+    const color = palette[i % palette.length];
+    series.push({ label: `${c.label} d_xy (cm)`, stroke: color, width: 2, scale: "cm", points: { show: true, size: 6 } });
+    data.push(xs.map((_, k) => c.dxy_cm[k] ?? null));
+    series.push({ label: `${c.label} θ (deg)`, stroke: color, width: 1.5, dash: [4, 3], scale: "deg", points: { show: true, size: 4 } });
+    data.push(xs.map((_, k) => c.theta_deg[k] ?? null));
+  });
+  series.push({ label: "target (cm)", stroke: "#999", dash: [6, 4], scale: "cm", points: { show: false } });
+  data.push(xs.map(() => targetCm));
+  const height = 300;
+  const plot = new uPlot(
+    {
+      title: "Per-pass tracking error by cut (cf. thesis Figure 6.4)",
+      width: width(el),
+      height,
+      cursor: { show: true },
+      scales: { x: { time: false, range: [0.5, n + 0.5] }, cm: { range: (_u, _l, hi) => [0, hi * 1.1] }, deg: { range: (_u, _l, hi) => [0, hi * 1.1] } },
+      axes: [
+        { label: "pass", incrs: [1, 2, 5], values: (_u, v) => v.map((x) => (Number.isInteger(x) ? String(x) : "")) },
+        { label: "d_xy RMS, cm", scale: "cm" },
+        { label: "orientation RMS, deg", scale: "deg", side: 1, grid: { show: false } },
+      ],
+      series,
+    },
+    data as uPlot.AlignedData,
+    el,
+  );
+  follow(el, plot, height);
+  return plot;
+}

@@ -1,0 +1,315 @@
+//! The dashboard's decisions as pure functions (no DOM, no clock, no network), so
+//! Vitest can check them: what the banner says, which control is enabled and why
+//! not, how the history sorts, how long to wait before reconnecting.
+
+export type Role = "viewer" | "operator" | "manager";
+export type Connection = "connecting" | "live" | "offline" | "unauthorized";
+
+export interface Active {
+  kind: "pass" | "cut" | "trench" | "tram";
+  id: number;
+  controller?: string;
+  pass_index?: number | null;
+  cut_index?: number | null;
+  cuts_total?: number | null;
+  passes_done?: number | null;
+  stop_requested?: boolean;
+  tram_m?: number | null;
+  [k: string]: unknown;
+}
+
+export interface Status {
+  state: string;
+  estop: { latched: boolean; reason: string | null };
+  active: Active | null;
+  reset_pending: boolean;
+  position_m?: number;
+  alarms?: { code: string; message: string; since: string }[];
+}
+
+export interface Banner {
+  label: string;
+  reason: string;
+  tone: "ok" | "busy" | "stop" | "fault" | "unknown";
+}
+
+/** The state banner: the state's name as an operator says it, and why. */
+export function bannerFor(status: Status | null, connection: Connection): Banner {
+  if (connection !== "live" || status === null) {
+    return {
+      label: "state unknown",
+      reason:
+        connection === "unauthorized"
+          ? "not signed in"
+          : "no connection to the machine: what is shown may be out of date",
+      tone: "unknown",
+    };
+  }
+  switch (status.state) {
+    case "estopped":
+      return {
+        label: "E-STOPPED",
+        reason: status.estop.reason ?? "emergency stop latched",
+        tone: "stop",
+      };
+    case "fault":
+      return { label: "fault", reason: status.estop.reason ?? "the machine reported a fault", tone: "fault" };
+    case "digging":
+      return { label: "digging", reason: activityText(status.active), tone: "busy" };
+    case "tramming":
+      return { label: "tramming", reason: activityText(status.active), tone: "busy" };
+    case "idle":
+      return { label: "idle", reason: "ready for a command", tone: "ok" };
+    default:
+      return { label: status.state, reason: "", tone: "unknown" };
+  }
+}
+
+/** What the machine is doing, in words. */
+export function activityText(a: Active | null): string {
+  if (!a) return "";
+  const pass = a.pass_index ? `pass ${a.pass_index}` : "";
+  const stopping = a.stop_requested ? " (stopping after this pass)" : "";
+  switch (a.kind) {
+    case "pass":
+      return `single pass (${a.controller ?? ""})`;
+    case "cut":
+      return `auto cut ${a.id}${pass ? ", " + pass : ""}${stopping}`;
+    case "trench": {
+      const cut =
+        a.cut_index ? `cut ${a.cut_index} of ${a.cuts_total ?? "?"}` : "";
+      return `auto trench ${a.id}${cut ? ", " + cut : ""}${pass ? ", " + pass : ""}${stopping}`;
+    }
+    case "tram":
+      return "moving along the trench line";
+  }
+  return "";
+}
+
+export type Control =
+  | "dig-pass"
+  | "auto-cut"
+  | "auto-trench"
+  | "stop"
+  | "abort"
+  | "reset"
+  | "estop";
+
+export interface Enablement {
+  enabled: boolean;
+  /** Why it is disabled (the tooltip); empty when enabled. */
+  why: string;
+}
+
+/**
+ * Which control may be pressed now. The server decides in the end (a refusal is
+ * shown with its message); this only keeps buttons from inviting a sure refusal.
+ * Emergency stop is always enabled: any role, any state, even offline (the press
+ * is then reported as failed rather than hidden).
+ */
+export function enablement(
+  control: Control,
+  role: Role | null,
+  status: Status | null,
+  connection: Connection,
+): Enablement {
+  if (control === "estop") return { enabled: true, why: "" };
+  if (role === null) return { enabled: false, why: "Sign in first" };
+  if (role === "viewer")
+    return { enabled: false, why: "Your role (viewer) may only watch and e-stop: commands need an operator token" };
+  if (connection !== "live" || status === null)
+    return { enabled: false, why: "No connection to the machine" };
+  const s = status.state;
+  const busy = s === "digging" || s === "tramming";
+  switch (control) {
+    case "dig-pass":
+    case "auto-cut":
+    case "auto-trench":
+      if (s === "estopped") return { enabled: false, why: "E-stop is latched: reset it first" };
+      if (s === "fault") return { enabled: false, why: "The machine is in fault: reset it first" };
+      if (busy) return { enabled: false, why: "The machine is busy: stop or abort first" };
+      if (status.reset_pending) return { enabled: false, why: "A reset is being handled" };
+      return { enabled: true, why: "" };
+    case "stop":
+      if (!busy || !status.active) return { enabled: false, why: "Nothing is running" };
+      if (status.active.kind === "tram") return { enabled: false, why: "A tram cannot stop after a pass: abort it" };
+      return { enabled: true, why: "" };
+    case "abort":
+      if (!busy) return { enabled: false, why: "Nothing is running" };
+      return { enabled: true, why: "" };
+    case "reset":
+      if (s !== "estopped" && s !== "fault") return { enabled: false, why: "Nothing to reset: the e-stop is not latched" };
+      if (status.reset_pending) return { enabled: false, why: "A reset is being handled" };
+      return { enabled: true, why: "" };
+  }
+}
+
+/** Delay before reconnect attempt `n` (0-based): doubling from 0.5 s, at most 5 s. */
+export function backoffMs(attempt: number): number {
+  return Math.min(5000, 500 * 2 ** Math.min(attempt, 10));
+}
+
+/** The token in `?token=` and the address without it (the token must not stay there). */
+export function takeToken(href: string): { token: string | null; clean: string } {
+  const url = new URL(href);
+  const token = url.searchParams.get("token");
+  url.searchParams.delete("token");
+  const q = url.searchParams.toString();
+  return { token: token && token.trim() ? token.trim() : null, clean: url.pathname + (q ? "?" + q : "") + url.hash };
+}
+
+/** The message to show for a failed request. */
+export function refusalText(status: number, body: unknown): string {
+  const e = (body as { error?: { message?: string } } | null)?.error;
+  if (e && typeof e.message === "string") return e.message;
+  if (status === 0) return "The service did not answer (offline?)";
+  return `The service answered ${status}`;
+}
+
+export interface TrenchRow {
+  id: number;
+  status: string;
+  controller: string;
+  length_m: number;
+  cuts: number;
+  cuts_planned: number;
+  passes: number;
+  final_dxy_rms_m: number | null;
+  passes_duration_s: number | null;
+  estops: number;
+  abort_reason: string | null;
+  started_at: string;
+  finished_at: string | null;
+}
+
+export type SortKey =
+  | "started_at"
+  | "length_m"
+  | "cuts"
+  | "passes"
+  | "final_dxy_rms_m"
+  | "controller"
+  | "duration"
+  | "estops"
+  | "status";
+
+/** Wall-clock duration of a trench, s (null while it runs or if unparsable). */
+export function durationS(row: Pick<TrenchRow, "started_at" | "finished_at">): number | null {
+  if (!row.finished_at) return null;
+  const t = (Date.parse(row.finished_at) - Date.parse(row.started_at)) / 1000;
+  return Number.isFinite(t) ? t : null;
+}
+
+/** Sorted copy; missing values go last whichever the direction. */
+export function sortTrenches(rows: TrenchRow[], key: SortKey, ascending: boolean): TrenchRow[] {
+  const value = (r: TrenchRow): number | string | null =>
+    key === "duration" ? durationS(r) : (r[key] as number | string | null);
+  return [...rows].sort((a, b) => {
+    const va = value(a);
+    const vb = value(b);
+    if (va === null && vb === null) return a.id - b.id;
+    if (va === null) return 1;
+    if (vb === null) return -1;
+    const c = va < vb ? -1 : va > vb ? 1 : a.id - b.id;
+    return ascending ? c : -c;
+  });
+}
+
+/** A fixed-size window of the latest samples, columns as uPlot wants them. */
+export class Window {
+  readonly columns: Float64Array[];
+  private n = 0;
+  private start = 0;
+  constructor(readonly capacity: number, width: number) {
+    this.columns = Array.from({ length: width }, () => new Float64Array(capacity));
+  }
+  get length(): number {
+    return this.n;
+  }
+  push(row: number[]): void {
+    const i = (this.start + this.n) % this.capacity;
+    if (this.n < this.capacity) this.n++;
+    else this.start = (this.start + 1) % this.capacity;
+    for (let c = 0; c < this.columns.length; c++) this.columns[c][i] = row[c] ?? NaN;
+  }
+  clear(): void {
+    this.n = 0;
+    this.start = 0;
+  }
+  /** Columns in time order (fresh arrays: uPlot keeps references). */
+  ordered(): number[][] {
+    return this.columns.map((col) => {
+      const out = new Array<number>(this.n);
+      for (let k = 0; k < this.n; k++) out[k] = col[(this.start + k) % this.capacity];
+      return out;
+    });
+  }
+}
+
+/** Bounds of a set of points with a margin, for the side view. */
+export function bounds(
+  sets: [number, number][][],
+  margin: number,
+): { x0: number; x1: number; y0: number; y1: number } {
+  let x0 = Infinity,
+    x1 = -Infinity,
+    y0 = Infinity,
+    y1 = -Infinity;
+  for (const s of sets)
+    for (const [x, y] of s) {
+      if (!Number.isFinite(x) || !Number.isFinite(y)) continue;
+      x0 = Math.min(x0, x);
+      x1 = Math.max(x1, x);
+      y0 = Math.min(y0, y);
+      y1 = Math.max(y1, y);
+    }
+  if (!Number.isFinite(x0)) return { x0: -1, x1: 4, y0: -2, y1: 2 };
+  return { x0: x0 - margin, x1: x1 + margin, y0: y0 - margin, y1: y1 + margin };
+}
+
+/** A uniform scale that fits the bounds into w×h pixels (y up), centred. */
+export function fit(
+  b: { x0: number; x1: number; y0: number; y1: number },
+  w: number,
+  h: number,
+): { sx: (x: number) => number; sy: (y: number) => number; scale: number } {
+  const scale = Math.min(w / (b.x1 - b.x0), h / (b.y1 - b.y0));
+  const ox = (w - (b.x1 - b.x0) * scale) / 2;
+  const oy = (h - (b.y1 - b.y0) * scale) / 2;
+  return {
+    scale,
+    sx: (x) => ox + (x - b.x0) * scale,
+    sy: (y) => h - oy - (y - b.y0) * scale,
+  };
+}
+
+/** Trench progress for the operator: "cut k of n", metres dug, passes so far. */
+export function progressText(a: Active | null, tramM: number | null): string {
+  if (!a || a.kind !== "trench") return a ? activityText(a) : "No trench running";
+  const k = Math.max(1, a.cut_index ?? 1);
+  const n = a.cuts_total ?? 0;
+  const dug = tramM != null ? ` · about ${(Math.max(0, k - 1) * tramM).toFixed(1)} m dug` : "";
+  return `Cut ${k} of ${n}${dug} · ${a.passes_done ?? 0} passes so far`;
+}
+
+/** The columns of a samples CSV (header line, then numbers), by name. */
+export function parseCsv(text: string): Map<string, number[]> {
+  const lines = text.split(/\r?\n/).filter((l) => l.length > 0);
+  const out = new Map<string, number[]>();
+  if (lines.length === 0) return out;
+  const names = lines[0].split(",").map((s) => s.trim());
+  const cols = names.map(() => [] as number[]);
+  for (let i = 1; i < lines.length; i++) {
+    const cells = lines[i].split(",");
+    for (let c = 0; c < names.length; c++) cols[c].push(Number(cells[c]));
+  }
+  names.forEach((n, c) => out.set(n, cols[c]));
+  return out;
+}
+
+/** Every `step`th point of two columns as [x, y] pairs. */
+export function thin(xs: number[], ys: number[], step: number): [number, number][] {
+  const out: [number, number][] = [];
+  for (let i = 0; i < Math.min(xs.length, ys.length); i += step) out.push([xs[i], ys[i]]);
+  return out;
+}

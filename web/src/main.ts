@@ -1,0 +1,271 @@
+//! The dashboard's frame: sign-in, the always-visible bar (Emergency stop, state
+//! banner, connection status, role), the stream, and the routes / (operator),
+//! /history and /trenches/{id} (site manager).
+
+import "./style.css";
+import { api, ApiFailure, storedToken, storeToken } from "./api";
+import { bannerFor, takeToken, type Connection, type Role, type Status } from "./logic";
+import { HistoryView, TrenchDetailView } from "./manager";
+import { OperatorView } from "./operator";
+import { Stream } from "./stream";
+
+interface View {
+  el: HTMLElement;
+  update?(): void;
+  onMessage?(m: { type: string; [k: string]: unknown }): void;
+  reload?(): Promise<void>;
+}
+
+export class App {
+  token: string | null = null;
+  role: Role | null = null;
+  name = "";
+  status: Status | null = null;
+  connection: Connection = "connecting";
+  private connectionDetail = "";
+  private stream: Stream | null = null;
+  private view: View | null = null;
+  private operator: OperatorView | null = null;
+  private root = document.getElementById("app")!;
+  private main!: HTMLElement;
+  private banner!: HTMLElement;
+  private conn!: HTMLElement;
+  private who!: HTMLElement;
+  private estopNote!: HTMLElement;
+
+  start(): void {
+    const { token, clean } = takeToken(location.href);
+    if (token) {
+      storeToken(token);
+      history.replaceState(null, "", clean);
+    }
+    this.token = token ?? storedToken();
+    this.frame();
+    if (this.token) void this.signIn(this.token);
+    else this.showSignIn();
+    window.addEventListener("popstate", () => this.route());
+    // Escape e-stops from anywhere, dialogs and inputs included (capture phase, so
+    // nothing on the page can swallow it first).
+    window.addEventListener(
+      "keydown",
+      (e) => {
+        if (e.key === "Escape") {
+          e.preventDefault();
+          void this.estop("Escape key");
+        }
+      },
+      true,
+    );
+  }
+
+  private frame(): void {
+    this.root.innerHTML = `
+      <header class="bar">
+        <button type="button" class="estop">Emergency stop</button>
+        <div class="banner tone-unknown" role="status" aria-live="assertive" aria-atomic="true" aria-label="Machine state">
+          <strong class="banner-label">state unknown</strong> <span class="banner-reason"></span>
+        </div>
+        <div class="side-info">
+          <div class="conn conn-connecting" role="status" aria-live="polite" aria-label="Connection">connecting…</div>
+          <div class="who"></div>
+        </div>
+        <p class="estop-note" role="alert"></p>
+      </header>
+      <nav class="tabs" aria-label="Views">
+        <a href="/" data-nav>Operator</a>
+        <a href="/history" data-nav>Trench history</a>
+        <span class="hardwired">The software stop adds to, never replaces, the machine's hardwired e-stop.</span>
+      </nav>
+      <main></main>`;
+    this.main = this.root.querySelector("main")!;
+    this.banner = this.root.querySelector(".banner")!;
+    this.conn = this.root.querySelector(".conn")!;
+    this.who = this.root.querySelector(".who")!;
+    this.estopNote = this.root.querySelector(".estop-note")!;
+    this.root.querySelector(".estop")!.addEventListener("click", () => void this.estop("Emergency stop button"));
+    this.root.addEventListener("click", (e) => {
+      const a = (e.target as HTMLElement).closest("a[data-nav]") as HTMLAnchorElement | null;
+      if (a && !e.ctrlKey && !e.metaKey && !e.shiftKey) {
+        e.preventDefault();
+        this.navigate(a.getAttribute("href")!);
+      }
+    });
+  }
+
+  navigate(path: string): void {
+    history.pushState(null, "", path);
+    this.route();
+  }
+
+  async estop(how: string): Promise<void> {
+    const token = this.token;
+    this.estopNote.textContent = "Emergency stop sent…";
+    if (!token) {
+      this.estopNote.textContent = "Not signed in: use the machine's hardwired emergency stop!";
+      return;
+    }
+    try {
+      await api(token, "POST", "/estop", { reason: `${how} in the dashboard (${this.name || "?"})` });
+      this.estopNote.textContent = "";
+      await this.refreshStatus();
+    } catch (e) {
+      this.estopNote.textContent =
+        "EMERGENCY STOP NOT CONFIRMED: " + (e instanceof ApiFailure ? e.message : String(e)) + " — use the hardwired e-stop!";
+    }
+  }
+
+  private showSignIn(message = ""): void {
+    this.role = null;
+    this.setConnection("unauthorized", "not signed in");
+    this.main.innerHTML = `
+      <form class="panel signin" aria-label="Sign in">
+        <h2>Sign in</h2>
+        <p>Paste the access token printed by <code>excavator serve</code> (or <code>excavator token create</code>).</p>
+        <label>Access token <input name="token" type="password" autocomplete="off" required></label>
+        <button type="submit">Sign in</button>
+        <p class="message bad" role="alert">${message}</p>
+      </form>`;
+    const form = this.main.querySelector("form")!;
+    form.addEventListener("submit", (e) => {
+      e.preventDefault();
+      const t = (form.querySelector("input") as HTMLInputElement).value.trim();
+      if (t) void this.signIn(t);
+    });
+  }
+
+  private async signIn(token: string): Promise<void> {
+    try {
+      const me = await api<{ name: string; role: Role }>(token, "GET", "/whoami");
+      this.token = token;
+      storeToken(token);
+      this.role = me.role;
+      this.name = me.name;
+    } catch (e) {
+      if (e instanceof ApiFailure && (e.status === 401 || e.status === 403)) {
+        storeToken(null);
+        this.token = null;
+        this.showSignIn(e.message);
+        return;
+      }
+      // The service is down: keep the token and let the stream retry.
+      this.token = token;
+    }
+    this.who.innerHTML = "";
+    const label = document.createElement("span");
+    label.textContent = this.role ? `${this.name} · ${this.role}` : "role unknown";
+    const out = document.createElement("button");
+    out.type = "button";
+    out.className = "link";
+    out.textContent = "Sign out";
+    out.addEventListener("click", () => {
+      storeToken(null);
+      this.stream?.stop();
+      this.token = null;
+      this.who.textContent = "";
+      this.showSignIn();
+    });
+    this.who.append(label, out);
+    this.stream?.stop();
+    this.stream = new Stream(token, {
+      onOpen: () => {
+        void this.refreshStatus();
+        void this.view?.reload?.();
+        if (this.role === null) void this.signIn(token);
+      },
+      onConnection: (c, d) => this.setConnection(c, d),
+      onMessage: (m) => this.onMessage(m),
+    });
+    this.stream.start();
+    this.route();
+  }
+
+  async refreshStatus(): Promise<void> {
+    if (!this.token) return;
+    try {
+      this.status = await api<Status>(this.token, "GET", "/status");
+      this.render();
+    } catch {
+      /* the stream reports the connection */
+    }
+  }
+
+  private onMessage(m: { type: string; [k: string]: unknown }): void {
+    if (m.type === "state") {
+      this.status = { ...(this.status ?? {}), ...(m as unknown as Status) };
+      this.render();
+    } else if (m.type === "shutdown") {
+      this.setConnection("offline", "the service is shutting down");
+    } else if (m.type === "pass_finished" || m.type === "cut_finished" || m.type === "trench_finished") {
+      void this.refreshStatus();
+    }
+    this.operator?.onMessage(m);
+    if (this.view !== this.operator) this.view?.onMessage?.(m);
+  }
+
+  private setConnection(c: Connection, detail: string): void {
+    const was = this.connection;
+    this.connection = c;
+    this.connectionDetail = detail;
+    if (c !== "live" && was === "live") this.status = null; // never show stale state as live
+    this.render();
+  }
+
+  private render(): void {
+    const b = bannerFor(this.status, this.connection);
+    this.banner.className = `banner tone-${b.tone}`;
+    this.banner.querySelector(".banner-label")!.textContent = b.label;
+    this.banner.querySelector(".banner-reason")!.textContent = b.reason;
+    const words: Record<Connection, string> = {
+      live: "Live",
+      connecting: "Connecting…",
+      offline: "Offline",
+      unauthorized: "Not signed in",
+    };
+    this.conn.className = `conn conn-${this.connection}`;
+    this.conn.textContent =
+      words[this.connection] + (this.connection !== "live" && this.connectionDetail ? ` — ${this.connectionDetail}` : "");
+    this.root.classList.toggle("stale", this.connection !== "live");
+    this.view?.update?.();
+  }
+
+  private route(): void {
+    if (!this.token) return;
+    const path = location.pathname;
+    this.root.querySelectorAll<HTMLAnchorElement>("a[data-nav]").forEach((a) => {
+      const href = a.getAttribute("href")!;
+      const current = href === "/" ? path === "/" : path.startsWith(href) || (href === "/history" && path.startsWith("/trenches/"));
+      if (current) a.setAttribute("aria-current", "page");
+      else a.removeAttribute("aria-current");
+    });
+    const m = path.match(/^\/trenches\/(\d+)\/?$/);
+    let view: View;
+    if (path === "/history" || path === "/history/") {
+      view = new HistoryView(this);
+      document.title = "Trench history · Excavator";
+    } else if (m) {
+      view = new TrenchDetailView(this, Number(m[1]));
+      document.title = `Trench ${m[1]} · Excavator`;
+    } else {
+      this.operator ??= new OperatorView(this);
+      view = this.operator;
+      document.title = "Operator · Excavator";
+    }
+    this.view = view;
+    this.main.replaceChildren(view.el);
+    view.update?.();
+    if (view !== this.operator) void view.reload?.();
+  }
+
+  /** Figures for the browser tests (counts only; nothing secret). */
+  get figures(): Record<string, number> {
+    return {
+      messages: this.stream?.messages ?? 0,
+      reconnects: this.stream?.reconnects ?? 0,
+      telemetry: this.operator?.telemetry ?? 0,
+    };
+  }
+}
+
+const app = new App();
+(window as unknown as { excavator: App }).excavator = app;
+app.start();

@@ -1,0 +1,185 @@
+// The dashboard's decisions: banner, enablement, reconnect back-off, token handling,
+// sorting, the telemetry window and the CSV reader.
+import { describe, expect, it } from "vitest";
+import {
+  backoffMs,
+  bannerFor,
+  bounds,
+  enablement,
+  fit,
+  parseCsv,
+  progressText,
+  refusalText,
+  sortTrenches,
+  takeToken,
+  Window,
+  type Control,
+  type Status,
+  type TrenchRow,
+} from "../src/logic";
+
+const status = (state: string, extra: Partial<Status> = {}): Status => ({
+  state,
+  estop: { latched: state === "estopped", reason: state === "estopped" ? "API e-stop by op" : null },
+  active: null,
+  reset_pending: false,
+  ...extra,
+});
+const COMMANDS: Control[] = ["dig-pass", "auto-cut", "auto-trench", "stop", "abort", "reset"];
+
+describe("banner", () => {
+  it("names each state as the operator expects, with the reason", () => {
+    expect(bannerFor(status("estopped"), "live")).toMatchObject({ label: "E-STOPPED", reason: "API e-stop by op", tone: "stop" });
+    expect(bannerFor(status("idle"), "live").label).toBe("idle");
+    expect(bannerFor(status("fault"), "live").label).toBe("fault");
+    const dig = bannerFor(
+      status("digging", { active: { kind: "trench", id: 3, cut_index: 2, cuts_total: 4, pass_index: 5 } }),
+      "live",
+    );
+    expect(dig.label).toBe("digging");
+    expect(dig.reason).toBe("auto trench 3, cut 2 of 4, pass 5");
+    expect(bannerFor(status("tramming", { active: { kind: "tram", id: 1 } }), "live").label).toBe("tramming");
+  });
+  it("never shows a state as live when the connection is not", () => {
+    for (const c of ["offline", "connecting", "unauthorized"] as const) {
+      const b = bannerFor(status("idle"), c);
+      expect(b.label).toBe("state unknown");
+      expect(b.tone).toBe("unknown");
+    }
+  });
+});
+
+describe("enablement", () => {
+  it("keeps Emergency stop enabled for every role, state and connection", () => {
+    for (const role of [null, "viewer", "operator", "manager"] as const)
+      for (const c of ["live", "offline"] as const)
+        expect(enablement("estop", role, c === "live" ? status("digging") : null, c).enabled).toBe(true);
+  });
+  it("disables every command for a viewer, saying why", () => {
+    for (const c of COMMANDS) {
+      const e = enablement(c, "viewer", status("idle"), "live");
+      expect(e.enabled).toBe(false);
+      expect(e.why).toMatch(/viewer/);
+    }
+  });
+  it("when latched only the reset is enabled", () => {
+    const s = status("estopped");
+    expect(COMMANDS.filter((c) => enablement(c, "operator", s, "live").enabled)).toEqual(["reset"]);
+    expect(enablement("dig-pass", "operator", s, "live").why).toMatch(/reset/i);
+  });
+  it("while digging: stop and abort, nothing new", () => {
+    const s = status("digging", { active: { kind: "cut", id: 1 } });
+    expect(COMMANDS.filter((c) => enablement(c, "operator", s, "live").enabled)).toEqual(["stop", "abort"]);
+    const tram = status("tramming", { active: { kind: "tram", id: 1 } });
+    expect(COMMANDS.filter((c) => enablement(c, "manager", tram, "live").enabled)).toEqual(["abort"]);
+  });
+  it("idle: the three commands", () => {
+    expect(COMMANDS.filter((c) => enablement(c, "operator", status("idle"), "live").enabled)).toEqual([
+      "dig-pass",
+      "auto-cut",
+      "auto-trench",
+    ]);
+  });
+  it("offline: no command but the e-stop", () => {
+    for (const c of COMMANDS) expect(enablement(c, "operator", null, "offline")).toMatchObject({ enabled: false, why: "No connection to the machine" });
+  });
+});
+
+describe("reconnect back-off", () => {
+  it("doubles from 0.5 s and is bounded at 5 s", () => {
+    expect([0, 1, 2, 3, 4, 5, 50].map(backoffMs)).toEqual([500, 1000, 2000, 4000, 5000, 5000, 5000]);
+  });
+});
+
+describe("token in the address", () => {
+  it("is taken and removed, other parameters kept", () => {
+    expect(takeToken("http://127.0.0.1:8080/?token=exc_abc")).toEqual({ token: "exc_abc", clean: "/" });
+    expect(takeToken("http://h/history?x=1&token=t#a")).toEqual({ token: "t", clean: "/history?x=1#a" });
+    expect(takeToken("http://h/").token).toBeNull();
+  });
+});
+
+describe("refusals", () => {
+  it("show the service's message", () => {
+    expect(refusalText(409, { error: { code: "conflict", message: "the e-stop is latched" } })).toBe("the e-stop is latched");
+    expect(refusalText(0, null)).toMatch(/offline/);
+    expect(refusalText(500, "x")).toBe("The service answered 500");
+  });
+});
+
+describe("history sorting", () => {
+  const row = (id: number, rms: number | null, started: string, finished: string | null): TrenchRow => ({
+    id,
+    status: "finished",
+    controller: "p-dob-ilc",
+    length_m: id,
+    cuts: 1,
+    cuts_planned: 1,
+    passes: 10 - id,
+    final_dxy_rms_m: rms,
+    passes_duration_s: null,
+    estops: 0,
+    abort_reason: null,
+    started_at: started,
+    finished_at: finished,
+  });
+  const rows = [
+    row(1, 0.04, "2026-01-01T10:00:00Z", "2026-01-01T10:10:00Z"),
+    row(2, null, "2026-01-02T10:00:00Z", null),
+    row(3, 0.02, "2026-01-03T10:00:00Z", "2026-01-03T10:01:00Z"),
+  ];
+  it("sorts by any column either way, missing values last", () => {
+    expect(sortTrenches(rows, "final_dxy_rms_m", true).map((r) => r.id)).toEqual([3, 1, 2]);
+    expect(sortTrenches(rows, "final_dxy_rms_m", false).map((r) => r.id)).toEqual([1, 3, 2]);
+    expect(sortTrenches(rows, "started_at", false).map((r) => r.id)).toEqual([3, 2, 1]);
+    expect(sortTrenches(rows, "duration", true).map((r) => r.id)).toEqual([3, 1, 2]);
+    expect(sortTrenches(rows, "passes", true).map((r) => r.id)).toEqual([3, 2, 1]);
+  });
+});
+
+describe("telemetry window", () => {
+  it("keeps the latest `capacity` rows in order", () => {
+    const w = new Window(3, 2);
+    for (let i = 0; i < 5; i++) w.push([i, i * 10]);
+    expect(w.length).toBe(3);
+    expect(w.ordered()).toEqual([
+      [2, 3, 4],
+      [20, 30, 40],
+    ]);
+    w.clear();
+    expect(w.ordered()).toEqual([[], []]);
+  });
+  it("does not grow with the number of samples", () => {
+    const w = new Window(300, 6);
+    for (let i = 0; i < 100_000; i++) w.push([i, 0, 0, 0, 10, -10]);
+    expect(w.length).toBe(300);
+    expect(w.ordered()[0][299]).toBe(99_999);
+  });
+});
+
+describe("side view geometry", () => {
+  it("fits with a uniform scale, y up", () => {
+    const t = fit({ x0: 0, x1: 4, y0: -1, y1: 1 }, 400, 400);
+    expect(t.scale).toBe(100);
+    expect(t.sy(1)).toBeLessThan(t.sy(-1));
+    expect(t.sx(4) - t.sx(0)).toBe(400);
+    expect(bounds([[[0, 0], [1, 2]]], 0.5)).toEqual({ x0: -0.5, x1: 1.5, y0: -0.5, y1: 2.5 });
+  });
+});
+
+describe("trench progress", () => {
+  it("says cut k of n, metres dug and passes so far", () => {
+    expect(progressText({ kind: "trench", id: 1, cut_index: 3, cuts_total: 4, passes_done: 9 }, 0.9)).toBe(
+      "Cut 3 of 4 · about 1.8 m dug · 9 passes so far",
+    );
+    expect(progressText(null, null)).toBe("No trench running");
+  });
+});
+
+describe("samples CSV", () => {
+  it("reads columns by name", () => {
+    const c = parseCsv("t_s,tip_x_m\n0,1.5\n0.01,1.25\n");
+    expect(c.get("tip_x_m")).toEqual([1.5, 1.25]);
+    expect(c.get("t_s")).toEqual([0, 0.01]);
+  });
+});

@@ -1,0 +1,9 @@
+// Vite builds the dashboard into web/dist, which `excavator serve` serves; Vitest runs
+// the front-end logic tests (test/*.test.ts) in jsdom.
+import { defineConfig } from "vite";
+
+export default defineConfig({
+  base: "/",
+  build: { outDir: "dist", emptyOutDir: true, target: "es2022", sourcemap: false },
+  test: { environment: "jsdom", include: ["test/**/*.test.ts"] },
+} as never);
