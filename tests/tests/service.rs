@@ -362,6 +362,12 @@ async fn roles_tokens_and_bad_requests() {
         (&manager, "manager"),
     ] {
         assert_eq!(server.get(token, "/api/v1/status").await.0, 200, "{role}");
+        let (code, me) = server.get(token, "/api/v1/whoami").await;
+        assert_eq!(code, 200, "{role}");
+        assert_eq!(me["role"], role, "{me}");
+        if role != "operator" {
+            assert_eq!(me["name"], role, "created with the role as its name: {me}");
+        }
         assert_eq!(server.get(token, "/api/v1/trenches").await.0, 200, "{role}");
         let (code, body) = server
             .post(token, "/api/v1/commands/auto-cut", Some(json!({})))
@@ -672,6 +678,7 @@ async fn the_openapi_document_lists_every_route() {
         ("/healthz", "get"),
         ("/api/openapi.json", "get"),
         ("/api/v1/status", "get"),
+        ("/api/v1/whoami", "get"),
         ("/api/v1/config", "get"),
         ("/api/v1/scene", "get"),
         ("/api/v1/commands/dig-pass", "post"),

@@ -94,6 +94,7 @@ impl utoipa::Modify for BearerAuth {
 pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
     let v1 = OpenApiRouter::new()
         .routes(routes!(routes::status))
+        .routes(routes!(routes::whoami))
         .routes(routes!(routes::config))
         .routes(routes!(routes::scene))
         .routes(routes!(routes::dig_pass))

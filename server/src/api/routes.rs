@@ -149,6 +149,24 @@ pub async fn status(State(app): State<AppState>, _: Require<Viewer>) -> Json<Sta
     })
 }
 
+/// Who the caller is: the token's name and role (the dashboard disables what the role
+/// may not do).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct WhoAmI {
+    pub name: String,
+    pub role: Role,
+}
+
+/// The caller's token name and role.
+#[utoipa::path(get, path = "/api/v1/whoami", tag = "status", security(("bearer" = [])),
+    responses((status = 200, body = WhoAmI), (status = 401, body = ErrorBody)))]
+pub async fn whoami(Require(identity, _): Require<Viewer>) -> Json<WhoAmI> {
+    Json(WhoAmI {
+        name: identity.name,
+        role: identity.role,
+    })
+}
+
 /// `POST /commands/dig-pass`.
 #[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
