@@ -75,8 +75,13 @@ export class RmsBars {
   private plot: uPlot;
   private values: number[] = [];
   private target = 0.05;
+  private list: HTMLElement;
 
   constructor(el: HTMLElement, title = "d_xy RMS per pass") {
+    // The numbers in words too: a screen reader (and a test) reads them, a chart it cannot.
+    this.list = document.createElement("p");
+    this.list.className = "rms-list";
+    this.list.setAttribute("aria-label", "d_xy RMS per pass");
     const height = 170;
     const bars = uPlot.paths.bars!({ size: [0.6, 40] });
     this.plot = new uPlot(
@@ -100,12 +105,19 @@ export class RmsBars {
       [[], [], []],
       el,
     );
+    el.appendChild(this.list);
     follow(el, this.plot, height);
   }
 
   set(valuesM: number[], targetM: number): void {
     this.values = valuesM;
     this.target = targetM;
+    this.list.textContent = valuesM.length
+      ? valuesM
+          .map((v, i) => `Pass ${i + 1}: ${(v * 100).toFixed(1)} cm`)
+          .slice(-5)
+          .join(" · ") + ` (target ${(targetM * 100).toFixed(1)} cm)`
+      : "No pass finished yet";
     const xs = this.values.map((_, i) => i + 1);
     this.plot.setData([xs, this.values.map((v) => v * 100), xs.map(() => this.target * 100)]);
   }

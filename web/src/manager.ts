@@ -178,7 +178,7 @@ export class TrenchDetailView {
               <td class="num">${p.theta_rms_rad == null ? "—" : ((p.theta_rms_rad * 180) / Math.PI).toFixed(2) + "°"}</td>
               <td class="num">${[p.saturation.boom, p.saturation.stick, p.saturation.bucket].map((s) => (s == null ? "—" : (s * 100).toFixed(0) + " %")).join(" / ")}</td>
               <td class="num">${p.duration_s == null ? "—" : p.duration_s.toFixed(1) + " s"}</td><td>${esc(p.outcome ?? "running")}</td>
-              <td><button type="button" class="link" data-samples="${p.id}">CSV</button></td></tr>`,
+              <td><button type="button" class="link" data-samples="${p.id}" aria-label="Samples of cut ${c.index} pass ${p.index} (CSV)">CSV</button></td></tr>`,
             ),
           )
           .join("")}</tbody></table></div></section>`;

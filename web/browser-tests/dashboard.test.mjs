@@ -1,0 +1,188 @@
+// The dashboard as a person uses it, in headless Chromium against a real
+// `excavator serve` on the simulated machine: controls found by role and name,
+// a screenshot of each view in target/screenshots/ (look at them).
+
+import assert from "node:assert/strict";
+import { after, before, describe, test } from "node:test";
+import { browser, Service, shot } from "./harness.mjs";
+
+const T = 120_000;
+let service;
+let chrome;
+
+before(async () => {
+  service = await Service.start(["--sim-speed", "20"]);
+  chrome = await browser();
+});
+after(async () => {
+  await chrome?.close();
+  await service?.stop();
+});
+
+async function page(size = { width: 1280, height: 800 }) {
+  const context = await chrome.newContext({ viewport: size });
+  const p = await context.newPage();
+  p.on("pageerror", (e) => console.error("page error:", e.message));
+  return p;
+}
+
+const banner = (p) => p.getByRole("status", { name: "Machine state" });
+const button = (p, name) => p.getByRole("button", { name, exact: true });
+
+async function waitState(p, label, timeout = 60_000) {
+  await p.waitForFunction(
+    (l) => document.querySelector(".banner-label")?.textContent === l,
+    label,
+    { timeout },
+  );
+}
+
+describe("operator view", { concurrency: false }, () => {
+  let p;
+
+  test("signs in from the printed URL; the token leaves the address bar; first paint", { timeout: T }, async () => {
+    p = await page();
+    const t0 = Date.now();
+    await p.goto(service.url);
+    await waitState(p, "E-STOPPED");
+    const paint = await p.evaluate(() => {
+      const e = performance.getEntriesByName("first-contentful-paint")[0];
+      return e ? e.startTime : null;
+    });
+    console.log(`# first contentful paint of the operator view: ${paint?.toFixed(0)} ms (goto→latched banner ${Date.now() - t0} ms)`);
+    assert.ok(paint !== null && paint < 1000, `first paint ${paint} ms`);
+    assert.equal(new URL(p.url()).search, "", "the token left the address bar");
+    await p.getByText("first operator · operator").waitFor();
+    await p.getByRole("status", { name: "Connection" }).getByText("Live").waitFor();
+    assert.match(await banner(p).textContent(), /start-up/);
+    assert.equal(await button(p, "Dig pass").isDisabled(), true);
+    assert.match(await button(p, "Dig pass").getAttribute("title"), /reset/i);
+    assert.equal(await button(p, "Emergency stop").isEnabled(), true);
+    await shot(p, "operator-latched-1280x800");
+  });
+
+  test("reset, dig a pass, see its RMS bar", { timeout: T }, async () => {
+    await button(p, "Reset e-stop").click();
+    await waitState(p, "idle");
+    assert.equal(await p.getByRole("combobox", { name: "Controller" }).inputValue(), "p-dob-ilc");
+    await button(p, "Dig pass").click();
+    await waitState(p, "digging");
+    await p.waitForTimeout(400);
+    await shot(p, "operator-digging-1280x800");
+    await p.getByLabel("d_xy RMS per pass").getByText(/Pass 1: \d+\.\d cm/).waitFor({ timeout: 60_000 });
+    await waitState(p, "idle");
+    await shot(p, "operator-after-pass-1280x800");
+  });
+
+  test("Emergency stop mid-pass: E-STOPPED, commands disabled, then reset", { timeout: T }, async () => {
+    await button(p, "Dig pass").click();
+    await waitState(p, "digging");
+    await button(p, "Emergency stop").click();
+    await waitState(p, "E-STOPPED", 5000);
+    for (const name of ["Dig pass", "Auto cut", "Auto trench", "Stop after pass", "Abort"])
+      assert.equal(await button(p, name).isDisabled(), true, name);
+    assert.equal(await button(p, "Reset e-stop").isEnabled(), true);
+    await shot(p, "operator-estopped-1280x800");
+    await button(p, "Reset e-stop").click();
+    await waitState(p, "idle");
+  });
+
+  test("the Escape key e-stops, even typing in a field", { timeout: T }, async () => {
+    await button(p, "Dig pass").click();
+    await waitState(p, "digging");
+    await p.getByLabel("RMS target (cm)").focus();
+    await p.keyboard.press("Escape");
+    await waitState(p, "E-STOPPED", 5000);
+    assert.match(await banner(p).textContent(), /Escape key in the dashboard/);
+    const status = await service.api("GET", "/status");
+    assert.match(status.body.estop.reason, /Escape key/);
+    await button(p, "Reset e-stop").click();
+    await waitState(p, "idle");
+  });
+
+  test("a refusal is shown with the service's message", { timeout: T }, async () => {
+    await p.getByLabel("Length (m)").fill("999");
+    await button(p, "Auto trench").click();
+    await p.getByText(/^Refused: length_m must be/).waitFor();
+    await p.getByLabel("Length (m)").fill("1.8");
+  });
+
+  test("an auto trench runs with progress and shows up in history with its charts", { timeout: 300_000 }, async () => {
+    await p.getByLabel("Pass limit").fill("3");
+    await p.getByLabel("Tram (m)").fill("0.9");
+    await button(p, "Auto trench").click();
+    await p.getByText(/^Cut 1 of 2/).waitFor({ timeout: 30_000 });
+    await p.waitForTimeout(1500);
+    await shot(p, "operator-trench-1280x800");
+    await p.setViewportSize({ width: 1024, height: 768 });
+    await p.waitForTimeout(500);
+    await shot(p, "operator-trench-1024x768");
+    await p.setViewportSize({ width: 1280, height: 800 });
+    await p.getByText(/^Cut 2 of 2/).waitFor({ timeout: 240_000 });
+    await waitState(p, "idle", 240_000);
+    await p.getByRole("link", { name: "Trench history" }).click();
+    const row = p.getByRole("row").filter({ hasText: "p-dob-ilc" }).first();
+    await row.waitFor();
+    assert.match(await row.textContent(), /1\.8 m/);
+    await shot(p, "history-1280x800");
+    await p.getByRole("button", { name: /Final RMS/ }).click();
+    await row.getByRole("link").click();
+    await p.getByText(/Per-pass tracking error by cut/).waitFor();
+    await p.getByText(/Bucket-tip traces of cut 1/).waitFor({ timeout: 30_000 });
+    assert.ok((await p.locator(".metrics canvas").count()) > 0);
+    assert.ok((await p.locator(".traces canvas").count()) > 0);
+    await p.getByRole("button", { name: "Download passes (CSV)" }).waitFor();
+    const [dl] = await Promise.all([p.waitForEvent("download"), p.getByRole("button", { name: "Samples of cut 1 pass 1 (CSV)" }).click()]);
+    assert.match(dl.suggestedFilename(), /^pass-\d+-samples\.csv$/);
+    await shot(p, "trench-1280x800");
+    await p.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
+    await shot(p, "trench-bottom-1280x800");
+  });
+
+  test("a server restart: the page says offline, reconnects by itself, says live", { timeout: T }, async () => {
+    await p.getByRole("link", { name: "Operator" }).click();
+    const conn = p.getByRole("status", { name: "Connection" });
+    await conn.getByText("Live").waitFor();
+    await service.stop();
+    await conn.getByText(/^Offline/).waitFor({ timeout: 10_000 });
+    await waitState(p, "state unknown", 1000);
+    assert.equal(await button(p, "Dig pass").isDisabled(), true);
+    assert.equal(await button(p, "Emergency stop").isEnabled(), true);
+    await shot(p, "operator-offline-1280x800");
+    await service.restart();
+    await conn.getByText(/^Live/).waitFor({ timeout: 20_000 });
+    await waitState(p, "E-STOPPED", 10_000);
+    const reconnects = await p.evaluate(() => window.excavator.figures.reconnects);
+    assert.ok(reconnects >= 1);
+  });
+});
+
+describe("viewer", () => {
+  test("finds every command disabled, saying why, and Emergency stop enabled", { timeout: T }, async () => {
+    const token = service.token("viewer");
+    const p = await page({ width: 1024, height: 768 });
+    await p.goto(service.base + "/");
+    await p.getByLabel("Access token").fill(token);
+    await p.getByRole("button", { name: "Sign in" }).click();
+    await p.getByText(/· viewer$/).waitFor();
+    await p.getByRole("status", { name: "Connection" }).getByText("Live").waitFor();
+    for (const name of ["Dig pass", "Auto cut", "Auto trench", "Stop after pass", "Abort", "Reset e-stop"]) {
+      assert.equal(await button(p, name).isDisabled(), true, name);
+      assert.match(await button(p, name).getAttribute("title"), /viewer/, name);
+    }
+    assert.equal(await button(p, "Emergency stop").isEnabled(), true);
+    await shot(p, "operator-viewer-1024x768");
+    await button(p, "Emergency stop").click();
+    await waitState(p, "E-STOPPED");
+    await p.context().close();
+  });
+
+  test("a wrong token is refused with the reason", { timeout: T }, async () => {
+    const p = await page();
+    await p.goto(service.base + "/?token=exc_wrong");
+    await p.getByText(/not valid/).waitFor();
+    await p.getByLabel("Access token").waitFor();
+    await shot(p, "signin-refused-1280x800");
+    await p.context().close();
+  });
+});

@@ -1,0 +1,122 @@
+// The browser tests' harness: a real `excavator serve` on port 0 with a fresh
+// database, and Debian's Chromium driven by playwright-core (no browser download).
+
+import { spawn, execFileSync } from "node:child_process";
+import { mkdtempSync, mkdirSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { join, resolve } from "node:path";
+import { createInterface } from "node:readline";
+import { chromium } from "playwright-core";
+
+export const ROOT = resolve(import.meta.dirname, "../..");
+export const BIN = process.env.EXCAVATOR_BIN ?? join(ROOT, "target/debug/excavator");
+export const CHROMIUM = process.env.CHROMIUM ?? "/usr/bin/chromium";
+export const SHOTS = join(ROOT, "target/screenshots");
+mkdirSync(SHOTS, { recursive: true });
+
+/** A running service; `restart()` brings it back on the same port and database. */
+export class Service {
+  constructor(dir, extra) {
+    this.dir = dir;
+    this.db = join(dir, "excavator.db");
+    this.extra = extra;
+    this.proc = null;
+  }
+
+  static async start(extra = ["--sim-speed", "20"]) {
+    const s = new Service(mkdtempSync(join(tmpdir(), "excavator-web-")), extra);
+    await s.spawn("127.0.0.1:0");
+    return s;
+  }
+
+  async spawn(listen) {
+    const args = ["serve", "--listen", listen, "--db", this.db, "--web", join(ROOT, "web/dist"), ...this.extra];
+    const proc = spawn(BIN, args, { stdio: ["ignore", "pipe", "pipe"] });
+    this.proc = proc;
+    this.log = "";
+    proc.stderr.on("data", (d) => {
+      this.log = (this.log + d).slice(-20000);
+    });
+    const lines = createInterface({ input: proc.stdout });
+    await new Promise((ok, fail) => {
+      const timer = setTimeout(() => fail(new Error("serve did not print its URL in 60 s:\n" + this.log)), 60_000);
+      proc.on("exit", (code) => fail(new Error(`serve exited (${code}):\n${this.log}`)));
+      lines.on("line", (line) => {
+        const l = line.match(/^listening on (http:\/\/\S+)/);
+        if (l) {
+          this.base = l[1];
+          if (this.url) {
+            clearTimeout(timer);
+            ok();
+          }
+        }
+        const u = line.match(/^(http:\/\/\S+\/\?token=\S+)/);
+        if (u) {
+          this.url = u[1];
+          this.operatorToken = new URL(this.url).searchParams.get("token");
+          clearTimeout(timer);
+          ok();
+        }
+        // A restart prints no token: the address is enough.
+        if (l && this.operatorToken) {
+          clearTimeout(timer);
+          ok();
+        }
+      });
+    });
+  }
+
+  token(role) {
+    const out = execFileSync(BIN, ["token", "create", "--db", this.db, "--role", role, "--name", `${role}-${Date.now()}`], {
+      encoding: "utf8",
+    });
+    return out.trim().split("\n").pop().trim();
+  }
+
+  async api(method, path, body, token = this.operatorToken) {
+    const r = await fetch(this.base + "/api/v1" + path, {
+      method,
+      headers: { Authorization: "Bearer " + token, ...(body ? { "Content-Type": "application/json" } : {}) },
+      body: body ? JSON.stringify(body) : undefined,
+    });
+    return { status: r.status, body: await r.json().catch(() => null) };
+  }
+
+  async stop() {
+    if (!this.proc || this.proc.exitCode !== null) return;
+    const p = this.proc;
+    const done = new Promise((ok) => p.on("exit", ok));
+    p.kill("SIGTERM");
+    await Promise.race([done, new Promise((ok) => setTimeout(ok, 15_000))]);
+    if (p.exitCode === null) p.kill("SIGKILL");
+  }
+
+  async restart() {
+    const port = new URL(this.base).port;
+    await this.stop();
+    await this.spawn(`127.0.0.1:${port}`);
+  }
+}
+
+export async function browser() {
+  return chromium.launch({
+    executablePath: CHROMIUM,
+    headless: true,
+    args: [
+      "--headless",
+      "--no-sandbox",
+      "--disable-gpu",
+      "--disable-quic",
+      "--no-first-run",
+      "--disable-background-networking",
+      "--disable-component-update",
+      "--disable-sync",
+      // The profile: Playwright passes a fresh --user-data-dir of its own to every
+      // launch (it refuses one in args); each context is isolated on top of that.
+    ],
+  });
+}
+
+export async function shot(page, name) {
+  await page.screenshot({ path: join(SHOTS, name + ".png"), fullPage: false });
+}
