@@ -52,7 +52,7 @@ describe("operator view", { concurrency: false }, () => {
     console.log(`# first contentful paint of the operator view: ${paint?.toFixed(0)} ms (goto→latched banner ${Date.now() - t0} ms)`);
     assert.ok(paint !== null && paint < 1000, `first paint ${paint} ms`);
     assert.equal(new URL(p.url()).search, "", "the token left the address bar");
-    await p.getByText("first operator · operator").waitFor();
+    await p.locator(".who").getByText("operator", { exact: true }).waitFor();
     await p.getByRole("status", { name: "Connection" }).getByText("Live").waitFor();
     assert.match(await banner(p).textContent(), /start-up/);
     assert.equal(await button(p, "Dig pass").isDisabled(), true);
@@ -71,7 +71,7 @@ describe("operator view", { concurrency: false }, () => {
     await shot(p, "operator-digging-1280x800");
     await p.getByLabel("d_xy RMS per pass").getByText(/Pass 1: \d+\.\d cm/).waitFor({ timeout: 60_000 });
     await waitState(p, "idle");
-    await shot(p, "operator-after-pass-1280x800");
+    await shot(p, "operator-after-pass-1280x800-full", true);
   });
 
   test("Emergency stop mid-pass: E-STOPPED, commands disabled, then reset", { timeout: T }, async () => {
@@ -103,7 +103,7 @@ describe("operator view", { concurrency: false }, () => {
   test("a refusal is shown with the service's message", { timeout: T }, async () => {
     await p.getByLabel("Length (m)").fill("999");
     await button(p, "Auto trench").click();
-    await p.getByText(/^Refused: length_m must be/).waitFor();
+    await p.getByText(/Refused: length_m must be/).waitFor();
     await p.getByLabel("Length (m)").fill("1.8");
   });
 
@@ -132,11 +132,10 @@ describe("operator view", { concurrency: false }, () => {
     assert.ok((await p.locator(".metrics canvas").count()) > 0);
     assert.ok((await p.locator(".traces canvas").count()) > 0);
     await p.getByRole("button", { name: "Download passes (CSV)" }).waitFor();
+    await shot(p, "trench-1280x800");
     const [dl] = await Promise.all([p.waitForEvent("download"), p.getByRole("button", { name: "Samples of cut 1 pass 1 (CSV)" }).click()]);
     assert.match(dl.suggestedFilename(), /^pass-\d+-samples\.csv$/);
-    await shot(p, "trench-1280x800");
-    await p.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
-    await shot(p, "trench-bottom-1280x800");
+    await shot(p, "trench-1280x800-full", true);
   });
 
   test("a server restart: the page says offline, reconnects by itself, says live", { timeout: T }, async () => {
@@ -164,7 +163,8 @@ describe("viewer", () => {
     await p.goto(service.base + "/");
     await p.getByLabel("Access token").fill(token);
     await p.getByRole("button", { name: "Sign in" }).click();
-    await p.getByText(/· viewer$/).waitFor();
+    await p.locator(".who").getByText("viewer", { exact: true }).waitFor();
+    await p.getByText(/Your role \(viewer\) may only watch/).first().waitFor();
     await p.getByRole("status", { name: "Connection" }).getByText("Live").waitFor();
     for (const name of ["Dig pass", "Auto cut", "Auto trench", "Stop after pass", "Abort", "Reset e-stop"]) {
       assert.equal(await button(p, name).isDisabled(), true, name);

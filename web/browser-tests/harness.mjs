@@ -117,6 +117,6 @@ export async function browser() {
   });
 }
 
-export async function shot(page, name) {
-  await page.screenshot({ path: join(SHOTS, name + ".png"), fullPage: false });
+export async function shot(page, name, fullPage = false) {
+  await page.screenshot({ path: join(SHOTS, name + ".png"), fullPage });
 }

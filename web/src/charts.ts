@@ -99,8 +99,27 @@ export class RmsBars {
         series: [
           {},
           { label: "d_xy RMS", fill: "#e57c5a", stroke: "#b5461f", paths: bars, points: { show: false } },
-          { label: "target", stroke: "#1f5fbf", dash: [6, 4], width: 2, points: { show: false } },
+          // The target is drawn across the whole chart by the hook below (a series
+          // of one pass would be a single invisible point).
+          { label: "target", stroke: "#1f5fbf", dash: [6, 4], width: 2, points: { show: false }, paths: () => null },
         ],
+        hooks: {
+          draw: [
+            (u) => {
+              const y = Math.round(u.valToPos(this.target * 100, "y", true));
+              const g = u.ctx;
+              g.save();
+              g.strokeStyle = "#1f5fbf";
+              g.lineWidth = 2 * devicePixelRatio;
+              g.setLineDash([6 * devicePixelRatio, 4 * devicePixelRatio]);
+              g.beginPath();
+              g.moveTo(u.bbox.left, y);
+              g.lineTo(u.bbox.left + u.bbox.width, y);
+              g.stroke();
+              g.restore();
+            },
+          ],
+        },
       },
       [[], [], []],
       el,

@@ -151,8 +151,13 @@ export class App {
       this.token = token;
     }
     this.who.innerHTML = "";
+    const role = document.createElement("span");
+    role.className = "role";
+    role.textContent = this.role ?? "role unknown";
     const label = document.createElement("span");
-    label.textContent = this.role ? `${this.name} · ${this.role}` : "role unknown";
+    label.className = "name";
+    label.textContent = this.name;
+    label.title = this.name;
     const out = document.createElement("button");
     out.type = "button";
     out.className = "link";
@@ -164,7 +169,7 @@ export class App {
       this.who.textContent = "";
       this.showSignIn();
     });
-    this.who.append(label, out);
+    this.who.append(role, label, out);
     this.stream?.stop();
     this.stream = new Stream(token, {
       onOpen: () => {
@@ -262,6 +267,7 @@ export class App {
       messages: this.stream?.messages ?? 0,
       reconnects: this.stream?.reconnects ?? 0,
       telemetry: this.operator?.telemetry ?? 0,
+      machine_time_s: this.operator?.lastTimeS ?? NaN,
     };
   }
 }

@@ -60,7 +60,8 @@ export class HistoryView {
     const head = COLUMNS.map(([k, label]) => {
       const sort = k === this.key ? (this.ascending ? "ascending" : "descending") : "none";
       const arrow = k === this.key ? (this.ascending ? " ▲" : " ▼") : "";
-      return `<th aria-sort="${sort}"><button type="button" class="sort" data-k="${k}">${label}${arrow}</button></th>`;
+      const num = k !== "started_at" && k !== "controller" && k !== "status";
+      return `<th aria-sort="${sort}"${num ? ' class="num"' : ""}><button type="button" class="sort" data-k="${k}">${label}${arrow}</button></th>`;
     }).join("");
     const body = rows
       .map(
@@ -256,9 +257,10 @@ export class TrenchDetailView {
     const n = sets.length;
     const series: uPlot.Series[] = [
       {},
-      { label: "desired", stroke: "#1f5fbf", width: 2, dash: [6, 4], points: { show: false } },
+      { label: "desired", value: () => "", stroke: "#1f5fbf", width: 2, dash: [6, 4], points: { show: false } },
       ...sets.map((s, i) => ({
         label: s.label,
+        value: () => "",
         stroke: i === n - 1 ? "#d2401e" : `rgba(90,90,90,${(0.25 + (0.6 * (i + 1)) / n).toFixed(2)})`,
         width: i === n - 1 ? 2.5 : 1.5,
         points: { show: false },

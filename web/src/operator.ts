@@ -38,6 +38,8 @@ export class OperatorView {
   private progress!: HTMLElement;
   private progressBar!: HTMLProgressElement;
   private telemetryCount = 0;
+  /** Machine time of the latest telemetry drawn, s (for the keep-up measurement). */
+  lastTimeS = NaN;
 
   constructor(private app: App) {
     this.el = document.createElement("div");
@@ -51,6 +53,7 @@ export class OperatorView {
       </section>
       <section class="panel commands" aria-label="Commands">
         <h2>Commands</h2>
+        <p class="why" aria-live="polite"></p>
         <label>Controller <select name="controller"></select></label>
         <div class="row">
           <button type="button" data-c="dig-pass">Dig pass</button>
@@ -127,7 +130,9 @@ export class OperatorView {
   }
 
   private say(text: string, bad = false): void {
-    this.message.textContent = text;
+    // The time says it is the answer to the last press, not the machine's state now.
+    const at = new Date().toLocaleTimeString([], { hour: "2-digit", minute: "2-digit", second: "2-digit" });
+    this.message.textContent = `${at} ${text}`;
     this.message.classList.toggle("bad", bad);
   }
 
@@ -185,6 +190,11 @@ export class OperatorView {
       i.disabled = this.app.role === "viewer" || this.app.role === null;
       i.title = i.disabled ? commandsAllowed.why : "";
     });
+    // Tooltips do not show on a touch screen: the reason is written out too.
+    const idle = enablement("dig-pass", this.app.role, this.app.status, this.app.connection);
+    const why = this.el.querySelector(".why")!;
+    const text = idle.enabled ? "" : idle.why;
+    if (why.textContent !== text) why.textContent = text;
     const a = this.app.status?.active ?? null;
     if (a?.kind === "trench" && a.tram_m) this.lastTramM = a.tram_m;
     this.progress.textContent = progressText(a, this.lastTramM);
@@ -216,6 +226,7 @@ export class OperatorView {
           tip_desired_m: [number, number] | null;
           odometer_m: number;
         };
+        this.lastTimeS = t.time_s;
         t.joints.forEach((j, i) => this.joints[i]?.push(t.time_s, j.command_ma, j.dob_ma, j.ilc_ma));
         this.side.arm = t.arm_m;
         this.side.tipDesired = t.tip_desired_m;

@@ -132,12 +132,13 @@ export class SideView {
     });
     line(this.current, "#d2401e", 2.5);
     if (this.arm) {
-      // Machine body and tracks behind the boom foot.
-      const [fx, fy] = [t.sx(0), t.sy(0)];
+      // Machine body behind the boom foot, tracks on the ground.
+      const ground = this.scene?.surface_y_m ?? -0.55;
+      const track = 0.15;
       g.fillStyle = "#f2b300";
-      g.fillRect(fx - 0.55 * t.scale, fy - 0.05 * t.scale, 0.6 * t.scale, 0.45 * t.scale);
+      g.fillRect(t.sx(-0.55), t.sy(0.05), 0.6 * t.scale, (0.05 - ground - track) * t.scale);
       g.fillStyle = "#333";
-      g.fillRect(fx - 0.65 * t.scale, fy + 0.4 * t.scale, 0.8 * t.scale, 0.15 * t.scale);
+      g.fillRect(t.sx(-0.65), t.sy(ground + track), 0.8 * t.scale, track * t.scale);
       line(this.arm, "#222", 7);
       g.fillStyle = "#222";
       for (const [x, y] of this.arm) {
