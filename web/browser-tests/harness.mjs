@@ -69,6 +69,7 @@ export class Service {
   token(role) {
     const out = execFileSync(BIN, ["token", "create", "--db", this.db, "--role", role, "--name", `${role}-${Date.now()}`], {
       encoding: "utf8",
+      stdio: ["ignore", "pipe", "pipe"],
     });
     return out.trim().split("\n").pop().trim();
   }
