@@ -71,6 +71,7 @@ describe("operator view", { concurrency: false }, () => {
     await shot(p, "operator-digging-1280x800");
     await p.getByLabel("d_xy RMS per pass").getByText(/Pass 1: \d+\.\d cm/).waitFor({ timeout: 60_000 });
     await waitState(p, "idle");
+    await p.evaluate(() => window.scrollTo(0, 0));
     await shot(p, "operator-after-pass-1280x800-full", true);
   });
 
@@ -127,7 +128,8 @@ describe("operator view", { concurrency: false }, () => {
     await shot(p, "history-1280x800");
     await p.getByRole("button", { name: /Final RMS/ }).click();
     await row.getByRole("link").click();
-    await p.getByText(/Per-pass tracking error by cut/).waitFor();
+    await p.getByText(/d_xy RMS per pass, by cut/).waitFor();
+    await p.getByText(/Orientation RMS per pass, by cut/).waitFor();
     await p.getByText(/Bucket-tip traces of cut 1/).waitFor({ timeout: 30_000 });
     assert.ok((await p.locator(".metrics canvas").count()) > 0);
     assert.ok((await p.locator(".traces canvas").count()) > 0);
@@ -135,6 +137,7 @@ describe("operator view", { concurrency: false }, () => {
     await shot(p, "trench-1280x800");
     const [dl] = await Promise.all([p.waitForEvent("download"), p.getByRole("button", { name: "Samples of cut 1 pass 1 (CSV)" }).click()]);
     assert.match(dl.suggestedFilename(), /^pass-\d+-samples\.csv$/);
+    await p.evaluate(() => window.scrollTo(0, 0));
     await shot(p, "trench-1280x800-full", true);
   });
 

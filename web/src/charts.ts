@@ -150,38 +150,38 @@ export class RmsBars {
   }
 }
 
-/** Figure 6.4-like: per-pass d_xy RMS (cm) and orientation RMS (deg) of each cut. */
-export function passMetricsChart(
+/** Figure 6.4-like: one line per cut of a per-pass metric (d_xy RMS in cm, or
+ * orientation RMS in degrees), with the target where there is one. */
+export function perPassChart(
   el: HTMLElement,
-  cuts: { label: string; dxy_cm: (number | null)[]; theta_deg: (number | null)[] }[],
-  targetCm: number,
+  title: string,
+  unit: string,
+  cuts: { label: string; values: (number | null)[] }[],
+  targetValue: number | null,
 ): uPlot {
-  const n = Math.max(1, ...cuts.map((c) => c.dxy_cm.length));
+  const n = Math.max(1, ...cuts.map((c) => c.values.length));
   const xs = Array.from({ length: n }, (_, i) => i + 1);
   const palette = ["#d2401e", "#1f5fbf", "#2e8b57", "#8e44ad", "#c28e00", "#555", "#e91e63", "#00838f"];
-  const series: uPlot.Series[] = [{}];
+  const series: uPlot.Series[] = [{ label: "pass" }];
   const data: (number | null)[][] = [xs];
   cuts.forEach((c, i) => {
-    const color = palette[i % palette.length];
-    series.push({ label: `${c.label} d_xy (cm)`, stroke: color, width: 2, scale: "cm", points: { show: true, size: 6 } });
-    data.push(xs.map((_, k) => c.dxy_cm[k] ?? null));
-    series.push({ label: `${c.label} θ (deg)`, stroke: color, width: 1.5, dash: [4, 3], scale: "deg", points: { show: true, size: 4 } });
-    data.push(xs.map((_, k) => c.theta_deg[k] ?? null));
+    series.push({ label: c.label, stroke: palette[i % palette.length], width: 2, points: { show: true, size: 7 } });
+    data.push(xs.map((_, k) => c.values[k] ?? null));
   });
-  series.push({ label: "target (cm)", stroke: "#999", dash: [6, 4], scale: "cm", points: { show: false } });
-  data.push(xs.map(() => targetCm));
-  const height = 300;
+  if (targetValue !== null) {
+    series.push({ label: "target", stroke: "#777", dash: [6, 4], width: 1.5, points: { show: false } });
+    data.push(xs.map(() => targetValue));
+  }
+  const height = 260;
   const plot = new uPlot(
     {
-      title: "Per-pass tracking error by cut (cf. thesis Figure 6.4)",
+      title,
       width: width(el),
       height,
-      cursor: { show: true },
-      scales: { x: { time: false, range: [0.5, n + 0.5] }, cm: { range: (_u, _l, hi) => [0, hi * 1.1] }, deg: { range: (_u, _l, hi) => [0, hi * 1.1] } },
+      scales: { x: { time: false, range: [0.5, n + 0.5] }, y: { range: (_u, _l, hi) => [0, (hi || 1) * 1.1] } },
       axes: [
         { label: "pass", incrs: [1, 2, 5], values: (_u, v) => v.map((x) => (Number.isInteger(x) ? String(x) : "")) },
-        { label: "d_xy RMS, cm", scale: "cm" },
-        { label: "orientation RMS, deg", scale: "deg", side: 1, grid: { show: false } },
+        { label: unit, size: 50 },
       ],
       series,
     },

@@ -4,7 +4,7 @@
 
 import uPlot from "uplot";
 import { api, ApiFailure, download } from "./api";
-import { passMetricsChart } from "./charts";
+import { perPassChart } from "./charts";
 import { durationS, parseCsv, sortTrenches, thin, type SortKey, type TrenchRow } from "./logic";
 import type { App } from "./main";
 
@@ -185,14 +185,22 @@ export class TrenchDetailView {
           .join("")}</tbody></table></div></section>`;
     const metrics = this.el.querySelector<HTMLElement>(".metrics")!;
     if (passes.length) {
-      passMetricsChart(
-        metrics,
-        t.cuts.map((c) => ({
-          label: `cut ${c.index}`,
-          dxy_cm: c.passes.map((p) => (p.dxy_rms_m == null ? null : p.dxy_rms_m * 100)),
-          theta_deg: c.passes.map((p) => (p.theta_rms_rad == null ? null : (p.theta_rms_rad * 180) / Math.PI)),
-        })),
+      const [dxy, theta] = [document.createElement("div"), document.createElement("div")];
+      metrics.append(dxy, theta);
+      const cuts = t.cuts.map((c) => ({ label: `cut ${c.index}`, passes: c.passes }));
+      perPassChart(
+        dxy,
+        "d_xy RMS per pass, by cut (cf. thesis Figure 6.4)",
+        "cm",
+        cuts.map((c) => ({ label: c.label, values: c.passes.map((p) => (p.dxy_rms_m == null ? null : p.dxy_rms_m * 100)) })),
         t.rms_target_m * 100,
+      );
+      perPassChart(
+        theta,
+        "Orientation RMS per pass, by cut",
+        "deg",
+        cuts.map((c) => ({ label: c.label, values: c.passes.map((p) => (p.theta_rms_rad == null ? null : (p.theta_rms_rad * 180) / Math.PI)) })),
+        null,
       );
     } else metrics.textContent = "No pass finished in this trench.";
     const sel = this.el.querySelector<HTMLSelectElement>("select[name=cut]")!;
