@@ -59,12 +59,16 @@ export class OperatorView {
           <button type="button" data-c="dig-pass">Dig pass</button>
         </div>
         <fieldset><legend>Auto cut / auto trench</legend>
-          <label>RMS target (cm) <input name="rms" type="number" min="0.1" max="100" step="0.1" inputmode="decimal"></label>
-          <label>Pass limit <input name="passes" type="number" min="1" max="100" step="1" inputmode="numeric"></label>
-          <button type="button" data-c="auto-cut">Auto cut</button>
-          <label>Length (m) <input name="length" type="number" min="0.1" step="0.1" inputmode="decimal"></label>
-          <label>Tram (m) <input name="tram" type="number" min="0.05" max="5" step="0.05" inputmode="decimal"></label>
-          <button type="button" data-c="auto-trench">Auto trench</button>
+          <div class="params">
+            <label>RMS target (cm) <input name="rms" type="number" min="0.1" max="100" step="0.1" inputmode="decimal"></label>
+            <label>Pass limit <input name="passes" type="number" min="1" max="100" step="1" inputmode="numeric"></label>
+            <label>Length (m) <input name="length" type="number" min="0.1" step="0.1" inputmode="decimal"></label>
+            <label>Tram (m) <input name="tram" type="number" min="0.05" max="5" step="0.05" inputmode="decimal"></label>
+          </div>
+          <div class="row">
+            <button type="button" data-c="auto-cut">Auto cut</button>
+            <button type="button" data-c="auto-trench">Auto trench</button>
+          </div>
         </fieldset>
         <div class="row">
           <button type="button" data-c="stop">Stop after pass</button>
