@@ -19,8 +19,8 @@ after(async () => {
   await service?.stop();
 });
 
-async function page(size = { width: 1280, height: 800 }) {
-  const context = await chrome.newContext({ viewport: size });
+async function page(size = { width: 1280, height: 800 }, options = {}) {
+  const context = await chrome.newContext({ viewport: size, ...options });
   const p = await context.newPage();
   p.on("pageerror", (e) => console.error("page error:", e.message));
   return p;
@@ -65,9 +65,19 @@ describe("operator view", { concurrency: false }, () => {
     await button(p, "Reset e-stop").click();
     await waitState(p, "idle");
     assert.equal(await p.getByRole("combobox", { name: "Controller" }).inputValue(), "p-dob-ilc");
+    // No layout jump when telemetry arrives: the frame and panels stay where they were.
+    const boxes = () =>
+      p.evaluate(() =>
+        [".estop", ".banner", ".conn", ".side", ".commands", ".progress-panel", ".rms", ".joints", "button[data-c=abort]"].map((q) => {
+          const r = document.querySelector(q).getBoundingClientRect();
+          return `${q} ${r.x.toFixed(0)},${r.y.toFixed(0)} ${r.width.toFixed(0)}x${r.height.toFixed(0)}`;
+        }),
+      );
+    const idleBoxes = await boxes();
     await button(p, "Dig pass").click();
     await waitState(p, "digging");
     await p.waitForTimeout(400);
+    assert.deepEqual(await boxes(), idleBoxes, "the layout did not move when digging started");
     await shot(p, "operator-digging-1280x800");
     await p.getByLabel("d_xy RMS per pass").getByText(/Pass 1: \d+\.\d cm/).waitFor({ timeout: 60_000 });
     await waitState(p, "idle");
@@ -127,6 +137,9 @@ describe("operator view", { concurrency: false }, () => {
     assert.match(await row.textContent(), /1\.8 m/);
     await shot(p, "history-1280x800");
     await p.getByRole("button", { name: /Final RMS/ }).click();
+    assert.equal(await p.getByRole("columnheader", { name: /Final RMS/ }).getAttribute("aria-sort"), "descending");
+    await p.getByRole("button", { name: /Final RMS/ }).click();
+    assert.equal(await p.getByRole("columnheader", { name: /Final RMS/ }).getAttribute("aria-sort"), "ascending");
     await row.getByRole("link").click();
     await p.getByText(/d_xy RMS per pass, by cut/).waitFor();
     await p.getByText(/Orientation RMS per pass, by cut/).waitFor();
@@ -162,7 +175,8 @@ describe("operator view", { concurrency: false }, () => {
 describe("viewer", () => {
   test("finds every command disabled, saying why, and Emergency stop enabled", { timeout: T }, async () => {
     const token = service.token("viewer");
-    const p = await page({ width: 1024, height: 768 });
+    // A tablet in the cab: touch, 1024×768.
+    const p = await page({ width: 1024, height: 768 }, { hasTouch: true, isMobile: false });
     await p.goto(service.base + "/");
     await p.getByLabel("Access token").fill(token);
     await p.getByRole("button", { name: "Sign in" }).click();
@@ -175,7 +189,7 @@ describe("viewer", () => {
     }
     assert.equal(await button(p, "Emergency stop").isEnabled(), true);
     await shot(p, "operator-viewer-1024x768");
-    await button(p, "Emergency stop").click();
+    await button(p, "Emergency stop").tap();
     await waitState(p, "E-STOPPED");
     await p.context().close();
   });
