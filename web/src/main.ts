@@ -123,9 +123,11 @@ export class App {
         <p>Paste the access token printed by <code>excavator serve</code> (or <code>excavator token create</code>).</p>
         <label>Access token <input name="token" type="password" autocomplete="off" required></label>
         <button type="submit">Sign in</button>
-        <p class="message bad" role="alert">${message}</p>
+        <p class="message bad" role="alert"></p>
       </form>`;
     const form = this.main.querySelector("form")!;
+    if (message) form.querySelector(".message")!.textContent = "Sign-in refused: " + message;
+    this.root.classList.add("signed-out");
     form.addEventListener("submit", (e) => {
       e.preventDefault();
       const t = (form.querySelector("input") as HTMLInputElement).value.trim();
@@ -138,6 +140,7 @@ export class App {
       const me = await api<{ name: string; role: Role }>(token, "GET", "/whoami");
       this.token = token;
       storeToken(token);
+      this.root.classList.remove("signed-out");
       this.role = me.role;
       this.name = me.name;
     } catch (e) {
@@ -149,6 +152,7 @@ export class App {
       }
       // The service is down: keep the token and let the stream retry.
       this.token = token;
+      this.root.classList.remove("signed-out");
     }
     this.who.innerHTML = "";
     const role = document.createElement("span");
@@ -227,8 +231,8 @@ export class App {
       unauthorized: "Not signed in",
     };
     this.conn.className = `conn conn-${this.connection}`;
-    this.conn.textContent =
-      words[this.connection] + (this.connection !== "live" && this.connectionDetail ? ` — ${this.connectionDetail}` : "");
+    const detail = this.connection === "live" || this.connection === "unauthorized" ? "" : this.connectionDetail;
+    this.conn.textContent = words[this.connection] + (detail ? ` — ${detail}` : "");
     this.root.classList.toggle("stale", this.connection !== "live");
     this.view?.update?.();
   }
