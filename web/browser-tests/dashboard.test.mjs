@@ -9,6 +9,8 @@ import { browser, Service, shot } from "./harness.mjs";
 const T = 120_000;
 let service;
 let chrome;
+/** Requests the pages made to anything but the service (must stay empty: no CDN). */
+const foreign = [];
 
 before(async () => {
   service = await Service.start(["--sim-speed", "20"]);
@@ -23,6 +25,10 @@ async function page(size = { width: 1280, height: 800 }, options = {}) {
   const context = await chrome.newContext({ viewport: size, ...options });
   const p = await context.newPage();
   p.on("pageerror", (e) => console.error("page error:", e.message));
+  p.on("request", (r) => {
+    const u = new URL(r.url());
+    if (!["blob:", "data:"].includes(u.protocol) && u.host !== new URL(service.base).host) foreign.push(r.url());
+  });
   return p;
 }
 
@@ -202,4 +208,8 @@ describe("viewer", () => {
     await shot(p, "signin-refused-1280x800");
     await p.context().close();
   });
+});
+
+test("no page asked any host but the service", () => {
+  assert.deepEqual(foreign, []);
 });
