@@ -117,9 +117,27 @@ describe("operator view", { concurrency: false }, () => {
     await waitState(p, "idle");
   });
 
+  test("Escape e-stops while a dialog is open, and closes it", { timeout: T }, async () => {
+    await button(p, "Auto trench").click();
+    const dialog = p.getByRole("dialog", { name: "Start the auto trench?" });
+    await dialog.waitFor();
+    await shot(p, "operator-confirm-trench-1280x800");
+    // The e-stop button stays pressable (not covered, not inert) while it is open.
+    await button(p, "Emergency stop").click({ trial: true, timeout: 2000 });
+    await p.keyboard.press("Escape");
+    await waitState(p, "E-STOPPED", 5000);
+    await dialog.waitFor({ state: "hidden" });
+    assert.match(await banner(p).textContent(), /Escape key/);
+    const status = await service.api("GET", "/status");
+    assert.equal(status.body.active, null, "the trench was never started");
+    await button(p, "Reset e-stop").click();
+    await waitState(p, "idle");
+  });
+
   test("a refusal is shown with the service's message", { timeout: T }, async () => {
     await p.getByLabel("Length (m)").fill("999");
     await button(p, "Auto trench").click();
+    await p.getByRole("button", { name: "Start auto trench" }).click();
     await p.getByText(/Refused: length_m must be/).waitFor();
     await p.getByLabel("Length (m)").fill("1.8");
   });
@@ -128,6 +146,7 @@ describe("operator view", { concurrency: false }, () => {
     await p.getByLabel("Pass limit").fill("3");
     await p.getByLabel("Tram (m)").fill("0.9");
     await button(p, "Auto trench").click();
+    await p.getByRole("button", { name: "Start auto trench" }).click();
     await p.getByText(/^Cut 1 of 2/).waitFor({ timeout: 30_000 });
     await p.waitForTimeout(1500);
     await shot(p, "operator-trench-1280x800");

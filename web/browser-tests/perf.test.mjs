@@ -30,6 +30,7 @@ test(`keeps up with ${SECONDS} s of 25 Hz telemetry`, { timeout: (SECONDS + 120)
   await p.getByRole("button", { name: "Reset e-stop", exact: true }).click();
   await p.waitForFunction(() => document.querySelector(".banner-label")?.textContent === "idle");
   await p.getByRole("button", { name: "Auto trench", exact: true }).click();
+  await p.getByRole("button", { name: "Start auto trench" }).click();
   await p.waitForFunction(() => document.querySelector(".banner-label")?.textContent === "digging");
   await p.evaluate(() => {
     const w = window;

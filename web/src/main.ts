@@ -98,6 +98,7 @@ export class App {
   }
 
   async estop(how: string): Promise<void> {
+    this.operator?.closeDialogs();
     const token = this.token;
     this.estopNote.textContent = "Emergency stop sent…";
     if (!token) {

@@ -76,6 +76,17 @@ export class OperatorView {
           <button type="button" data-c="reset">Reset e-stop</button>
         </div>
         <p class="message" role="status" aria-live="polite"></p>
+        <dialog class="confirm" aria-labelledby="confirm-title">
+          <form method="dialog">
+            <h2 id="confirm-title">Start the auto trench?</h2>
+            <p class="confirm-text"></p>
+            <p class="muted">The machine trams back between cuts. Escape is the emergency stop here too.</p>
+            <div class="row">
+              <button value="cancel" type="submit">Cancel</button>
+              <button value="go" type="submit" class="primary">Start auto trench</button>
+            </div>
+          </form>
+        </dialog>
       </section>
       <section class="panel progress-panel" aria-label="Trench progress">
         <h2>Trench progress</h2>
@@ -144,9 +155,47 @@ export class OperatorView {
     return Number(this.input(name).value);
   }
 
+  /** The machine travels metres in an auto trench: the operator confirms the plan. */
+  private confirmTrench(controller: string): Promise<boolean> {
+    const d = this.el.querySelector<HTMLDialogElement>("dialog.confirm")!;
+    const length = this.num("length");
+    const tram = this.num("tram");
+    this.el.querySelector(".confirm-text")!.textContent =
+      `${length} m with ${CONTROLLER_NAMES[controller] ?? controller}: cuts ${tram} m apart, each until d_xy RMS < ${this.num("rms")} cm or ${this.num("passes")} passes.`;
+    d.returnValue = "";
+    // Not showModal(): a modal dialog makes the rest of the page inert, and the
+    // Emergency stop button must stay pressable. A scrim below the bar stands in
+    // for the backdrop.
+    const scrim = document.createElement("div");
+    scrim.className = "scrim";
+    document.body.appendChild(scrim);
+    d.show();
+    d.querySelector<HTMLButtonElement>("button[value=cancel]")!.focus();
+    return new Promise((ok) =>
+      d.addEventListener(
+        "close",
+        () => {
+          scrim.remove();
+          ok(d.returnValue === "go");
+        },
+        { once: true },
+      ),
+    );
+  }
+
+  /** Closes the confirmation (an e-stop makes any question moot). */
+  closeDialogs(): void {
+    const d = this.el.querySelector<HTMLDialogElement>("dialog.confirm");
+    if (d?.open) d.close("cancel");
+  }
+
   private async command(c: Control): Promise<void> {
     const token = this.app.token;
     if (!token) return;
+    if (c === "auto-trench") {
+      const sel = this.el.querySelector("select") as HTMLSelectElement;
+      if (!(await this.confirmTrench(sel.value))) return;
+    }
     const controller = (this.el.querySelector("select") as HTMLSelectElement).value || undefined;
     const rms = this.num("rms") / 100;
     const routes: Record<string, [string, unknown, string]> = {
