@@ -7,6 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --locked -p excavator
 if [ "$#" -eq 0 ]; then
+  # The dashboard that `serve` serves from web/dist, built from the committed lock file.
+  (cd web && npm ci --no-audit --no-fund && npm run build)
   set -- serve --listen 127.0.0.1:8080 --db excavator.db
 fi
 exec target/release/excavator "$@"

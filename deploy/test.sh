@@ -50,4 +50,7 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 echo "==> cargo test"
 cargo test --workspace --locked
 
+echo "==> dashboard: type check, Vitest, build, browser tests in headless chromium (web/test.sh)"
+web/test.sh
+
 echo "==> all checks passed"

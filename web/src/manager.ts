@@ -127,7 +127,8 @@ interface TrenchV {
   started_at: string;
   finished_at: string | null;
   cuts: CutV[];
-  rerun_recording?: string | null;
+  /** The Rerun recording's download path (`serve --rerun-save`), when there is one. */
+  recording?: string | null;
 }
 
 export class TrenchDetailView {
@@ -160,7 +161,7 @@ export class TrenchDetailView {
           ${passes.length} passes · ${esc(t.controller)} · target ${cm(t.rms_target_m)}${t.abort_reason ? ` · stopped: ${esc(t.abort_reason)}` : ""}</p>
         <p class="links">
           <button type="button" data-dl="passes">Download passes (CSV)</button>
-          ${t.rerun_recording ? `<a href="${esc(t.rerun_recording)}">Rerun recording</a>` : `<span class="muted">No Rerun recording for this trench</span>`}
+          ${t.recording ? `<button type="button" data-dl="recording">Download Rerun recording (.rrd)</button>` : `<span class="muted">No Rerun recording for this trench (serve --rerun-save DIR)</span>`}
           <a href="/history" data-nav>← All trenches</a>
         </p>
         <p class="message" role="status"></p>
@@ -222,6 +223,11 @@ export class TrenchDetailView {
       document.body.appendChild(a);
       a.click();
       a.remove();
+    });
+    this.el.querySelector<HTMLButtonElement>('button[data-dl="recording"]')?.addEventListener("click", () => {
+      download(this.app.token!, `/trenches/${t.id}/recording.rrd`, `trench-${t.id}.rrd`).catch((e) => {
+        msg.textContent = e instanceof ApiFailure ? e.message : String(e);
+      });
     });
     this.el.querySelectorAll<HTMLButtonElement>("button[data-samples]").forEach((b) =>
       b.addEventListener("click", () => {
