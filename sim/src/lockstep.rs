@@ -353,14 +353,9 @@ pub fn trench(setup: Setup, spec: &TrenchSpec) -> Result<Vec<CutOutcome>, ParamE
     Ok(out)
 }
 
-/// Open-loop identification of eq (3.1) for one joint from ±3 mA command steps (0.5 s
-/// up, 0.5 s down) in free motion at the start of the cut: the valves' small-signal
-/// gain, the quantity the simulator's valve sizing is calibrated to (docs/simulation.md).
-/// Uses ground-truth joint velocity.
-pub fn step_identification(
-    setup: &Setup,
-    joint: control_core::Joint,
-) -> Result<control_core::joint::Identification, ParamError> {
+/// The machine of `setup` at the start of its cut with the ground far below (free
+/// motion), after half a second of neutral valves to come to rest.
+pub fn at_rest_in_free_motion(setup: &Setup) -> Result<Excavator, ParamError> {
     let reference = setup.reference()?;
     let q0 = reference.joints.angles(0);
     let mut machine = Excavator::new(
@@ -374,6 +369,18 @@ pub fn step_identification(
     for _ in 0..50 {
         machine.step([0.0; 3], CONTROL_PERIOD_S);
     }
+    Ok(machine)
+}
+
+/// Open-loop identification of eq (3.1) for one joint from ±3 mA command steps (0.5 s
+/// up, 0.5 s down) in free motion at the start of the cut: the valves' small-signal
+/// gain, the quantity the simulator's valve sizing is calibrated to (docs/simulation.md).
+/// Uses ground-truth joint velocity.
+pub fn step_identification(
+    setup: &Setup,
+    joint: control_core::Joint,
+) -> Result<control_core::joint::Identification, ParamError> {
+    let mut machine = at_rest_in_free_motion(setup)?;
     let j = joint.index();
     let mut command = Vec::with_capacity(100);
     let mut velocity = Vec::with_capacity(100);

@@ -205,19 +205,7 @@ fn largest_kp(plant: &Plant) -> f64 {
 
 /// A machine in free motion (ground far below) at the start of the cut.
 fn free_machine(setup: &Setup) -> Result<(Excavator, [f64; 3]), ParamError> {
-    let reference = setup.reference()?;
-    let q0 = reference.joints.angles(0);
-    let mut machine = Excavator::new(
-        setup.machine,
-        setup.soil.clone(),
-        q0,
-        0.0,
-        setup.cut.surface_y_m - 10.0,
-        setup.seed,
-    )?;
-    for _ in 0..50 {
-        machine.step([0.0; 3], CONTROL_PERIOD_S);
-    }
+    let machine = crate::lockstep::at_rest_in_free_motion(setup)?;
     let hold = machine.measured_rad();
     Ok((machine, hold))
 }

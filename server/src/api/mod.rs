@@ -52,23 +52,7 @@ pub struct AppState {
     pub metrics: Option<metrics_exporter_prometheus::PrometheusHandle>,
 }
 
-/// The latest `scene` and `terrain` stream messages, as sent.
-#[derive(Debug, Default)]
-pub struct SceneCache {
-    pub scene: Option<StreamText>,
-    pub terrain: Option<StreamText>,
-}
-
-impl SceneCache {
-    /// The messages a new client needs to draw the side view, in order.
-    pub fn messages(&self) -> Vec<StreamText> {
-        self.scene
-            .iter()
-            .chain(self.terrain.iter())
-            .cloned()
-            .collect()
-    }
-}
+pub use crate::supervisor::machine::SceneCache;
 
 #[derive(OpenApi)]
 #[openapi(

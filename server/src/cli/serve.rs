@@ -264,7 +264,8 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let geometry = config.pass.geometry;
     let (reports_tx, reports_rx) = mpsc::channel(REPORT_QUEUE_CAPACITY);
     let (live_tx, mut live_rx) = broadcast::channel(LIVE_CAPACITY);
-    let machine = machine::start(kind, config, reports_tx, live_tx).await?;
+    let scene = Arc::new(std::sync::Mutex::new(api::SceneCache::default()));
+    let machine = machine::start(kind, config, reports_tx, live_tx, Arc::clone(&scene)).await?;
     let transport = machine.transport.clone();
     let sim_faults = machine.plc.clone();
 
@@ -289,27 +290,16 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
             (-MAX_TRENCH_LENGTH_M, 1.5)
         },
     });
-    // Live frames to the stream, serialised once; the latest scene and terrain kept
-    // for clients that connect later.
-    let scene = Arc::new(std::sync::Mutex::new(api::SceneCache::default()));
+    // Live frames to the stream, serialised once (the machine thread keeps the latest
+    // scene and terrain for clients that connect later).
     {
         let stream = stream_tx.clone();
-        let scene = Arc::clone(&scene);
         tokio::spawn(async move {
             loop {
                 match live_rx.recv().await {
                     Ok(live) => {
                         let text: excavator::supervisor::actor::StreamText =
                             Arc::from(serde_json::to_string(&live).unwrap_or_default());
-                        if let Ok(mut cache) = scene.lock() {
-                            match live {
-                                machine::Live::Scene(_) => cache.scene = Some(Arc::clone(&text)),
-                                machine::Live::Terrain(_) => {
-                                    cache.terrain = Some(Arc::clone(&text))
-                                }
-                                machine::Live::Telemetry(_) => {}
-                            }
-                        }
                         let _ = stream.send(text);
                     }
                     Err(broadcast::error::RecvError::Lagged(_)) => continue,

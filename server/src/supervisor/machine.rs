@@ -164,6 +164,26 @@ pub enum Live {
     Scene(Arc<SceneView>),
 }
 
+/// The latest `scene` and `terrain` stream messages, as sent: written by the machine
+/// thread itself, so a client that connects later (or a relay that fell behind) always
+/// finds them.
+#[derive(Debug, Default)]
+pub struct SceneCache {
+    pub scene: Option<crate::supervisor::actor::StreamText>,
+    pub terrain: Option<crate::supervisor::actor::StreamText>,
+}
+
+impl SceneCache {
+    /// The messages a new client needs to draw the side view, in order.
+    pub fn messages(&self) -> Vec<crate::supervisor::actor::StreamText> {
+        self.scene
+            .iter()
+            .chain(self.terrain.iter())
+            .cloned()
+            .collect()
+    }
+}
+
 /// How to run the machine.
 #[derive(Clone, Debug)]
 pub enum MachineKind {
@@ -251,6 +271,7 @@ pub async fn start(
     config: RigConfig,
     reports: mpsc::Sender<Report>,
     live: broadcast::Sender<Live>,
+    scene: Arc<std::sync::Mutex<SceneCache>>,
 ) -> anyhow::Result<MachineHandle> {
     let (jobs_tx, jobs_rx) = sync_channel(JOB_QUEUE_CAPACITY);
     let (ready_tx, ready_rx) = oneshot::channel();
@@ -281,6 +302,7 @@ pub async fn start(
                 live,
                 geometry,
                 odometer_m: 0.0,
+                scene: Arc::clone(&scene),
                 ready: Some((ready_tx, started)),
             };
             let result: anyhow::Result<()> = (|| {
@@ -373,6 +395,7 @@ struct Worker {
     live: broadcast::Sender<Live>,
     geometry: ArmGeometry,
     odometer_m: f64,
+    scene: Arc<std::sync::Mutex<SceneCache>>,
     ready: Option<(ReadySender, Started)>,
 }
 
@@ -454,6 +477,20 @@ impl Worker {
         let _ = self.live.send(Live::Telemetry(Arc::new(frame)));
     }
 
+    /// Publishes a scene or terrain message and keeps it as the latest.
+    fn publish_lasting(&self, live: Live) {
+        let text: crate::supervisor::actor::StreamText =
+            Arc::from(serde_json::to_string(&live).unwrap_or_default());
+        if let Ok(mut cache) = self.scene.lock() {
+            match live {
+                Live::Scene(_) => cache.scene = Some(text),
+                Live::Terrain(_) => cache.terrain = Some(text),
+                Live::Telemetry(_) => {}
+            }
+        }
+        let _ = self.live.send(live);
+    }
+
     /// Publishes the scene (desired cut, links) of the runner's cut.
     fn publish_scene<C: Clock>(&self, runner: &PassRunner<C>) {
         let reference = runner.context().reference();
@@ -471,7 +508,7 @@ impl Worker {
                 self.geometry.bucket_m,
             ],
         };
-        let _ = self.live.send(Live::Scene(Arc::new(scene)));
+        self.publish_lasting(Live::Scene(Arc::new(scene)));
     }
 
     /// Publishes the terrain, where the machine knows it.
@@ -481,7 +518,7 @@ impl Worker {
             .and_then(|t| t.terrain_m())
             .filter(|p| !p.is_empty())
         {
-            let _ = self.live.send(Live::Terrain(Arc::new(TerrainView {
+            self.publish_lasting(Live::Terrain(Arc::new(TerrainView {
                 base_x_m: self.odometer_m,
                 points_m,
             })));
