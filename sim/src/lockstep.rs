@@ -315,10 +315,22 @@ pub fn auto_cut(
     target_m: f64,
     max_passes: usize,
 ) -> Result<CutOutcome, ParamError> {
+    auto_cut_observed(sim, target_m, max_passes, &mut |_, _| {})
+}
+
+/// [`auto_cut`], with `on_pass` called after each pass with the machine as the pass
+/// left it (for recordings: its record, truth and terrain).
+pub fn auto_cut_observed(
+    sim: &mut Lockstep,
+    target_m: f64,
+    max_passes: usize,
+    on_pass: &mut dyn FnMut(&Lockstep, &PassOutcome),
+) -> Result<CutOutcome, ParamError> {
     let mut passes = Vec::new();
     let mut reached = false;
     while passes.len() < max_passes {
         let outcome = sim.run_pass()?;
+        on_pass(sim, &outcome);
         let done = outcome.metrics.dxy_rms_m < target_m && !outcome.faulted;
         passes.push(outcome);
         if done {
@@ -336,6 +348,15 @@ pub fn auto_cut(
 
 /// A whole trench: auto cut, tram back, reset ILC, repeat.
 pub fn trench(setup: Setup, spec: &TrenchSpec) -> Result<Vec<CutOutcome>, ParamError> {
+    trench_observed(setup, spec, &mut |_, _, _| {})
+}
+
+/// [`trench`], with `on_pass(cut, machine, outcome)` called after each pass (cut from 0).
+pub fn trench_observed(
+    setup: Setup,
+    spec: &TrenchSpec,
+    on_pass: &mut dyn FnMut(usize, &Lockstep, &PassOutcome),
+) -> Result<Vec<CutOutcome>, ParamError> {
     spec.validate(MAX_TRENCH_LENGTH_M)?;
     let cuts = spec.cuts(setup.cut.length_m);
     let mut sim = Lockstep::new(setup)?;
@@ -344,10 +365,11 @@ pub fn trench(setup: Setup, spec: &TrenchSpec) -> Result<Vec<CutOutcome>, ParamE
         if i > 0 {
             sim.tram(-spec.tram_m)?;
         }
-        out.push(auto_cut(
+        out.push(auto_cut_observed(
             &mut sim,
             spec.rms_target_m,
             spec.max_passes_per_cut,
+            &mut |sim, outcome| on_pass(i, sim, outcome),
         )?);
     }
     Ok(out)

@@ -17,9 +17,13 @@ use excavator::clock::{Clock, RealClock, SimClock};
 use excavator::plc::PlcSummary;
 use excavator::plc::bench::{LoopBenchReport, bench_loop};
 use excavator::plc::{VirtualRig, virtual_setup};
+use excavator::recording::tool::ToolRecording;
 use excavator::rt::replay::replay_file;
 use excavator::rt::sched::RtPolicy;
-use excavator::rt::{LoopFault, PassReport, PassRunner, Rig, RigReport};
+use excavator::rt::{
+    LoopControl, LoopFault, LoopState, PassReport, PassRunner, PlanKind, Rig, RigReport,
+    TickTelemetry,
+};
 use excavator_sim::lockstep::Setup;
 use serde::Serialize;
 
@@ -79,6 +83,10 @@ pub struct RunPassArgs {
     /// virtual PLC.
     #[arg(long)]
     can: Option<String>,
+    /// Write a Rerun recording of every pass to this `.rrd` file (open it with
+    /// `rerun FILE.rrd`).
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun_save: Option<PathBuf>,
     #[command(flatten)]
     machine: MachineArg,
     /// Print JSON (a contract for scripts).
@@ -129,8 +137,16 @@ pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.candump {
         super::check_output_path(path)?;
     }
+    if let Some(path) = &args.rerun_save {
+        super::check_output_path(path)?;
+    }
     let mut setup = Setup::thesis(args.controller, args.seed);
     args.machine.apply(&mut setup)?;
+    let mut recording = match &args.rerun_save {
+        Some(path) => Some(ToolRecording::create(path, setup.machine.geometry)?),
+        None => None,
+    };
+    let recording = &mut recording;
     let (mut config, machine) = virtual_setup(&setup);
     config.candump = args.candump.clone();
     let started = Instant::now();
@@ -143,7 +159,7 @@ pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
             SocketCanBus::open(iface).map_err(|err| anyhow::anyhow!("--can {iface}: {err}"))?;
         config.iface = iface.clone();
         let mut rig = Rig::start(config, RealClock::new()?, bus, None)?;
-        let reports = dig(rig.runner(), args.passes);
+        let reports = dig(rig.runner(), args.passes, recording);
         let report = rig.finish()?;
         return print_run(
             args,
@@ -155,7 +171,7 @@ pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
     match args.sim_speed {
         None => {
             let mut rig = VirtualRig::start(config, machine, RealClock::new()?)?;
-            let reports = dig(rig.runner(), args.passes);
+            let reports = dig(rig.runner(), args.passes, recording);
             let report = rig.finish()?;
             let run = Run::new(
                 report.rig,
@@ -170,7 +186,7 @@ pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
         Some(speed) => {
             let mut rig = VirtualRig::start(config, machine, SimClock::new(speed)?)?;
             rig.set_sim_speed(Some(speed));
-            let reports = dig(rig.runner(), args.passes);
+            let reports = dig(rig.runner(), args.passes, recording);
             let report = rig.finish()?;
             let run = Run::new(
                 report.rig,
@@ -185,17 +201,60 @@ pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
     }
 }
 
-/// Resets the machine and digs up to `passes` passes, stopping at a faulted one.
-fn dig<C: Clock>(runner: &mut PassRunner<C>, passes: usize) -> anyhow::Result<Vec<PassReport>> {
+/// Resets the machine and digs up to `passes` passes, stopping at a faulted one; each
+/// pass goes to `recording` when there is one (and the file is finished at the end).
+fn dig<C: Clock>(
+    runner: &mut PassRunner<C>,
+    passes: usize,
+    recording: &mut Option<ToolRecording>,
+) -> anyhow::Result<Vec<PassReport>> {
     runner.reset().context("resetting the machine")?;
+    let period_s = control_core::CONTROL_PERIOD_S;
+    let terrain = |runner: &PassRunner<C>, rec: &ToolRecording, time_s: f64| {
+        if let Some(points) = runner.ground_truth().and_then(|t| t.terrain_m()) {
+            rec.terrain(&points, time_s, period_s);
+        }
+    };
+    if let Some(rec) = recording.as_mut() {
+        let time_s = runner.latest().map_or(0.0, |t| t.time_us as f64 * 1e-6);
+        rec.cut(0.0, runner.context().reference(), time_s, period_s);
+        terrain(runner, rec, time_s);
+    }
     let mut reports = Vec::with_capacity(passes);
     for _ in 0..passes {
-        let pass = runner.run_pass().context("running the pass")?;
+        // The loop time of the pass's first sample (after the approach).
+        let mut start_s = None;
+        let mut first_sample = |t: &TickTelemetry, _: &LoopControl| {
+            if start_s.is_none()
+                && matches!(
+                    t.state,
+                    LoopState::Running {
+                        kind: PlanKind::Pass,
+                        ..
+                    }
+                )
+            {
+                start_s = Some(t.time_us as f64 * 1e-6);
+            }
+        };
+        let pass = runner
+            .run_pass_observed(Some(&mut first_sample))
+            .context("running the pass")?;
+        if let (Some(rec), Some(record), Some(start_s)) =
+            (recording.as_mut(), runner.last_record(), start_s)
+        {
+            rec.pass(start_s, record, &pass.outcome.metrics);
+            let end_s = start_s + record.len() as f64 * period_s;
+            terrain(runner, rec, end_s);
+        }
         let faulted = pass.outcome.faulted;
         reports.push(pass);
         if faulted {
             break;
         }
+    }
+    if let Some(rec) = recording.take() {
+        super::print_recorded(&rec.finish()?);
     }
     Ok(reports)
 }

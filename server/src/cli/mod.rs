@@ -94,6 +94,15 @@ pub(crate) fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Says where a Rerun recording went, on stderr (stdout may be a JSON contract).
+pub(crate) fn print_recorded(path: &std::path::Path) {
+    eprintln!(
+        "Rerun recording written to {} (open it with `rerun {}`)",
+        path.display(),
+        path.display()
+    );
+}
+
 /// Refuse an output path whose directory does not exist, before any work is done.
 pub(crate) fn check_output_path(path: &std::path::Path) -> anyhow::Result<()> {
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty());

@@ -11,9 +11,11 @@ use control_core::controller::{ControllerKind, UnknownController};
 use control_core::joint::Joint;
 use control_core::profile::MachineProfile;
 use excavator::profile::{DEFAULT_MACHINE, load_machine};
+use excavator::recording::tool::ToolRecording;
 use excavator_sim::experiments::{CompareJson, compare, identify_joints, oracle};
 use excavator_sim::lockstep::{
-    Lockstep, MAX_PASSES_PER_CUT, MAX_TRENCH_LENGTH_M, PassOutcome, Setup, TrenchSpec, trench,
+    Lockstep, MAX_PASSES_PER_CUT, MAX_TRENCH_LENGTH_M, PassOutcome, Setup, TrenchSpec,
+    trench_observed,
 };
 use excavator_sim::soil::{SOIL_PRESETS, SoilSpec};
 use serde::Serialize;
@@ -156,9 +158,73 @@ pub struct SimArgs {
     rms_target_m: f64,
     #[arg(long, default_value_t = 12)]
     max_passes_per_cut: usize,
+    /// Write a Rerun recording of every pass to this `.rrd` file (open it with
+    /// `rerun FILE.rrd`).
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun_save: Option<PathBuf>,
     /// Print JSON (a contract for scripts).
     #[arg(long)]
     json: bool,
+}
+
+/// Terrain points in a recording, every this many columns of the ground (5 cm).
+const RECORDED_TERRAIN_STRIDE: usize = 5;
+
+/// A Rerun recording of a lockstep run (`sim --rerun-save`).
+struct SimRecording {
+    file: ToolRecording,
+    /// The cut the machine digs, from 0 (a trench has several).
+    cut: Option<usize>,
+}
+
+impl SimRecording {
+    fn create(path: &Path, sim_setup: &Setup) -> anyhow::Result<Self> {
+        Ok(Self {
+            file: ToolRecording::create(path, sim_setup.machine.geometry)?,
+            cut: None,
+        })
+    }
+
+    fn terrain(&self, sim: &Lockstep) {
+        let m = sim.machine();
+        let points: Vec<[f64; 2]> = m
+            .ground()
+            .profile()
+            .step_by(RECORDED_TERRAIN_STRIDE)
+            .map(|(x, h)| [x, h])
+            .collect();
+        self.file.terrain(&points, m.time_s(), CONTROL_PERIOD_S);
+    }
+
+    /// After each pass of cut `cut` (from 0).
+    fn pass(&mut self, cut: usize, sim: &Lockstep, outcome: &PassOutcome) {
+        let Some(record) = sim.last_record() else {
+            return;
+        };
+        let Some(first) = sim.last_truth().first() else {
+            return;
+        };
+        // The record's sample k was measured before the machine's step k; the truth
+        // was taken after it.
+        let start_s = first.time_s - CONTROL_PERIOD_S;
+        if self.cut != Some(cut) {
+            self.cut = Some(cut);
+            let base_x_m = sim.machine().base_x_m();
+            self.file
+                .cut(base_x_m, sim.reference(), start_s, CONTROL_PERIOD_S);
+            self.file.event(
+                &format!("cut {} at x = {base_x_m:.2} m", cut + 1),
+                start_s,
+                CONTROL_PERIOD_S,
+            );
+        }
+        self.file.pass(start_s, record, &outcome.metrics);
+        self.terrain(sim);
+    }
+
+    fn finish(self) -> anyhow::Result<PathBuf> {
+        Ok(self.file.finish()?)
+    }
 }
 
 #[derive(Debug, Serialize)]
@@ -231,6 +297,13 @@ struct TrenchJson {
 
 pub fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     let setup = args.soil.setup(args.controller, args.seed)?;
+    if let Some(path) = &args.rerun_save {
+        super::check_output_path(path)?;
+    }
+    let mut recording = match &args.rerun_save {
+        Some(path) => Some(SimRecording::create(path, &setup)?),
+        None => None,
+    };
     let started = Instant::now();
     if args.trench {
         let spec = TrenchSpec {
@@ -241,7 +314,14 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         };
         spec.validate(MAX_TRENCH_LENGTH_M)
             .context("invalid trench")?;
-        let cuts = trench(setup, &spec)?;
+        let cuts = trench_observed(setup, &spec, &mut |cut, sim, outcome| {
+            if let Some(r) = recording.as_mut() {
+                r.pass(cut, sim, outcome);
+            }
+        })?;
+        if let Some(r) = recording {
+            super::print_recorded(&r.finish()?);
+        }
         let total_passes = cuts.iter().map(|c| c.passes.len()).sum();
         let sim_time_s = cuts
             .iter()
@@ -297,9 +377,19 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     } else {
         Lockstep::new(setup)?
     };
+    if let Some(r) = &recording {
+        r.terrain(&sim);
+    }
     let mut passes = Vec::with_capacity(args.passes);
     for i in 0..args.passes {
-        passes.push(PassJson::new(i + 1, &sim.run_pass()?));
+        let outcome = sim.run_pass()?;
+        if let Some(r) = recording.as_mut() {
+            r.pass(0, &sim, &outcome);
+        }
+        passes.push(PassJson::new(i + 1, &outcome));
+    }
+    if let Some(r) = recording {
+        super::print_recorded(&r.finish()?);
     }
     let out = SimJson {
         controller: args.controller.to_string(),

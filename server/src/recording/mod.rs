@@ -6,13 +6,16 @@
 //! API never wait for it.
 //!
 //! What is logged, in the world frame along the trench line (x forward, y up, m):
-//! `arm` (the links), `tip`, `terrain`, `cut/desired`, `passes/{id}/tip` (each pass's
-//! bucket-tip trace); per joint `joints/{boom,stick,bucket}/{reference,measured}` (rad),
-//! `…/command` with `…/limit_max`, `…/limit_min` (mA), `…/dob`, `…/ilc` (mA); per pass
+//! `arm/{boom,stick,bucket}` (the links), `tip`, `terrain`, `cut/desired`,
+//! `passes/{id}/tip` (each pass's bucket-tip trace); per joint
+//! `joints/{boom,stick,bucket}/{reference,measured}` (rad), `…/command` with
+//! `…/limit_max`, `…/limit_min` (mA), `…/dob`, `…/ilc` (mA); per pass
 //! `metrics/dxy_rms_m`, `metrics/theta_rms_rad` on the `pass` timeline; `events` as
-//! text logs. Timelines: `machine_time`, `tick`, `pass`. With `--rerun-save DIR`, each
-//! trench (and each lone auto cut or dig pass) is its own `.rrd` file:
-//! `DIR/trench-{id}.rrd`, `cut-{id}.rrd`, `pass-{id}.rrd`.
+//! text logs. Timelines: `machine_time`, `tick`, `pass` ([`side_view`] names them all,
+//! for the tools' recordings too). With `--rerun-save DIR`, each trench (and each lone
+//! auto cut or dig pass) is its own `.rrd` file: `DIR/trench-{id}.rrd`, `cut-{id}.rrd`,
+//! `pass-{id}.rrd`, each written as `….rrd.part` and renamed when complete (a file the
+//! API serves always has its footer).
 
 use std::path::{Path, PathBuf};
 
@@ -21,7 +24,10 @@ use tokio::sync::broadcast;
 
 use crate::supervisor::actor::StreamText;
 
-const JOINTS: [&str; 3] = ["boom", "stick", "bucket"];
+pub mod side_view;
+pub mod tool;
+
+use side_view::{self as view, JOINTS, JointTick};
 
 /// Where recordings go.
 #[derive(Clone, Debug, Default)]
@@ -35,6 +41,13 @@ pub struct RecordingConfig {
 /// The file a trench's recording is written to.
 pub fn trench_file(dir: &Path, trench_id: i64) -> PathBuf {
     dir.join(format!("trench-{trench_id}.rrd"))
+}
+
+/// Where a recording is written until it is complete.
+fn part_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".part");
+    PathBuf::from(name)
 }
 
 /// Starts the recorder thread on `stream`; `None` when nothing is asked.
@@ -70,13 +83,16 @@ struct Recorder {
     file: Option<rerun::RecordingStream>,
     /// What the current file is for: ("trench" | "cut" | "pass", id).
     file_for: Option<(&'static str, i64)>,
+    /// Where the current file goes once complete (it is written as `….rrd.part`, so the
+    /// API never serves a recording without its footer).
+    file_path: Option<PathBuf>,
     base_x_m: f64,
     cut_desired_m: Vec<[f64; 2]>,
     /// The pass whose tip trace is being collected.
     current_pass: Option<i64>,
     /// Tip traces of passes not announced finished yet (the announcement follows the
     /// commit, so the next pass may already run): a few at most.
-    traces: std::collections::BTreeMap<i64, Vec<[f32; 2]>>,
+    traces: std::collections::BTreeMap<i64, Vec<[f64; 2]>>,
     skipped: u64,
 }
 
@@ -87,6 +103,7 @@ impl Recorder {
             save_dir,
             file: None,
             file_for: None,
+            file_path: None,
             base_x_m: 0.0,
             cut_desired_m: Vec::new(),
             current_pass: None,
@@ -132,10 +149,12 @@ impl Recorder {
             return;
         };
         self.close_file();
-        match rerun::RecordingStreamBuilder::new("excavator").save(&path) {
+        let part = part_path(&path);
+        match rerun::RecordingStreamBuilder::new("excavator").save(&part) {
             Ok(stream) => {
                 self.file = Some(stream);
                 self.file_for = Some((what, id));
+                self.file_path = Some(path);
                 self.log_scene();
             }
             Err(err) => {
@@ -145,31 +164,35 @@ impl Recorder {
     }
 
     fn close_file(&mut self) {
-        if let Some(file) = self.file.take()
-            && let Err(err) = file.flush_blocking()
-        {
-            tracing::error!(%err, "flushing the Rerun recording");
+        if let Some(file) = self.file.take() {
+            if let Err(err) = file.flush_blocking() {
+                tracing::error!(%err, "flushing the Rerun recording");
+            }
+            // The last handle: the file sink writes the footer and closes the file.
+            drop(file);
+            if let Some(path) = self.file_path.take()
+                && let Err(err) = std::fs::rename(part_path(&path), &path)
+            {
+                tracing::error!(%err, path = %path.display(), "cannot finish the Rerun recording");
+            }
         }
         self.file_for = None;
     }
 
-    fn world(&self, p: [f64; 2]) -> [f32; 2] {
-        [(p[0] + self.base_x_m) as f32, p[1] as f32]
-    }
-
     fn log_scene(&self) {
-        if self.cut_desired_m.is_empty() {
-            return;
-        }
-        let desired: Vec<[f32; 2]> = self.cut_desired_m.iter().map(|p| self.world(*p)).collect();
+        let desired: Vec<[f64; 2]> = self
+            .cut_desired_m
+            .iter()
+            .map(|p| [p[0] + self.base_x_m, p[1]])
+            .collect();
         for s in self.streams() {
-            let _ = s.log("cut/desired", &rerun::LineStrips2D::new([desired.clone()]));
+            view::log_profile(s, view::CUT_DESIRED, &desired);
         }
     }
 
     fn event(&self, text: &str) {
         for s in self.streams() {
-            let _ = s.log("events", &rerun::TextLog::new(text.to_owned()));
+            view::log_event(s, text);
         }
     }
 
@@ -188,17 +211,12 @@ impl Recorder {
                 if let Some(b) = v["base_x_m"].as_f64() {
                     self.base_x_m = b;
                 }
-                let points: Vec<[f32; 2]> = v["points_m"]
+                let points: Vec<[f64; 2]> = v["points_m"]
                     .as_array()
-                    .map(|a| {
-                        a.iter()
-                            .filter_map(f)
-                            .map(|p| [p[0] as f32, p[1] as f32])
-                            .collect()
-                    })
+                    .map(|a| a.iter().filter_map(f).collect())
                     .unwrap_or_default();
                 for s in self.streams() {
-                    let _ = s.log("terrain", &rerun::LineStrips2D::new([points.clone()]));
+                    view::log_profile(s, view::TERRAIN, &points);
                 }
                 self.log_scene();
             }
@@ -229,19 +247,14 @@ impl Recorder {
                     self.current_pass = None;
                 }
                 for s in self.streams() {
-                    s.set_time_sequence("pass", id);
-                    if !trace.is_empty() {
-                        let _ = s.log(
-                            format!("passes/{id}/tip"),
-                            &rerun::LineStrips2D::new([trace.clone()]),
-                        );
-                    }
-                    if let Some(d) = p["dxy_rms_m"].as_f64() {
-                        let _ = s.log("metrics/dxy_rms_m", &rerun::Scalars::new([d]));
-                    }
-                    if let Some(t) = p["theta_rms_rad"].as_f64() {
-                        let _ = s.log("metrics/theta_rms_rad", &rerun::Scalars::new([t]));
-                    }
+                    view::log_pass(
+                        s,
+                        id,
+                        &trace,
+                        p["dxy_rms_m"].as_f64(),
+                        p["theta_rms_rad"].as_f64(),
+                    );
+                    s.disable_timeline(view::PASS);
                 }
                 self.event(&format!(
                     "pass {id} {}: d_xy RMS {:.3} m",
@@ -289,56 +302,39 @@ impl Recorder {
             return;
         };
         let odometer = v["odometer_m"].as_f64().unwrap_or(self.base_x_m);
-        let arm: Vec<[f32; 2]> = v["arm_m"]
-            .as_array()
-            .map(|a| {
-                a.iter()
-                    .filter_map(|p| {
-                        Some([
-                            (p.get(0)?.as_f64()? + odometer) as f32,
-                            p.get(1)?.as_f64()? as f32,
-                        ])
-                    })
-                    .collect()
-            })
-            .unwrap_or_default();
-        let tip = arm.last().copied();
-        if let (Some(tip), Some(id), Some(_)) = (tip, self.current_pass, v["sample"].as_u64())
+        let point = |p: &Value| -> Option<[f64; 2]> {
+            Some([p.get(0)?.as_f64()? + odometer, p.get(1)?.as_f64()?])
+        };
+        let arm: Option<[[f64; 2]; 4]> = v["arm_m"].as_array().and_then(|a| {
+            let points: Vec<[f64; 2]> = a.iter().filter_map(point).collect();
+            points.try_into().ok()
+        });
+        if let (Some(arm), Some(id), Some(_)) = (arm, self.current_pass, v["sample"].as_u64())
             && let Some(trace) = self.traces.get_mut(&id)
         {
-            trace.push(tip);
+            trace.push(arm[3]);
         }
         let joints = v["joints"].as_array().cloned().unwrap_or_default();
-        for s in self.streams() {
-            s.set_duration_secs("machine_time", time_s);
-            s.set_time_sequence("tick", tick);
-            if !arm.is_empty() {
-                let _ = s.log("arm", &rerun::LineStrips2D::new([arm.clone()]));
-            }
-            if let Some(tip) = tip {
-                let _ = s.log("tip", &rerun::Points2D::new([tip]));
-            }
-            for (name, j) in JOINTS.iter().zip(&joints) {
-                for (key, entity) in [
-                    ("reference_rad", "reference"),
-                    ("measured_rad", "measured"),
-                    ("command_ma", "command"),
-                    ("dob_ma", "dob"),
-                    ("ilc_ma", "ilc"),
-                ] {
-                    if let Some(x) = j[key].as_f64() {
-                        let _ = s.log(format!("joints/{name}/{entity}"), &rerun::Scalars::new([x]));
-                    }
+        let joints: Option<[JointTick; 3]> = (joints.len() == JOINTS.len()).then(|| {
+            std::array::from_fn(|k| {
+                let x = |key: &str| joints[k][key].as_f64().unwrap_or(f64::NAN);
+                JointTick {
+                    reference_rad: x("reference_rad"),
+                    measured_rad: x("measured_rad"),
+                    command_ma: x("command_ma"),
+                    dob_ma: x("dob_ma"),
+                    ilc_ma: x("ilc_ma"),
                 }
-                let limit = control_core::VALVE_LIMIT_MA;
-                let _ = s.log(
-                    format!("joints/{name}/limit_max"),
-                    &rerun::Scalars::new([limit]),
-                );
-                let _ = s.log(
-                    format!("joints/{name}/limit_min"),
-                    &rerun::Scalars::new([-limit]),
-                );
+            })
+        });
+        for s in self.streams() {
+            s.set_duration_secs(view::MACHINE_TIME, time_s);
+            s.set_time_sequence(view::TICK, tick);
+            if let Some(arm) = &arm {
+                view::log_arm(s, arm);
+            }
+            if let Some(joints) = &joints {
+                view::log_joints(s, joints);
             }
         }
     }
