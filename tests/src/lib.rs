@@ -63,7 +63,8 @@ pub struct Server {
 
 impl Server {
     /// Starts the service on a fresh or existing database `db`, at `--sim-speed 0`
-    /// unless `extra` says otherwise.
+    /// unless `extra` says otherwise, and with `--no-presence` unless `extra` gives
+    /// `--presence-timeout-s`.
     pub async fn start(db: &Path, extra: &[&str]) -> anyhow::Result<Self> {
         Self::start_binary(&binary(), db, extra).await
     }
@@ -81,6 +82,11 @@ impl Server {
         let real = extra.windows(2).any(|w| w == ["--sim-speed", "real"]);
         if !extra.contains(&"--sim-speed") {
             args.extend(["--sim-speed".into(), "0".into()]);
+        }
+        // Operator presence is off unless a test asks for it with a timeout: programs
+        // drive these servers, not an operator at a dashboard.
+        if !extra.contains(&"--presence-timeout-s") {
+            args.push("--no-presence".into());
         }
         let mut skip = false;
         for (i, a) in extra.iter().enumerate() {

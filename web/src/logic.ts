@@ -25,6 +25,8 @@ export interface Status {
   reset_pending: boolean;
   position_m?: number;
   alarms?: { code: string; message: string; since: string }[];
+  /** Operator presence (supervised autonomy); absent from older services. */
+  presence?: { required: boolean; present: boolean; timeout_s: number };
 }
 
 export interface Banner {
@@ -35,6 +37,15 @@ export interface Banner {
 
 /** The state banner: the state's name as an operator says it, and why. */
 export function bannerFor(status: Status | null, connection: Connection): Banner {
+  const b = bannerForState(status, connection);
+  // Never silently: a service that runs autonomy without an operator says so.
+  if (connection === "live" && status?.presence && !status.presence.required) {
+    b.reason = (b.reason ? b.reason + " · " : "") + "operator presence check OFF";
+  }
+  return b;
+}
+
+function bannerForState(status: Status | null, connection: Connection): Banner {
   if (connection !== "live" || status === null) {
     return {
       label: "state unknown",
@@ -60,6 +71,12 @@ export function bannerFor(status: Status | null, connection: Connection): Banner
       return { label: "tramming", reason: activityText(status.active), tone: "busy" };
     case "idle":
       return { label: "idle", reason: "ready for a command", tone: "ok" };
+    case "paused":
+      return {
+        label: "PAUSED",
+        reason: `${activityText(status.active)} stopped in neutral: no operator was present. Resume, stop or abort it`,
+        tone: "fault",
+      };
     default:
       return { label: status.state, reason: "", tone: "unknown" };
   }
@@ -92,8 +109,21 @@ export type Control =
   | "auto-trench"
   | "stop"
   | "abort"
+  | "resume"
   | "reset"
   | "estop";
+
+/** What the commands panel says of operator presence. */
+export function presenceText(status: Status | null, role: Role | null): string {
+  const p = status?.presence;
+  if (!p) return "";
+  if (!p.required)
+    return "Operator presence check is OFF (--no-presence): auto cuts and trenches run without anyone watching.";
+  const who = role === "operator" || role === "manager" ? "this dashboard sends your presence" : "viewers do not count as presence";
+  return p.present
+    ? `Operator present (${who}); an auto cut or trench pauses after ${p.timeout_s} s without one.`
+    : `No operator present (${who}): auto cuts and trenches wait for one.`;
+}
 
 export interface Enablement {
   enabled: boolean;
@@ -121,21 +151,27 @@ export function enablement(
     return { enabled: false, why: "No connection to the machine" };
   const s = status.state;
   const busy = s === "digging" || s === "tramming";
+  const paused = s === "paused";
   switch (control) {
     case "dig-pass":
     case "auto-cut":
     case "auto-trench":
       if (s === "estopped") return { enabled: false, why: "E-stop is latched: reset it first" };
       if (s === "fault") return { enabled: false, why: "The machine is in fault: reset it first" };
+      if (paused) return { enabled: false, why: "An auto cut or trench is paused: resume, stop or abort it first" };
       if (busy) return { enabled: false, why: "The machine is busy: stop or abort first" };
       if (status.reset_pending) return { enabled: false, why: "A reset is being handled" };
       return { enabled: true, why: "" };
     case "stop":
+      if (paused) return { enabled: true, why: "" };
       if (!busy || !status.active) return { enabled: false, why: "Nothing is running" };
       if (status.active.kind === "tram") return { enabled: false, why: "A tram cannot stop after a pass: abort it" };
       return { enabled: true, why: "" };
     case "abort":
-      if (!busy) return { enabled: false, why: "Nothing is running" };
+      if (!busy && !paused) return { enabled: false, why: "Nothing is running" };
+      return { enabled: true, why: "" };
+    case "resume":
+      if (!paused) return { enabled: false, why: "Nothing is paused" };
       return { enabled: true, why: "" };
     case "reset":
       if (s !== "estopped" && s !== "fault") return { enabled: false, why: "Nothing to reset: the e-stop is not latched" };

@@ -185,6 +185,7 @@ export class App {
       onConnection: (c, d) => this.setConnection(c, d),
       onMessage: (m) => this.onMessage(m),
     });
+    this.stream.sendHeartbeat = this.role === "operator" || this.role === "manager";
     this.stream.start();
     this.route();
   }

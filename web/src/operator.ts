@@ -4,7 +4,7 @@
 
 import { api, ApiFailure } from "./api";
 import { JointChart, RmsBars } from "./charts";
-import { enablement, progressText, type Control } from "./logic";
+import { enablement, presenceText, progressText, type Control } from "./logic";
 import { SideView } from "./sideview";
 import type { App } from "./main";
 
@@ -54,6 +54,7 @@ export class OperatorView {
       <section class="panel commands" aria-label="Commands">
         <h2>Commands</h2>
         <p class="why" aria-live="polite"></p>
+        <p class="presence" aria-live="polite"></p>
         <label>Controller <select name="controller"></select></label>
         <div class="row">
           <button type="button" data-c="dig-pass">Dig pass</button>
@@ -73,6 +74,7 @@ export class OperatorView {
         <div class="row">
           <button type="button" data-c="stop">Stop after pass</button>
           <button type="button" data-c="abort">Abort</button>
+          <button type="button" data-c="resume">Resume</button>
           <button type="button" data-c="reset">Reset e-stop</button>
         </div>
         <p class="message" role="status" aria-live="polite"></p>
@@ -208,6 +210,7 @@ export class OperatorView {
       ],
       stop: ["/commands/stop", undefined, "Will stop after this pass"],
       abort: ["/commands/abort", undefined, "Aborted"],
+      resume: ["/commands/resume", undefined, "Resumed"],
       reset: ["/estop/reset", undefined, "E-stop reset"],
     };
     const [path, body, ok] = routes[c];
@@ -248,6 +251,10 @@ export class OperatorView {
     const why = this.el.querySelector(".why")!;
     const text = idle.enabled ? "" : idle.why;
     if (why.textContent !== text) why.textContent = text;
+    const presence = this.el.querySelector(".presence")!;
+    const ptext = presenceText(this.app.status, this.app.role);
+    if (presence.textContent !== ptext) presence.textContent = ptext;
+    presence.classList.toggle("bad", !!this.app.status?.presence && !this.app.status.presence.required);
     const a = this.app.status?.active ?? null;
     if (a?.kind === "trench" && a.tram_m) this.lastTramM = a.tram_m;
     this.progress.textContent = progressText(a, this.lastTramM);

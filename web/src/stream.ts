@@ -19,8 +19,11 @@ export class Stream {
   private watchdog: number | undefined;
   private lastMessageAt = 0;
   private closed = false;
+  private heartbeatTimer: number | undefined;
   reconnects = 0;
   messages = 0;
+  /** Send the operator's heartbeat (operators and managers; viewers' would not count). */
+  sendHeartbeat = false;
 
   constructor(private token: string, private h: StreamHandlers, private quietMs = 3000) {}
 
@@ -28,12 +31,21 @@ export class Stream {
     this.closed = false;
     this.connect();
     this.watchdog = window.setInterval(() => this.checkQuiet(), 500);
+    // Operator presence: auto cuts and trenches pause without it (3 s by default).
+    this.heartbeatTimer = window.setInterval(() => this.heartbeat(), 1000);
+  }
+
+  private heartbeat(): void {
+    if (this.sendHeartbeat && this.ws && this.ws.readyState === WebSocket.OPEN) {
+      this.ws.send('{"type":"heartbeat"}');
+    }
   }
 
   stop(): void {
     this.closed = true;
     window.clearTimeout(this.timer);
     window.clearInterval(this.watchdog);
+    window.clearInterval(this.heartbeatTimer);
     this.ws?.close();
     this.ws = null;
   }
@@ -56,6 +68,7 @@ export class Stream {
       if (this.attempt > 0) this.reconnects++;
       this.attempt = 0;
       this.lastMessageAt = performance.now();
+      this.heartbeat();
       this.h.onOpen();
       this.h.onConnection("live", "live");
     };

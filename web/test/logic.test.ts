@@ -8,6 +8,7 @@ import {
   enablement,
   fit,
   parseCsv,
+  presenceText,
   progressText,
   refusalText,
   sortTrenches,
@@ -25,7 +26,7 @@ const status = (state: string, extra: Partial<Status> = {}): Status => ({
   reset_pending: false,
   ...extra,
 });
-const COMMANDS: Control[] = ["dig-pass", "auto-cut", "auto-trench", "stop", "abort", "reset"];
+const COMMANDS: Control[] = ["dig-pass", "auto-cut", "auto-trench", "stop", "abort", "resume", "reset"];
 
 describe("banner", () => {
   it("names each state as the operator expects, with the reason", () => {
@@ -80,8 +81,31 @@ describe("enablement", () => {
       "auto-trench",
     ]);
   });
+  it("paused for want of an operator: resume, stop or abort, nothing new", () => {
+    const s = status("paused", { active: { kind: "trench", id: 2, cut_index: 1, cuts_total: 3 } });
+    expect(COMMANDS.filter((c) => enablement(c, "operator", s, "live").enabled)).toEqual(["stop", "abort", "resume"]);
+    expect(enablement("auto-trench", "operator", s, "live").why).toMatch(/paused/);
+    expect(enablement("resume", "viewer", s, "live").enabled).toBe(false);
+  });
   it("offline: no command but the e-stop", () => {
     for (const c of COMMANDS) expect(enablement(c, "operator", null, "offline")).toMatchObject({ enabled: false, why: "No connection to the machine" });
+  });
+});
+
+describe("operator presence", () => {
+  const presence = (required: boolean, present: boolean) => ({ presence: { required, present, timeout_s: 3 } });
+  it("the banner says PAUSED and why, and says so when the presence check is off", () => {
+    const b = bannerFor(status("paused", { active: { kind: "trench", id: 4, cut_index: 2, cuts_total: 3 } }), "live");
+    expect(b.label).toBe("PAUSED");
+    expect(b.reason).toMatch(/auto trench 4.*no operator was present.*Resume/);
+    expect(bannerFor(status("idle", presence(false, false)), "live").reason).toMatch(/presence check OFF/);
+    expect(bannerFor(status("idle", presence(true, true)), "live").reason).not.toMatch(/OFF/);
+  });
+  it("the commands panel says whether an operator is present and that viewers do not count", () => {
+    expect(presenceText(status("idle", presence(true, true)), "operator")).toMatch(/^Operator present.*pauses after 3 s/);
+    expect(presenceText(status("idle", presence(true, false)), "viewer")).toMatch(/No operator present.*viewers do not count/);
+    expect(presenceText(status("idle", presence(false, false)), "operator")).toMatch(/OFF/);
+    expect(presenceText(status("idle"), "operator")).toBe("");
   });
 });
 

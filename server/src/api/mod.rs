@@ -93,6 +93,7 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .routes(routes!(routes::tram))
         .routes(routes!(routes::stop))
         .routes(routes!(routes::abort))
+        .routes(routes!(routes::resume))
         .routes(routes!(routes::estop))
         .routes(routes!(routes::estop_reset))
         .routes(routes!(routes::trenches))

@@ -403,6 +403,20 @@ pub async fn abort(
     Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: true, id })))
 }
 
+/// Resume an auto cut or trench paused for want of an operator (presence lost): the
+/// next pass of its cut, or the rest of its tram. Needs an operator present.
+#[utoipa::path(post, path = "/api/v1/commands/resume", tag = "commands", security(("bearer" = [])),
+    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody)))]
+pub async fn resume(
+    State(app): State<AppState>,
+    ConnectInfo(peer): ConnectInfo<SocketAddr>,
+    Require(identity, _): Require<Operator>,
+    _body: MaybeJson<Empty>,
+) -> Result<(StatusCode, Json<Accepted>), ApiError> {
+    let id = run(&app, Command::Resume, who(&identity, peer)).await?;
+    Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: true, id })))
+}
+
 /// An empty object (no fields allowed).
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]

@@ -4,6 +4,11 @@
 //! client that falls behind the ring, or takes longer than a second to accept a
 //! message, is dropped — never waited for (SERVICE.md).
 //!
+//! Clients send `{"type": "heartbeat"}` (the dashboard every second): from an operator
+//! or manager token it is the operator's presence that auto cuts and trenches need
+//! (supervised autonomy); a viewer's does not count. Anything else a client sends is
+//! ignored.
+//!
 //! Programs authenticate with `Authorization: Bearer TOKEN`; browsers, which cannot
 //! set that header on a WebSocket, with `?token=TOKEN`. The Origin, when sent, must be
 //! the service's own (or one configured with `--allow-origin`).
@@ -20,6 +25,7 @@ use tokio::sync::broadcast::error::RecvError;
 use super::AppState;
 use super::auth::{Require, Viewer};
 use super::error::ApiError;
+use crate::store::Role;
 
 /// A message not accepted by a client within this is a slow client: dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(1);
@@ -54,7 +60,7 @@ fn origin_allowed(app: &AppState, headers: &HeaderMap) -> bool {
         (status = 401, body = super::error::ErrorBody), (status = 403, body = super::error::ErrorBody)))]
 pub async fn stream(
     State(app): State<AppState>,
-    _: Require<Viewer>,
+    Require(identity, _): Require<Viewer>,
     headers: HeaderMap,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
@@ -66,10 +72,21 @@ pub async fn stream(
     let ws = ws.map_err(|e| {
         ApiError::invalid_query(format!("not a WebSocket request: {}", e.body_text()))
     })?;
-    Ok(ws.on_upgrade(move |socket| client(app, socket)))
+    let counts_as_presence = identity.role >= Role::Operator;
+    Ok(ws.on_upgrade(move |socket| client(app, socket, counts_as_presence)))
 }
 
-async fn client(app: AppState, mut socket: WebSocket) {
+/// A client's message is a heartbeat.
+fn is_heartbeat(text: &str) -> bool {
+    #[derive(serde::Deserialize)]
+    struct Incoming<'a> {
+        #[serde(rename = "type", borrow)]
+        kind: &'a str,
+    }
+    serde_json::from_str::<Incoming<'_>>(text).is_ok_and(|m| m.kind == "heartbeat")
+}
+
+async fn client(app: AppState, mut socket: WebSocket, counts_as_presence: bool) {
     let mut rx = app.stream.subscribe();
     app.stream_stats.clients.fetch_add(1, Ordering::Relaxed);
     // The state first, so a client never shows an empty screen as live.
@@ -117,6 +134,11 @@ async fn client(app: AppState, mut socket: WebSocket) {
             },
             incoming = socket.recv() => match incoming {
                 Some(Ok(Message::Close(_))) | None | Some(Err(_)) => ok = false,
+                Some(Ok(Message::Text(text))) => {
+                    if counts_as_presence && is_heartbeat(text.as_str()) {
+                        app.supervisor.operator_heartbeat();
+                    }
+                }
                 Some(Ok(_)) => {}
             },
         }

@@ -5,6 +5,7 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
@@ -14,6 +15,7 @@ use excavator::plc::VirtualMachine;
 use excavator::store::{Alarms, Role, Store, Writer};
 use excavator::supervisor::actor::{self, SupervisorParts};
 use excavator::supervisor::machine::{self, LIVE_CAPACITY, MachineKind, REPORT_QUEUE_CAPACITY};
+use excavator::supervisor::presence::{self, Presence, PresenceConfig};
 use excavator::supervisor::transitions::NextIds;
 use excavator_sim::lockstep::{MAX_TRENCH_LENGTH_M, Setup};
 use serde::Deserialize;
@@ -61,6 +63,13 @@ pub struct ServeArgs {
     /// Write one Rerun recording (.rrd) per trench, lone cut or lone pass into DIR.
     #[arg(long, value_name = "DIR")]
     rerun_save: Option<PathBuf>,
+    /// Run auto cuts and trenches without an operator's heartbeat (bench use only:
+    /// the status and the dashboard say presence is off).
+    #[arg(long)]
+    no_presence: bool,
+    /// No operator heartbeat for this long stops an auto cut or trench, s (default 3).
+    #[arg(long, value_name = "SECONDS")]
+    presence_timeout_s: Option<f64>,
 }
 
 fn parse_speed(s: &str) -> Result<f64, String> {
@@ -89,6 +98,9 @@ struct ConfigFile {
     #[serde(default)]
     allow_origins: Vec<String>,
     web: Option<PathBuf>,
+    /// Operator presence required for auto cuts and trenches (default true).
+    presence: Option<bool>,
+    presence_timeout_s: Option<f64>,
     #[serde(default)]
     defaults: DefaultsFile,
 }
@@ -101,6 +113,20 @@ struct DefaultsFile {
     max_passes: Option<u32>,
     length_m: Option<f64>,
     tram_m: Option<f64>,
+}
+
+/// The presence rule from the command line and the config file (the command line wins).
+fn presence_config(args: &ServeArgs, file: &ConfigFile) -> anyhow::Result<PresenceConfig> {
+    let required = !args.no_presence && file.presence.unwrap_or(true);
+    let timeout = match args.presence_timeout_s.or(file.presence_timeout_s) {
+        None => presence::DEFAULT_TIMEOUT,
+        Some(s) if s.is_finite() && (0.5..=60.0).contains(&s) => Duration::from_secs_f64(s),
+        Some(s) => bail!(
+            "the presence timeout must be between 0.5 and 60 s (heartbeats come every {} s), got {s}",
+            presence::HEARTBEAT_EVERY.as_secs_f64()
+        ),
+    };
+    Ok(PresenceConfig { required, timeout })
 }
 
 fn read_config(path: &Path) -> anyhow::Result<ConfigFile> {
@@ -183,6 +209,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         .or(file.soil.clone())
         .unwrap_or_else(|| "marulan".to_owned());
     let defaults = defaults(&file.defaults)?;
+    let presence = presence_config(&args, &file)?;
     let mut allowed_origins = file.allow_origins.clone();
     allowed_origins.extend(args.allow_origins.iter().cloned());
 
@@ -289,7 +316,18 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         } else {
             (-MAX_TRENCH_LENGTH_M, 1.5)
         },
+        presence: Arc::new(Presence::new(presence)),
     });
+    if presence.required {
+        tracing::info!(
+            timeout_s = presence.timeout.as_secs_f64(),
+            "operator presence required for auto cuts and trenches"
+        );
+    } else {
+        tracing::warn!(
+            "operator presence is OFF (--no-presence): auto cuts and trenches run without an operator's heartbeat"
+        );
+    }
     // Live frames to the stream, serialised once (the machine thread keeps the latest
     // scene and terrain for clients that connect later).
     {

@@ -93,7 +93,7 @@ pub enum RunError {
     #[error("{0} telemetry samples were lost during the pass")]
     TelemetryLost(u64),
     /// The plan was aborted (an operator's controlled stop).
-    #[error("aborted during the {0}")]
+    #[error("aborted during {0}")]
     Aborted(&'static str),
 }
 

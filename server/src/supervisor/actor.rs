@@ -13,6 +13,7 @@ use tokio::sync::{broadcast, mpsc, oneshot, watch};
 use utoipa::ToSchema;
 
 use super::machine::{Job, MachineHandle, PassDone, Report};
+use super::presence::Presence;
 use super::transitions::{
     AbortReason, Activity, ActivityKind, Command, Effect, Input, Latch, Mode, NextIds, PassEnd,
     Reply, State, step,
@@ -87,6 +88,18 @@ pub struct EStopView {
     pub reason: Option<String>,
 }
 
+/// Operator presence (supervised autonomy) in the status.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct PresenceView {
+    /// Auto cuts and trenches need an operator's heartbeats (false: the service was
+    /// started with `--no-presence`, for the bench).
+    pub required: bool,
+    /// An operator's heartbeat arrived within the timeout.
+    pub present: bool,
+    /// No operator heartbeat for this long is presence lost, s.
+    pub timeout_s: f64,
+}
+
 /// What the machine is behind the bus.
 #[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
 pub struct MachineView {
@@ -97,7 +110,8 @@ pub struct MachineView {
 /// `GET /api/v1/status` (without the alarms, which the API adds).
 #[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
 pub struct StatusView {
-    /// `estopped`, `idle`, `digging`, `tramming` or `fault`.
+    /// `estopped`, `idle`, `digging`, `tramming`, `fault` or `paused` (an auto cut or
+    /// trench waiting in neutral for an operator to resume it).
     pub state: String,
     pub estop: EStopView,
     pub active: Option<ActiveView>,
@@ -109,6 +123,7 @@ pub struct StatusView {
     pub position_m: f64,
     /// Where it may be (the ground it may dig from), m; null: unbounded.
     pub travel_range_m: Option<[f64; 2]>,
+    pub presence: PresenceView,
 }
 
 fn active_view(a: &Activity) -> ActiveView {
@@ -144,6 +159,7 @@ pub struct SupervisorHandle {
     status: watch::Receiver<StatusView>,
     control: Arc<crate::rt::LoopControl>,
     estop: Arc<dyn Fn() + Send + Sync>,
+    presence: Arc<Presence>,
 }
 
 impl std::fmt::Debug for SupervisorHandle {
@@ -186,6 +202,12 @@ impl SupervisorHandle {
             .await
             .map_err(|_| Gone)?;
         rx.await.map_err(|_| Gone)
+    }
+
+    /// An operator's heartbeat (the stream's `{"type": "heartbeat"}` from an operator
+    /// or manager token).
+    pub fn operator_heartbeat(&self) {
+        self.presence.heartbeat();
     }
 
     /// The latest status.
@@ -236,7 +258,12 @@ pub struct SupervisorParts {
     pub ids: NextIds,
     /// Where the machine may travel along the trench line, m.
     pub travel_range_m: (f64, f64),
+    /// Operator presence: the rule and the heartbeats.
+    pub presence: Arc<Presence>,
 }
+
+/// How often the actor looks at the heartbeats' age.
+const PRESENCE_CHECK_EVERY: std::time::Duration = std::time::Duration::from_millis(100);
 
 struct Actor {
     state: State,
@@ -249,6 +276,7 @@ struct Actor {
     pending_reset: Option<oneshot::Sender<Answer>>,
     shutting_down: bool,
     machine_view: MachineView,
+    presence: Arc<Presence>,
 }
 
 /// Starts the actor task; returns its handle and the task.
@@ -262,15 +290,17 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
         geometry,
         ids,
         travel_range_m,
+        presence,
     } = parts;
     let (tx, mut rx) = mpsc::channel(COMMAND_QUEUE_CAPACITY);
-    let state = State::start_within(ids, travel_range_m);
+    let state =
+        State::start_within(ids, travel_range_m).with_presence_required(presence.config().required);
     let machine_view = MachineView {
         transport: machine.transport.clone(),
         sim_speed: machine.sim_speed,
     };
     let control = Arc::clone(machine.control());
-    let (status_tx, status_rx) = watch::channel(status_of(&state, &machine_view));
+    let (status_tx, status_rx) = watch::channel(status_of(&state, &machine_view, &presence));
     let estop_machine = machine.estop_fn();
     let mut actor = Actor {
         state,
@@ -283,6 +313,7 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
         pending_reset: None,
         shutting_down: false,
         machine_view,
+        presence: Arc::clone(&presence),
     };
     let task = tokio::spawn(async move {
         actor.event(
@@ -291,8 +322,19 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
             json!({}),
             (None, None, None),
         );
+        if !actor.presence.config().required {
+            actor.event(
+                "presence_off",
+                "operator presence is OFF (--no-presence): auto cuts and trenches run without an operator watching".into(),
+                json!({}),
+                (None, None, None),
+            );
+        }
+        let mut presence_check = tokio::time::interval(PRESENCE_CHECK_EVERY);
+        presence_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
             tokio::select! {
+                _ = presence_check.tick() => actor.check_presence(),
                 msg = rx.recv() => match msg {
                     Some(Msg::Command { command, who, reply }) => actor.command(command, who, reply),
                     Some(Msg::Shutdown { done }) => {
@@ -329,12 +371,13 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
             status: status_rx,
             control,
             estop: estop_machine,
+            presence,
         },
         task,
     )
 }
 
-fn status_of(state: &State, machine: &MachineView) -> StatusView {
+fn status_of(state: &State, machine: &MachineView, presence: &Presence) -> StatusView {
     StatusView {
         state: state.mode.as_str().to_owned(),
         estop: EStopView {
@@ -350,6 +393,11 @@ fn status_of(state: &State, machine: &MachineView) -> StatusView {
             .0
             .is_finite()
             .then_some([state.travel_range_m.0, state.travel_range_m.1]),
+        presence: PresenceView {
+            required: state.presence_required,
+            present: state.operator_present,
+            timeout_s: presence.config().timeout.as_secs_f64(),
+        },
     }
 }
 
@@ -390,7 +438,7 @@ impl Actor {
     }
 
     fn publish_status(&self) {
-        let status = status_of(&self.state, &self.machine_view);
+        let status = status_of(&self.state, &self.machine_view, &self.presence);
         let changed = *self.status.borrow() != status;
         if changed {
             tracing::debug!(state = %status.state, active = ?status.active.as_ref().map(|a| (a.kind.clone(), a.id, a.pass_index)), "status");
@@ -590,6 +638,21 @@ impl Actor {
         }
     }
 
+    /// Tells the supervisor when an operator's presence comes or goes.
+    fn check_presence(&mut self) {
+        let present = self.presence.present(std::time::Instant::now());
+        if present != self.state.operator_present {
+            let age_s = self
+                .presence
+                .age(std::time::Instant::now())
+                .map(|a| a.as_secs_f64());
+            self.apply(
+                Input::Presence { present },
+                json!({"last_heartbeat_age_s": age_s, "timeout_s": self.presence.config().timeout.as_secs_f64()}),
+            );
+        }
+    }
+
     fn command(&mut self, command: Command, who: Who, reply: oneshot::Sender<Answer>) {
         if self.shutting_down && !matches!(command, Command::EStop { .. }) {
             let _ = reply.send(Answer::Refused {
@@ -747,8 +810,11 @@ impl Actor {
         let in_cut = activity
             .filter(|a| a.pass_id == Some(done.pass_id))
             .and_then(|a| a.cut_id);
+        let pausing = activity.is_some_and(|a| a.pause_requested);
         let reason = match done.aborted {
             Some(_) if self.shutting_down => Some(AbortReason::Shutdown),
+            // Our own controlled stop for want of an operator.
+            Some(AbortReason::Operator) if pausing => Some(AbortReason::PresenceLost),
             other => other,
         };
         let metrics = done.outcome.as_ref().map(|o| o.metrics);
@@ -831,7 +897,10 @@ impl Actor {
             let _ = stream.send(stream_json("pass_finished", json!({"pass": body})));
         });
         if let Some(err) = &done.error {
-            let kind = if reason == Some(AbortReason::Operator) {
+            let kind = if matches!(
+                reason,
+                Some(AbortReason::Operator | AbortReason::PresenceLost)
+            ) {
                 "pass_aborted"
             } else {
                 "pass_error"

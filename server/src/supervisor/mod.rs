@@ -5,4 +5,5 @@
 
 pub mod actor;
 pub mod machine;
+pub mod presence;
 pub mod transitions;

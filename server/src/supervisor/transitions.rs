@@ -8,7 +8,9 @@
 //! what the actor must do: move the machine, record history, publish events.
 //!
 //! Invariants (property-tested in `tests`): nothing moves while latched; at most one
-//! activity; a reset never resumes an activity — the machine comes back idle.
+//! activity; a reset never resumes an activity — the machine comes back idle; with
+//! operator presence required, an auto cut or trench moves only while an operator is
+//! present, and once paused for presence lost, only an explicit resume moves it again.
 
 use control_core::controller::ControllerKind;
 use serde::Serialize;
@@ -27,6 +29,9 @@ pub enum Mode {
     Tramming,
     /// Latched by a loop fault (watchdog, bus, controller): neutral until reset.
     Fault,
+    /// An auto cut or trench stopped in neutral for want of an operator (presence
+    /// lost); it waits for an explicit resume (or stop, abort).
+    Paused,
 }
 
 impl Mode {
@@ -43,6 +48,7 @@ impl Mode {
             Mode::Digging => "digging",
             Mode::Tramming => "tramming",
             Mode::Fault => "fault",
+            Mode::Paused => "paused",
         }
     }
 }
@@ -61,6 +67,8 @@ pub enum AbortReason {
     Shutdown,
     /// The service died and restarted (found unfinished at start-up).
     Restart,
+    /// No operator heartbeat within the presence timeout (supervised autonomy).
+    PresenceLost,
 }
 
 impl AbortReason {
@@ -72,6 +80,7 @@ impl AbortReason {
             AbortReason::Operator => "operator",
             AbortReason::Shutdown => "shutdown",
             AbortReason::Restart => "restart",
+            AbortReason::PresenceLost => "presence_lost",
         }
     }
 }
@@ -188,6 +197,18 @@ pub struct Activity {
     pub passes_done: u32,
     /// The operator asked to stop after the current pass.
     pub stop_requested: bool,
+    /// Presence was lost: the motion under way is being stopped and the activity will
+    /// wait, paused, for a resume.
+    pub pause_requested: bool,
+    /// Paused part-way through a tram between cuts: the distance still to go, m.
+    pub tram_remaining_m: Option<f64>,
+}
+
+impl Activity {
+    /// Needs an operator present (supervised autonomy): auto cuts and trenches.
+    pub fn needs_presence(&self) -> bool {
+        matches!(self.kind, ActivityKind::Cut | ActivityKind::Trench)
+    }
 }
 
 /// Ids the supervisor hands out (continuing from the database's highest).
@@ -236,6 +257,10 @@ pub struct State {
     pub travel_range_m: (f64, f64),
     /// The distance of the tram under way, m.
     pub tram_under_way_m: Option<f64>,
+    /// Auto cuts and trenches need an operator present (off: `serve --no-presence`).
+    pub presence_required: bool,
+    /// An operator's heartbeat arrived within the presence timeout.
+    pub operator_present: bool,
 }
 
 impl State {
@@ -258,7 +283,22 @@ impl State {
             position_m: 0.0,
             travel_range_m,
             tram_under_way_m: None,
+            presence_required: false,
+            operator_present: false,
         }
+    }
+
+    /// With operator presence required (or not) for auto cuts and trenches.
+    pub fn with_presence_required(mut self, required: bool) -> Self {
+        self.presence_required = required;
+        self
+    }
+
+    /// Why an auto activity may not run now for want of an operator, if so.
+    fn presence_refusal(&self) -> Option<String> {
+        (self.presence_required && !self.operator_present).then(|| {
+            "no operator is present: auto cuts and trenches run only while an operator's dashboard (or program) sends heartbeats on the stream".to_owned()
+        })
     }
 
     fn can_be_at(&self, x_m: f64) -> bool {
@@ -292,6 +332,8 @@ pub enum Command {
     EStop { reason: String },
     /// Operator reset of a latched machine.
     Reset,
+    /// Resume an auto cut or trench paused for presence lost.
+    Resume,
 }
 
 impl Command {
@@ -306,6 +348,7 @@ impl Command {
             Command::Tram { .. } => "tram",
             Command::EStop { .. } => "estop",
             Command::Reset => "reset",
+            Command::Resume => "resume",
         }
     }
 }
@@ -344,6 +387,8 @@ pub enum Input {
     Latched(Latch),
     /// The service is shutting down.
     Shutdown,
+    /// Whether an operator is present (heartbeats within the timeout), when it changes.
+    Presence { present: bool },
 }
 
 /// What the actor must do.
@@ -434,6 +479,15 @@ fn busy_reason(state: &State) -> String {
             },
             state.latch_reason.as_deref().unwrap_or("latched")
         ),
+        (Mode::Paused, Some(a)) => format!(
+            "the {} (id {}) is paused for want of an operator: resume, stop or abort it first",
+            if a.kind == ActivityKind::Trench {
+                "auto trench"
+            } else {
+                "auto cut"
+            },
+            a.id
+        ),
         (_, Some(a)) => format!(
             "busy: a {} is in progress (id {}); stop or abort it first",
             match a.kind {
@@ -495,6 +549,10 @@ pub fn step(state: &State, input: Input) -> Step {
             );
             None
         }
+        Input::Presence { present } => {
+            presence(&mut s, &mut fx, present);
+            None
+        }
     };
     Step {
         state: s,
@@ -541,6 +599,45 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             fx.push(Effect::ResetMachine);
             Reply::Deferred
         }
+        Command::Stop if s.mode == Mode::Paused => {
+            let Some(a) = s.activity else {
+                return refuse("nothing to stop");
+            };
+            if let Some(cut_id) = a.cut_id {
+                fx.push(Effect::CutEnded {
+                    id: cut_id,
+                    end: CutEnd::Stopped,
+                    reason: None,
+                });
+            }
+            if let Some(trench_id) = a.trench_id {
+                fx.push(Effect::TrenchEnded {
+                    id: trench_id,
+                    end: TrenchEnd::Stopped,
+                    reason: None,
+                });
+            }
+            fx.push(Effect::Event {
+                kind: "stopped",
+                message: "the operator stopped the paused activity".into(),
+            });
+            s.activity = None;
+            s.mode = Mode::Idle;
+            Reply::Accepted { id: Some(a.id) }
+        }
+        Command::Abort if s.mode == Mode::Paused => {
+            let Some(a) = s.activity else {
+                return refuse("nothing to abort");
+            };
+            end_activity(s, fx, &a, CutEnd::Aborted, Some(AbortReason::Operator));
+            fx.push(Effect::Event {
+                kind: "abort",
+                message: "the operator aborted the paused activity".into(),
+            });
+            s.mode = Mode::Idle;
+            Reply::Accepted { id: Some(a.id) }
+        }
+        Command::Resume => resume(s, fx),
         Command::Stop => match &mut s.activity {
             Some(a) if a.kind != ActivityKind::Pass || s.mode == Mode::Digging => {
                 a.stop_requested = true;
@@ -588,6 +685,8 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
                 pass_index: 1,
                 passes_done: 0,
                 stop_requested: false,
+                pause_requested: false,
+                tram_remaining_m: None,
             });
             s.mode = Mode::Digging;
             fx.push(Effect::StartPass {
@@ -604,6 +703,9 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             if s.mode != Mode::Idle || s.activity.is_some() {
                 return refuse(busy_reason(s));
             }
+            if let Some(reason) = s.presence_refusal() {
+                return refuse(reason);
+            }
             let cut_id = s.ids.cut();
             s.activity = Some(Activity {
                 kind: ActivityKind::Cut,
@@ -619,6 +721,8 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
                 pass_index: 0,
                 passes_done: 0,
                 stop_requested: false,
+                pause_requested: false,
+                tram_remaining_m: None,
             });
             fx.push(Effect::CutStarted {
                 id: cut_id,
@@ -655,6 +759,8 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
                 pass_index: 0,
                 passes_done: 0,
                 stop_requested: false,
+                pause_requested: false,
+                tram_remaining_m: None,
             });
             s.mode = Mode::Tramming;
             s.tram_under_way_m = Some(dx_m);
@@ -668,6 +774,9 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         } => {
             if s.mode != Mode::Idle || s.activity.is_some() {
                 return refuse(busy_reason(s));
+            }
+            if let Some(reason) = s.presence_refusal() {
+                return refuse(reason);
             }
             let last_m = s.position_m - f64::from(trench.cuts.saturating_sub(1)) * trench.tram_m;
             if !s.can_be_at(last_m) {
@@ -692,6 +801,8 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
                 pass_index: 0,
                 passes_done: 0,
                 stop_requested: false,
+                pause_requested: false,
+                tram_remaining_m: None,
             });
             fx.push(Effect::TrenchStarted {
                 id: trench_id,
@@ -745,6 +856,10 @@ fn pass_ended(s: &mut State, fx: &mut Vec<Effect>, pass_id: i64, end: PassEnd) {
     }
     a.pass_id = None;
     match end {
+        PassEnd::Aborted { .. } if a.pause_requested && !s.mode.is_latched() => {
+            // Stopped in neutral for presence lost: the cut goes on after a resume.
+            pause(s, fx, a);
+        }
         PassEnd::Aborted { reason } => {
             end_activity(s, fx, &a, CutEnd::Aborted, Some(reason));
             if !s.mode.is_latched() {
@@ -771,6 +886,7 @@ fn pass_ended(s: &mut State, fx: &mut Vec<Effect>, pass_id: i64, end: PassEnd) {
                         None
                     };
                     match cut_end {
+                        None if a.pause_requested => pause(s, fx, a),
                         None => {
                             s.activity = Some(a);
                             start_next_pass(s, fx, false);
@@ -786,7 +902,12 @@ fn pass_ended(s: &mut State, fx: &mut Vec<Effect>, pass_id: i64, end: PassEnd) {
                             let more_cuts = a.trench.is_some_and(|t| {
                                 a.cut_index < t.cuts && a.kind == ActivityKind::Trench
                             });
-                            if more_cuts && !a.stop_requested {
+                            if more_cuts && !a.stop_requested && a.pause_requested {
+                                let tram = a.trench.map_or(0.0, |t| t.tram_m);
+                                a.cut_id = None;
+                                a.tram_remaining_m = Some(-tram);
+                                pause(s, fx, a);
+                            } else if more_cuts && !a.stop_requested {
                                 let tram = a.trench.map_or(0.0, |t| t.tram_m);
                                 a.cut_id = None;
                                 s.activity = Some(a);
@@ -819,7 +940,7 @@ fn pass_ended(s: &mut State, fx: &mut Vec<Effect>, pass_id: i64, end: PassEnd) {
 fn tram_ended(s: &mut State, fx: &mut Vec<Effect>, ok: bool, travelled_m: f64) {
     // Where the machine is: as far as it actually went (an interrupted tram stops
     // part way).
-    s.tram_under_way_m = None;
+    let planned_m = s.tram_under_way_m.take();
     if travelled_m.is_finite() {
         s.position_m += travelled_m;
     }
@@ -839,6 +960,17 @@ fn tram_ended(s: &mut State, fx: &mut Vec<Effect>, ok: bool, travelled_m: f64) {
                 s.position_m
             ),
         });
+        return;
+    }
+    if a.pause_requested && !s.mode.is_latched() {
+        // Stopped for presence lost: the rest of the way after a resume.
+        let remaining_m = match (ok, planned_m) {
+            (false, Some(planned)) if travelled_m.is_finite() => planned - travelled_m,
+            (false, Some(planned)) => planned,
+            _ => 0.0,
+        };
+        a.tram_remaining_m = (remaining_m.abs() > TRAM_RESOLUTION_M).then_some(remaining_m);
+        pause(s, fx, a);
         return;
     }
     if !ok {
@@ -871,6 +1003,14 @@ fn tram_ended(s: &mut State, fx: &mut Vec<Effect>, ok: bool, travelled_m: f64) {
         s.mode = Mode::Idle;
         return;
     }
+    begin_next_cut(s, fx, a);
+}
+
+/// A tram shorter than this is done (the tracks' dead reckoning resolves no better), m.
+const TRAM_RESOLUTION_M: f64 = 0.005;
+
+/// Starts the next cut of a trench, the machine having trammed to it.
+fn begin_next_cut(s: &mut State, fx: &mut Vec<Effect>, mut a: Activity) {
     let cut_id = s.ids.cut();
     a.cut_id = Some(cut_id);
     a.cut_index += 1;
@@ -886,6 +1026,88 @@ fn tram_ended(s: &mut State, fx: &mut Vec<Effect>, ok: bool, travelled_m: f64) {
     }
     s.activity = Some(a);
     start_next_pass(s, fx, true);
+}
+
+/// The activity waits in neutral for a resume (presence lost).
+fn pause(s: &mut State, fx: &mut Vec<Effect>, mut a: Activity) {
+    a.pause_requested = false;
+    a.pass_id = None;
+    s.activity = Some(a);
+    s.mode = Mode::Paused;
+    fx.push(Effect::Event {
+        kind: "paused",
+        message: format!(
+            "the {} is paused in neutral for want of an operator; an operator must resume it",
+            if a.kind == ActivityKind::Trench {
+                "auto trench"
+            } else {
+                "auto cut"
+            }
+        ),
+    });
+}
+
+/// Presence changed (the actor watches the heartbeats' age).
+fn presence(s: &mut State, fx: &mut Vec<Effect>, present: bool) {
+    let was = s.operator_present;
+    s.operator_present = present;
+    if present {
+        if !was && s.mode == Mode::Paused {
+            fx.push(Effect::Event {
+                kind: "presence_regained",
+                message: "an operator is present again; the activity stays paused until resumed"
+                    .into(),
+            });
+        }
+        return;
+    }
+    if !s.presence_required {
+        return;
+    }
+    let Some(a) = s.activity.as_mut() else {
+        return;
+    };
+    if a.needs_presence() && matches!(s.mode, Mode::Digging | Mode::Tramming) && !a.pause_requested
+    {
+        a.pause_requested = true;
+        fx.push(Effect::AbortMotion);
+        fx.push(Effect::Event {
+            kind: "presence_lost",
+            message: "no operator heartbeat within the presence timeout: the arm stops in neutral and waits for an explicit resume".into(),
+        });
+    }
+}
+
+/// An operator resumes a paused activity where it stopped.
+fn resume(s: &mut State, fx: &mut Vec<Effect>) -> Reply {
+    if s.mode != Mode::Paused {
+        return refuse(format!(
+            "nothing to resume: the machine is {}",
+            s.mode.as_str()
+        ));
+    }
+    let Some(mut a) = s.activity else {
+        return refuse("nothing to resume");
+    };
+    if let Some(reason) = s.presence_refusal() {
+        return refuse(reason);
+    }
+    fx.push(Effect::Event {
+        kind: "resumed",
+        message: "an operator resumed the activity".into(),
+    });
+    if let Some(dx_m) = a.tram_remaining_m.take() {
+        s.activity = Some(a);
+        s.mode = Mode::Tramming;
+        s.tram_under_way_m = Some(dx_m);
+        fx.push(Effect::Tram { dx_m });
+    } else if a.cut_id.is_none() {
+        begin_next_cut(s, fx, a);
+    } else {
+        s.activity = Some(a);
+        start_next_pass(s, fx, a.cut_passes == 0);
+    }
+    Reply::Accepted { id: Some(a.id) }
 }
 
 /// Ends the activity early: its cut and trench are recorded aborted (or stopped).
@@ -1255,6 +1477,175 @@ mod tests {
         assert_eq!(r.reply, Some(Reply::Deferred));
     }
 
+    /// Idle, presence required, an operator present.
+    fn supervised() -> State {
+        let mut s = idle().with_presence_required(true);
+        s = step(&s, Input::Presence { present: true }).state;
+        s
+    }
+
+    fn auto_trench(cuts: u32) -> Input {
+        Input::Command(Command::AutoTrench {
+            controller: ControllerKind::PDobIlc,
+            plan: plan(),
+            trench: trench(cuts),
+        })
+    }
+
+    #[test]
+    fn an_auto_trench_is_refused_without_an_operator_present() {
+        let s = idle().with_presence_required(true);
+        let r = step(&s, auto_trench(2));
+        match r.reply {
+            Some(Reply::Refused { reason }) => assert!(reason.contains("no operator"), "{reason}"),
+            other => panic!("{other:?}"),
+        }
+        assert!(r.effects.is_empty());
+        // A dig pass is one supervised motion the operator just asked for.
+        let r = step(
+            &s,
+            Input::Command(Command::DigPass {
+                controller: ControllerKind::P,
+            }),
+        );
+        assert!(matches!(r.reply, Some(Reply::Accepted { .. })));
+        // Without the requirement (serve --no-presence) it runs.
+        let r = step(&idle(), auto_trench(2));
+        assert!(matches!(r.reply, Some(Reply::Accepted { .. })));
+    }
+
+    #[test]
+    fn presence_lost_mid_pass_stops_in_neutral_and_only_a_resume_goes_on() {
+        let s = step(&supervised(), auto_trench(2)).state;
+        let pass = s.activity.unwrap().pass_id.unwrap();
+        let r = step(&s, Input::Presence { present: false });
+        assert!(r.effects.contains(&Effect::AbortMotion));
+        assert!(r.effects.iter().any(|e| matches!(
+            e,
+            Effect::Event {
+                kind: "presence_lost",
+                ..
+            }
+        )));
+        // The aborted pass ends; the trench waits, paused, its cut still open.
+        let r = step(
+            &r.state,
+            Input::PassEnded {
+                pass_id: pass,
+                end: PassEnd::Aborted {
+                    reason: AbortReason::Operator,
+                },
+            },
+        );
+        assert_eq!(r.state.mode, Mode::Paused);
+        assert_eq!(starts(&r.effects), 0);
+        assert!(
+            !r.effects
+                .iter()
+                .any(|e| matches!(e, Effect::CutEnded { .. } | Effect::TrenchEnded { .. }))
+        );
+        // The operator comes back: still paused, nothing moves.
+        let back = step(&r.state, Input::Presence { present: true });
+        assert_eq!(back.state.mode, Mode::Paused);
+        assert_eq!(starts(&back.effects), 0);
+        // New commands are refused while paused.
+        let r2 = step(&back.state, Input::Command(Command::Tram { dx_m: 0.5 }));
+        assert!(matches!(r2.reply, Some(Reply::Refused { .. })));
+        // Resume: the next pass of the same cut, learning kept (no ILC reset).
+        let r = step(&back.state, Input::Command(Command::Resume));
+        assert!(matches!(r.reply, Some(Reply::Accepted { .. })));
+        assert_eq!(r.state.mode, Mode::Digging);
+        let started: Vec<_> = r
+            .effects
+            .iter()
+            .filter_map(|e| match e {
+                Effect::StartPass {
+                    cut_id, ilc_reset, ..
+                } => Some((*cut_id, *ilc_reset)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(started, vec![(s.activity.unwrap().cut_id, true)]);
+    }
+
+    #[test]
+    fn a_resume_needs_an_operator_present() {
+        let s = step(&supervised(), auto_trench(2)).state;
+        let pass = s.activity.unwrap().pass_id.unwrap();
+        let s = step(&s, Input::Presence { present: false }).state;
+        let s = end_pass(&s, 0.2).state;
+        assert_eq!(s.mode, Mode::Paused);
+        let r = step(&s, Input::Command(Command::Resume));
+        assert!(matches!(r.reply, Some(Reply::Refused { .. })), "{r:?}");
+        assert_ne!(pass, 0);
+        // Stop ends the paused trench as stopped.
+        let r = step(&s, Input::Command(Command::Stop));
+        assert_eq!(r.state.mode, Mode::Idle);
+        assert!(r.state.activity.is_none());
+        assert!(r.effects.iter().any(|e| matches!(
+            e,
+            Effect::TrenchEnded {
+                end: TrenchEnd::Stopped,
+                ..
+            }
+        )));
+    }
+
+    #[test]
+    fn presence_lost_while_tramming_resumes_the_rest_of_the_way() {
+        let mut s = step(&supervised(), auto_trench(2)).state;
+        // The first cut reaches its target: the machine trams back 0.9 m.
+        s = end_pass(&s, 0.01).state;
+        assert_eq!(s.mode, Mode::Tramming);
+        s = step(&s, Input::Presence { present: false }).state;
+        let r = step(
+            &s,
+            Input::TramEnded {
+                ok: false,
+                travelled_m: -0.3,
+            },
+        );
+        assert_eq!(r.state.mode, Mode::Paused);
+        assert!((r.state.position_m + 0.3).abs() < 1e-9);
+        let s = step(&r.state, Input::Presence { present: true }).state;
+        let r = step(&s, Input::Command(Command::Resume));
+        assert_eq!(r.state.mode, Mode::Tramming);
+        let tram: Vec<f64> = r
+            .effects
+            .iter()
+            .filter_map(|e| match e {
+                Effect::Tram { dx_m } => Some(*dx_m),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(tram.len(), 1);
+        assert!((tram[0] + 0.6).abs() < 1e-9, "{tram:?}");
+        // Arrived: the second cut starts.
+        let r = step(
+            &r.state,
+            Input::TramEnded {
+                ok: true,
+                travelled_m: -0.6,
+            },
+        );
+        assert_eq!(r.state.mode, Mode::Digging);
+        assert_eq!(r.state.activity.unwrap().cut_index, 2);
+    }
+
+    #[test]
+    fn a_lone_dig_pass_does_not_stop_for_presence() {
+        let s = step(
+            &supervised(),
+            Input::Command(Command::DigPass {
+                controller: ControllerKind::P,
+            }),
+        )
+        .state;
+        let r = step(&s, Input::Presence { present: false });
+        assert!(r.effects.is_empty());
+        assert_eq!(r.state.mode, Mode::Digging);
+    }
+
     fn arb_input() -> impl Strategy<Value = Input> {
         let controller = prop_oneof![Just(ControllerKind::P), Just(ControllerKind::PDobIlc),];
         prop_oneof![
@@ -1309,6 +1700,8 @@ mod tests {
             Just(Input::Latched(Latch::EStop {
                 message: "radio".into()
             })),
+            any::<bool>().prop_map(|present| Input::Presence { present }),
+            Just(Input::Command(Command::Resume)),
         ]
     }
 
@@ -1316,13 +1709,28 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(2000))]
         #[test]
         fn never_motion_while_latched_one_activity_and_reset_never_resumes(
-            inputs in proptest::collection::vec(arb_input(), 1..60)
+            inputs in proptest::collection::vec(arb_input(), 1..60),
+            presence_required in any::<bool>(),
         ) {
-            let mut s = State::start(NextIds::default());
+            let mut s = State::start(NextIds::default()).with_presence_required(presence_required);
             for input in inputs {
                 let before = s.clone();
                 let is_reset_answer = matches!(input, Input::ResetAnswered(_));
+                let is_resume = matches!(input, Input::Command(Command::Resume));
                 let r = step(&s, input);
+                // Paused (or pausing) for presence lost: only a resume moves it again,
+                // and only with an operator present; auto activities move only with one.
+                let pausing = before.mode == Mode::Paused
+                    || before.activity.is_some_and(|a| a.pause_requested);
+                if pausing && !is_resume {
+                    prop_assert_eq!(starts(&r.effects), 0, "{:?} -> {:?}", before, r.effects);
+                }
+                if presence_required
+                    && !r.state.operator_present
+                    && r.state.activity.is_some_and(|a| a.needs_presence())
+                {
+                    prop_assert_eq!(starts(&r.effects), 0, "{:?} -> {:?}", before, r.effects);
+                }
                 // Nothing moves while latched, before or after the step.
                 if r.state.mode.is_latched() || (before.mode.is_latched() && !is_reset_answer) {
                     prop_assert_eq!(starts(&r.effects), 0, "{:?} -> {:?}", before, r.effects);
@@ -1342,7 +1750,7 @@ mod tests {
                     prop_assert!(r.state.activity.is_none());
                 }
                 // Idle and busy agree with the activity.
-                if matches!(r.state.mode, Mode::Digging | Mode::Tramming) {
+                if matches!(r.state.mode, Mode::Digging | Mode::Tramming | Mode::Paused) {
                     prop_assert!(r.state.activity.is_some());
                 }
                 // A refused command changes nothing.
