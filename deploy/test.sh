@@ -35,6 +35,14 @@ elif ! python3 -c 'import cantools, crccheck' 2>/dev/null; then
   python3 -c 'import cantools, crccheck' 2>/dev/null || missing "could not install cantools (pip install cantools)"
 fi
 
+echo "==> test tools: shellcheck (the deploy scripts)"
+if ! command -v shellcheck >/dev/null 2>&1; then
+  if command -v apt-get >/dev/null 2>&1; then
+    (apt-get update -qq && apt-get install -y -qq shellcheck) || true
+  fi
+  command -v shellcheck >/dev/null 2>&1 || missing "could not install shellcheck"
+fi
+
 echo "==> test tools: rerun-sdk 0.36.3 (rerun rrd verify)"
 if ! rerun --version 2>/dev/null | grep -q '0\.36\.3'; then
   python3 -m pip install --quiet 'rerun-sdk==0.36.3' || true
