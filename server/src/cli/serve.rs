@@ -115,6 +115,25 @@ struct DefaultsFile {
     tram_m: Option<f64>,
 }
 
+/// Kernel send buffer of every connection, bytes (the kernel doubles it). Fixed rather
+/// than autotuned (up to 4 MiB a connection): a stream client that stops reading backs
+/// up into the service within seconds and is dropped as slow, instead of holding
+/// megabytes for minutes; a dashboard on the machine's network needs far less.
+const SEND_BUFFER_BYTES: u32 = 64 * 1024;
+
+/// The listening socket; accepted connections inherit its send buffer.
+fn bind(listen: SocketAddr) -> std::io::Result<tokio::net::TcpListener> {
+    let socket = if listen.is_ipv4() {
+        tokio::net::TcpSocket::new_v4()?
+    } else {
+        tokio::net::TcpSocket::new_v6()?
+    };
+    socket.set_reuseaddr(true)?;
+    socket.set_send_buffer_size(SEND_BUFFER_BYTES)?;
+    socket.bind(listen)?;
+    socket.listen(1024)
+}
+
 /// The presence rule from the command line and the config file (the command line wins).
 fn presence_config(args: &ServeArgs, file: &ConfigFile) -> anyhow::Result<PresenceConfig> {
     let required = !args.no_presence && file.presence.unwrap_or(true);
@@ -380,9 +399,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         ),
         None => api_router.route("/", axum::routing::get(no_dashboard)),
     };
-    let listener = tokio::net::TcpListener::bind(listen)
-        .await
-        .with_context(|| format!("listening on {listen}"))?;
+    let listener = bind(listen).with_context(|| format!("listening on {listen}"))?;
     let addr = listener.local_addr()?;
     eprintln!(
         "excavator serve: listening on http://{addr} ({transport}{}; database {}); the machine is latched until an operator resets it",

@@ -4,7 +4,10 @@
 //!   ms (real clock; the service measures each one and stores it with the event);
 //! - `GET /api/v1/status` latency with 20 clients polling while an auto cut runs;
 //! - a whole 3.6 m auto trench at `--sim-speed 0`, in seconds;
-//! - the server's resident memory after each of 10 trenches.
+//! - the server's resident memory after each of 10 trenches;
+//! - with `--load [SECONDS]` only: the service under load (`excavator_e2e::load`, 50
+//!   WebSocket clients and 20 REST requests/s for 60 s while an auto trench runs, then
+//!   200 e-stops with the load still on).
 //!
 //! Prints a JSON report on stdout, a summary on stderr.
 
@@ -233,10 +236,37 @@ async fn main() -> anyhow::Result<()> {
     if !status.success() {
         bail!("building the release binary failed");
     }
+    let load_seconds = std::env::args()
+        .skip_while(|a| a != "--load")
+        .nth(1)
+        .map(|n| n.parse())
+        .transpose()
+        .context("--load SECONDS")?
+        .or_else(|| std::env::args().any(|a| a == "--load").then_some(60.0));
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let target =
         std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), Into::into);
     let bin = target.join("release").join("excavator");
+    if let Some(seconds) = load_seconds {
+        let dir = scratch("bench-load");
+        let server =
+            Server::start_binary(&bin, &dir.join("b.db"), &["--sim-speed", "real"]).await?;
+        let report = excavator_e2e::load::run(
+            &server,
+            excavator_e2e::load::LoadOptions {
+                seconds,
+                ws_clients: 50,
+                rest_per_s: 20.0,
+                estop_trials: 200,
+            },
+        )
+        .await?;
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({"load": report}))?
+        );
+        return Ok(());
+    }
     let estop = estop_trials(&bin, trials).await?;
     eprintln!("e-stop over {trials} trials: {estop}");
     let status = status_under_load(&bin).await?;

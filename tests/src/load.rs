@@ -1,0 +1,323 @@
+//! The service under load (issue 11), shared by the test (a shortened run) and
+//! `service-bench --load` (the full one): while an auto trench runs on the real clock,
+//! `ws_clients` WebSocket clients (one of them never reads: a slow client) and
+//! `rest_per_s` REST requests a second for `seconds`; then, load still on, e-stop
+//! trials. Measured: the control loop's lateness (from `/metrics`) without and with the
+//! load, the e-stop latency in ticks, what each client received, the REST answers and
+//! latency, and the server's resident memory.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use futures_util::StreamExt;
+use prometheus_parse::{Scrape, Value as Prom};
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+use crate::Server;
+
+/// How hard and how long.
+#[derive(Clone, Copy, Debug)]
+pub struct LoadOptions {
+    /// The unloaded baseline, then the loaded phase, s each.
+    pub seconds: f64,
+    pub ws_clients: usize,
+    pub rest_per_s: f64,
+    pub estop_trials: usize,
+}
+
+/// Cumulative counts of a Prometheus histogram by upper bound, s.
+fn histogram(metrics: &str, name: &str) -> Vec<(f64, f64)> {
+    let scrape = Scrape::parse(metrics.lines().map(|l| Ok(l.to_owned()))).ok();
+    scrape
+        .into_iter()
+        .flat_map(|s| s.samples)
+        .find(|s| s.metric == name)
+        .map(|s| match s.value {
+            Prom::Histogram(b) => b.iter().map(|c| (c.less_than, c.count)).collect(),
+            _ => Vec::new(),
+        })
+        .unwrap_or_default()
+}
+
+fn counter(metrics: &str, name: &str) -> f64 {
+    let scrape = Scrape::parse(metrics.lines().map(|l| Ok(l.to_owned()))).ok();
+    scrape
+        .into_iter()
+        .flat_map(|s| s.samples)
+        .filter(|s| s.metric == name)
+        .map(|s| match s.value {
+            Prom::Counter(v) | Prom::Gauge(v) | Prom::Untyped(v) => v,
+            _ => 0.0,
+        })
+        .sum()
+}
+
+/// The p99 of the ticks between two scrapes, as the upper bound of its bucket, s; and
+/// the ticks counted.
+fn p99_between(before: &[(f64, f64)], after: &[(f64, f64)]) -> (f64, f64) {
+    let delta: Vec<(f64, f64)> = after
+        .iter()
+        .map(|(le, n)| {
+            let was = before
+                .iter()
+                .find(|(l, _)| l == le)
+                .map_or(0.0, |(_, c)| *c);
+            (*le, n - was)
+        })
+        .collect();
+    let total = delta.last().map_or(0.0, |(_, n)| *n);
+    let p99 = delta
+        .iter()
+        .find(|(_, n)| *n >= 0.99 * total)
+        .map_or(f64::NAN, |(le, _)| *le);
+    (p99, total)
+}
+
+async fn metrics(server: &Server) -> anyhow::Result<String> {
+    Ok(server
+        .http
+        .get(format!("{}/metrics", server.base))
+        .send()
+        .await?
+        .text()
+        .await?)
+}
+
+fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+/// Runs the load on `server` (started on the real clock, latched) and reports.
+pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
+    let token = server.operator().to_owned();
+    let pid = server.pid().context("the server's pid")?;
+    server.reset().await;
+    let (code, body) = server
+        .post(
+            &token,
+            "/api/v1/commands/auto-trench",
+            Some(json!({"length_m": 3.6})),
+        )
+        .await;
+    if code != 202 {
+        bail!("auto-trench: {code} {body}");
+    }
+    server
+        .wait_for(Duration::from_secs(30), "digging", |s| {
+            s["state"] == "digging"
+        })
+        .await;
+    let phase = Duration::from_secs_f64(o.seconds);
+
+    // Unloaded: the trench alone.
+    let m0 = metrics(server).await?;
+    tokio::time::sleep(phase).await;
+    let m1 = metrics(server).await?;
+    let rss_unloaded = rss_kib(pid);
+
+    // Loaded.
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut clients = Vec::new();
+    for k in 0..o.ws_clients {
+        let mut req = format!("ws://{}/api/v1/stream", server.addr).into_client_request()?;
+        req.headers_mut()
+            .insert("authorization", format!("Bearer {token}").parse()?);
+        let slow = k == 0;
+        // The slow client's receive buffer is tiny, so that what it does not read
+        // backs up into the service within seconds rather than minutes.
+        let socket = tokio::net::TcpSocket::new_v4()?;
+        if slow {
+            socket.set_recv_buffer_size(2048)?;
+        }
+        let tcp = socket.connect(server.addr.parse()?).await?;
+        let (ws, _) = tokio_tungstenite::client_async(req, tcp).await?;
+        let received = Arc::new(AtomicU64::new(0));
+        let stop = Arc::clone(&stop);
+        let count = Arc::clone(&received);
+        let task = tokio::spawn(async move {
+            let (_sink, mut stream) = ws.split();
+            if slow {
+                // Never reads: its socket's buffers fill and the service must drop it.
+                while !stop.load(Ordering::Relaxed) {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                // Then drains what was queued: a dropped client finds the end (a close
+                // frame or EOF), an open one would keep receiving.
+                let until = tokio::time::Instant::now() + Duration::from_secs(5);
+                loop {
+                    match tokio::time::timeout_at(until, stream.next()).await {
+                        Ok(Some(Ok(m))) if m.is_close() => return false,
+                        Ok(Some(Ok(_))) => {}
+                        Ok(_) => return false,
+                        Err(_) => return true,
+                    }
+                }
+            }
+            while !stop.load(Ordering::Relaxed) {
+                match tokio::time::timeout(Duration::from_millis(200), stream.next()).await {
+                    Ok(Some(Ok(_))) => {
+                        count.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Ok(_) => return false,
+                    Err(_) => {}
+                }
+            }
+            true
+        });
+        clients.push((slow, received, task));
+    }
+    let dropped_before = counter(
+        &metrics(server).await?,
+        "excavator_ws_dropped_clients_total",
+    );
+    let rest = {
+        let (http, base, token, stop) = (
+            server.http.clone(),
+            server.base.clone(),
+            token.clone(),
+            Arc::clone(&stop),
+        );
+        let every = Duration::from_secs_f64(1.0 / o.rest_per_s.max(0.1));
+        tokio::spawn(async move {
+            let paths = [
+                "/api/v1/status",
+                "/api/v1/trenches",
+                "/api/v1/events?limit=50",
+                "/api/v1/passes",
+                "/api/v1/scene",
+            ];
+            let mut tick = tokio::time::interval(every);
+            let mut latencies = Vec::new();
+            let mut codes = std::collections::BTreeMap::<u16, u64>::new();
+            let mut k = 0usize;
+            while !stop.load(Ordering::Relaxed) {
+                tick.tick().await;
+                let t = Instant::now();
+                let code = http
+                    .get(format!("{base}{}", paths[k % paths.len()]))
+                    .bearer_auth(&token)
+                    .send()
+                    .await
+                    .map_or(0, |r| r.status().as_u16());
+                latencies.push(t.elapsed().as_secs_f64() * 1000.0);
+                *codes.entry(code).or_default() += 1;
+                k += 1;
+            }
+            (latencies, codes)
+        })
+    };
+    let mut rss_max = rss_unloaded.unwrap_or(0);
+    let loaded_until = Instant::now() + phase;
+    let m2 = metrics(server).await?;
+    while Instant::now() < loaded_until {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        rss_max = rss_max.max(rss_kib(pid).unwrap_or(0));
+    }
+    let m3 = metrics(server).await?;
+    let state = server.status().await["state"].clone();
+    let still_digging = state == "digging" || state == "tramming";
+
+    // E-stop trials, the clients and requests still on.
+    let mut estop_ticks = Vec::new();
+    for k in 0..o.estop_trials {
+        // Each trial stops a machine that is not latched (the first one stops the
+        // trench; a fault latched under load is reset first).
+        let latched = server.status().await["estop"]["latched"] == true;
+        if k > 0 || latched {
+            let mut attempts = 0;
+            loop {
+                let (code, body) = server.post(&token, "/api/v1/estop/reset", None).await;
+                match code {
+                    200 => break,
+                    409 if attempts < 200 => {
+                        attempts += 1;
+                        tokio::time::sleep(Duration::from_millis(5)).await;
+                    }
+                    _ => bail!("reset {k}: {code} {body}"),
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(15)).await;
+        }
+        let (code, body) = server
+            .post(&token, "/api/v1/estop", Some(json!({"reason": "load"})))
+            .await;
+        if code != 200 {
+            bail!("estop {k}: {code} {body}");
+        }
+        server
+            .wait_for(Duration::from_secs(10), "latched", |s| {
+                s["state"] == "estopped" && s["reset_pending"] == false
+            })
+            .await;
+    }
+    let m4 = metrics(server).await?;
+    stop.store(true, Ordering::Relaxed);
+    let (latencies, codes) = rest.await?;
+    let mut fast_received = Vec::new();
+    let mut slow_open_to_the_end = false;
+    for (slow, received, task) in clients {
+        let open = task.await.unwrap_or(false);
+        if slow {
+            slow_open_to_the_end = open;
+        } else {
+            fast_received.push(received.load(Ordering::Relaxed) as f64);
+        }
+    }
+    // The stored e-stops of this run: their latency in ticks.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (_, events) = server
+        .get(&token, "/api/v1/events?kind=estop&limit=500")
+        .await;
+    for e in events.as_array().into_iter().flatten() {
+        if e["source"] == "api" {
+            estop_ticks.push(e["latency_ticks"].as_f64().unwrap_or(f64::NAN));
+        }
+    }
+    estop_ticks.sort_by(f64::total_cmp);
+    fast_received.sort_by(f64::total_cmp);
+    let mut lat = latencies;
+    lat.sort_by(f64::total_cmp);
+    let (idle_p99_s, idle_ticks) = p99_between(
+        &histogram(&m0, "excavator_loop_lateness_seconds"),
+        &histogram(&m1, "excavator_loop_lateness_seconds"),
+    );
+    let (loaded_p99_s, loaded_ticks) = p99_between(
+        &histogram(&m2, "excavator_loop_lateness_seconds"),
+        &histogram(&m3, "excavator_loop_lateness_seconds"),
+    );
+    let missed = counter(&m3, "excavator_loop_missed_deadlines_total")
+        - counter(&m2, "excavator_loop_missed_deadlines_total");
+    let dropped = counter(&m4, "excavator_ws_dropped_clients_total") - dropped_before;
+    Ok(json!({
+        "seconds_per_phase": o.seconds,
+        "ws_clients": o.ws_clients,
+        "rest_per_s": o.rest_per_s,
+        "loop_lateness_p99_s": {"unloaded": idle_p99_s, "loaded": loaded_p99_s,
+            "ticks_unloaded": idle_ticks, "ticks_loaded": loaded_ticks,
+            "missed_deadlines_loaded": missed, "resolution": "upper bound of the histogram bucket"},
+        "trench_still_digging_after_load": still_digging,
+        "estop_ticks": {"trials": o.estop_trials, "recorded": estop_ticks.len(),
+            "p50": percentile(&estop_ticks, 50.0), "p99": percentile(&estop_ticks, 99.0),
+            "max": estop_ticks.last().copied().unwrap_or(f64::NAN)},
+        "ws": {"dropped_clients": dropped, "slow_client_still_open": slow_open_to_the_end,
+            "messages_per_fast_client": {"min": fast_received.first(), "max": fast_received.last()}},
+        "rest": {"requests": lat.len(), "codes": codes,
+            "latency_ms": {"p50": percentile(&lat, 50.0), "p99": percentile(&lat, 99.0), "max": lat.last()}},
+        "rss_kib": {"unloaded": rss_unloaded, "max_loaded": rss_max},
+    }))
+}
