@@ -143,7 +143,10 @@ describe("operator view", { concurrency: false }, () => {
   });
 
   test("an auto trench runs with progress and shows up in history with its charts", { timeout: 300_000 }, async () => {
-    await p.getByLabel("Pass limit").fill("3");
+    // Six passes a cut, the target out of reach: each cut lasts seconds at 20x, long
+    // enough for the screenshots below to see it.
+    await p.getByLabel("RMS target (cm)").fill("0.1");
+    await p.getByLabel("Pass limit").fill("6");
     await p.getByLabel("Tram (m)").fill("0.9");
     await button(p, "Auto trench").click();
     await p.getByRole("button", { name: "Start auto trench" }).click();
@@ -177,6 +180,39 @@ describe("operator view", { concurrency: false }, () => {
     assert.match(dl.suggestedFilename(), /^pass-\d+-samples\.csv$/);
     await p.evaluate(() => window.scrollTo(0, 0));
     await shot(p, "trench-1280x800-full", true);
+  });
+
+  test("the operator's page goes away mid auto cut: it pauses; a new page says PAUSED and Resume goes on", { timeout: T }, async () => {
+    await p.getByRole("link", { name: "Operator" }).click();
+    await waitState(p, "idle");
+    await p.getByText(/^Operator present/).waitFor({ timeout: 10_000 });
+    await p.getByLabel("RMS target (cm)").fill("0.1");
+    await p.getByLabel("Pass limit").fill("12");
+    await button(p, "Auto cut").click();
+    await waitState(p, "digging", 10_000);
+    await p.context().close();
+    // Nobody is watching: the cut stops in neutral and waits (asked of the API, so that
+    // the next page does not arrive before presence is lost).
+    const origin = new URL(service.url).origin;
+    const deadline = Date.now() + 30_000;
+    for (;;) {
+      const r = await fetch(`${origin}/api/v1/status`, { headers: { authorization: `Bearer ${service.operatorToken}` } });
+      if ((await r.json()).state === "paused") break;
+      assert.ok(Date.now() < deadline, "the auto cut did not pause without an operator");
+      await new Promise((ok) => setTimeout(ok, 100));
+    }
+    p = await page();
+    await p.goto(service.url);
+    await waitState(p, "PAUSED", 30_000);
+    assert.match(await banner(p).textContent(), /no operator was present/);
+    await button(p, "Resume").waitFor();
+    await p.waitForFunction(() => !document.querySelector('button[data-c="resume"]')?.disabled, null, { timeout: 10_000 });
+    assert.equal(await button(p, "Auto trench").isDisabled(), true);
+    await shot(p, "operator-paused-1280x800");
+    await button(p, "Resume").click();
+    await waitState(p, "digging", 10_000);
+    await button(p, "Stop after pass").click();
+    await waitState(p, "idle", 60_000);
   });
 
   test("a server restart: the page says offline, reconnects by itself, says live", { timeout: T }, async () => {

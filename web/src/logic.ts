@@ -19,6 +19,8 @@ export interface Active {
 }
 
 export interface Status {
+  /** Increases with every change; an older status never replaces a newer one. */
+  version?: number;
   state: string;
   estop: { latched: boolean; reason: string | null };
   active: Active | null;
@@ -113,6 +115,20 @@ export type Control =
   | "reset"
   | "estop";
 
+/** An operator is present, or presence is not required (or not reported). */
+function present(status: Status): boolean {
+  return !status.presence || !status.presence.required || status.presence.present;
+}
+
+/**
+ * The status to show after `next` arrives, given the one shown: a REST answer that the
+ * stream has overtaken (an older version) does not replace the newer state.
+ */
+export function newerStatus(shown: Status | null, next: Status): Status {
+  if (shown && shown.version !== undefined && next.version !== undefined && next.version < shown.version) return shown;
+  return next;
+}
+
 /** What the commands panel says of operator presence. */
 export function presenceText(status: Status | null, role: Role | null): string {
   const p = status?.presence;
@@ -161,6 +177,8 @@ export function enablement(
       if (paused) return { enabled: false, why: "An auto cut or trench is paused: resume, stop or abort it first" };
       if (busy) return { enabled: false, why: "The machine is busy: stop or abort first" };
       if (status.reset_pending) return { enabled: false, why: "A reset is being handled" };
+      if (control !== "dig-pass" && !present(status))
+        return { enabled: false, why: "No operator presence yet: auto cuts and trenches wait for an operator's heartbeat" };
       return { enabled: true, why: "" };
     case "stop":
       if (paused) return { enabled: true, why: "" };
@@ -172,6 +190,7 @@ export function enablement(
       return { enabled: true, why: "" };
     case "resume":
       if (!paused) return { enabled: false, why: "Nothing is paused" };
+      if (!present(status)) return { enabled: false, why: "No operator presence yet: wait for your heartbeat to reach the machine" };
       return { enabled: true, why: "" };
     case "reset":
       if (s !== "estopped" && s !== "fault") return { enabled: false, why: "Nothing to reset: the e-stop is not latched" };

@@ -4,7 +4,7 @@
 
 import "./style.css";
 import { api, ApiFailure, storedToken, storeToken } from "./api";
-import { bannerFor, takeToken, type Connection, type Role, type Status } from "./logic";
+import { bannerFor, newerStatus, takeToken, type Connection, type Role, type Status } from "./logic";
 import { HistoryView, TrenchDetailView } from "./manager";
 import { OperatorView } from "./operator";
 import { Stream } from "./stream";
@@ -193,7 +193,7 @@ export class App {
   async refreshStatus(): Promise<void> {
     if (!this.token) return;
     try {
-      this.status = await api<Status>(this.token, "GET", "/status");
+      this.status = newerStatus(this.status, await api<Status>(this.token, "GET", "/status"));
       this.render();
     } catch {
       /* the stream reports the connection */
@@ -202,7 +202,7 @@ export class App {
 
   private onMessage(m: { type: string; [k: string]: unknown }): void {
     if (m.type === "state") {
-      this.status = { ...(this.status ?? {}), ...(m as unknown as Status) };
+      this.status = newerStatus(this.status, { ...(this.status ?? {}), ...(m as unknown as Status) });
       this.render();
     } else if (m.type === "shutdown") {
       this.setConnection("offline", "the service is shutting down");

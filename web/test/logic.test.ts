@@ -7,6 +7,7 @@ import {
   bounds,
   enablement,
   fit,
+  newerStatus,
   parseCsv,
   presenceText,
   progressText,
@@ -101,11 +102,32 @@ describe("operator presence", () => {
     expect(bannerFor(status("idle", presence(false, false)), "live").reason).toMatch(/presence check OFF/);
     expect(bannerFor(status("idle", presence(true, true)), "live").reason).not.toMatch(/OFF/);
   });
+  it("auto cuts, trenches and resume wait for presence to reach the machine; a dig pass does not", () => {
+    const absent = status("idle", presence(true, false));
+    expect(COMMANDS.filter((c) => enablement(c, "operator", absent, "live").enabled)).toEqual(["dig-pass"]);
+    expect(enablement("auto-trench", "operator", absent, "live").why).toMatch(/presence/);
+    const pausedAbsent = status("paused", { ...presence(true, false), active: { kind: "cut", id: 1 } });
+    expect(enablement("resume", "operator", pausedAbsent, "live").enabled).toBe(false);
+    const off = status("idle", presence(false, false));
+    expect(enablement("auto-trench", "operator", off, "live").enabled).toBe(true);
+  });
   it("the commands panel says whether an operator is present and that viewers do not count", () => {
     expect(presenceText(status("idle", presence(true, true)), "operator")).toMatch(/^Operator present.*pauses after 3 s/);
     expect(presenceText(status("idle", presence(true, false)), "viewer")).toMatch(/No operator present.*viewers do not count/);
     expect(presenceText(status("idle", presence(false, false)), "operator")).toMatch(/OFF/);
     expect(presenceText(status("idle"), "operator")).toBe("");
+  });
+});
+
+describe("status order", () => {
+  it("a REST answer overtaken by the stream does not bring back the older state", () => {
+    const newer = status("paused", { version: 7 });
+    expect(newerStatus(newer, status("digging", { version: 6 }))).toBe(newer);
+    const next = status("idle", { version: 8 });
+    expect(newerStatus(newer, next)).toBe(next);
+    expect(newerStatus(null, next)).toBe(next);
+    // A service without versions: the latest one wins.
+    expect(newerStatus(status("idle"), status("digging")).state).toBe("digging");
   });
 });
 

@@ -110,6 +110,9 @@ pub struct MachineView {
 /// `GET /api/v1/status` (without the alarms, which the API adds).
 #[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
 pub struct StatusView {
+    /// Increases with every change (from 0 at start-up): a client that holds a newer
+    /// status than one it receives (a REST answer overtaken by the stream) keeps it.
+    pub version: u64,
     /// `estopped`, `idle`, `digging`, `tramming`, `fault` or `paused` (an auto cut or
     /// trench waiting in neutral for an operator to resume it).
     pub state: String,
@@ -379,6 +382,7 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
 
 fn status_of(state: &State, machine: &MachineView, presence: &Presence) -> StatusView {
     StatusView {
+        version: 0,
         state: state.mode.as_str().to_owned(),
         estop: EStopView {
             latched: state.mode.is_latched(),
@@ -438,9 +442,12 @@ impl Actor {
     }
 
     fn publish_status(&self) {
-        let status = status_of(&self.state, &self.machine_view, &self.presence);
+        let mut status = status_of(&self.state, &self.machine_view, &self.presence);
+        let current = self.status.borrow().version;
+        status.version = current;
         let changed = *self.status.borrow() != status;
         if changed {
+            status.version = current + 1;
             tracing::debug!(state = %status.state, active = ?status.active.as_ref().map(|a| (a.kind.clone(), a.id, a.pass_index)), "status");
             let _ = self.stream.send(stream_json(
                 "state",
