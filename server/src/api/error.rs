@@ -32,7 +32,7 @@ pub struct ErrorBody {
 pub struct ErrorDetail {
     /// Stable code: `unauthorized`, `forbidden`, `not_found`, `conflict`,
     /// `invalid_body`, `malformed_body`, `unsupported_media_type`, `payload_too_large`,
-    /// `invalid_query`, `unavailable`, `internal`.
+    /// `invalid_query`, `method_not_allowed`, `unavailable`, `internal`.
     pub code: String,
     /// For a person.
     pub message: String,

@@ -117,6 +117,7 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .merge(v1)
         .split_for_parts();
     let mut api = api;
+    declare_common_errors(&mut api);
     api.paths.paths.insert(
         "/api/openapi.json".into(),
         utoipa::openapi::path::PathItem::new(
@@ -124,7 +125,18 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
             utoipa::openapi::path::OperationBuilder::new()
                 .summary(Some("This OpenAPI document"))
                 .tag("service")
-                .response("200", utoipa::openapi::Response::new("the document"))
+                .response(
+                    "200",
+                    utoipa::openapi::ResponseBuilder::new()
+                        .description("the document (OpenAPI 3.1)")
+                        .content(
+                            "application/json",
+                            utoipa::openapi::Content::new(Some(
+                                utoipa::openapi::ObjectBuilder::new(),
+                            )),
+                        )
+                        .build(),
+                )
                 .build(),
         ),
     );
@@ -144,6 +156,14 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         )
         .route("/metrics", axum::routing::get(metrics_text))
         .fallback(|| async { error::ApiError::not_found("no such route").into_response() })
+        .method_not_allowed_fallback(|| async {
+            error::ApiError::new(
+                StatusCode::METHOD_NOT_ALLOWED,
+                "method_not_allowed",
+                "this route does not take that method (see /api/openapi.json)",
+            )
+            .into_response()
+        })
         .layer(axum::middleware::from_fn(count_request))
         .layer(DefaultBodyLimit::max(BODY_LIMIT_BYTES))
         .layer(SetResponseHeaderLayer::if_not_present(
@@ -153,6 +173,85 @@ pub fn router(state: AppState) -> (Router, utoipa::openapi::OpenApi) {
         .layer(TraceLayer::new_for_http())
         .with_state(state);
     (router, api)
+}
+
+/// Declares, on every operation of the document, the errors that the layers and
+/// extractors it goes through answer whatever the handler: the authentication of
+/// `/api/v1` (401 without a valid token; 503 when the token store cannot be read or
+/// the service is shutting down), the parameter extractors (400 for a path or query
+/// parameter that does not parse; the stream's 400 when the request is not a WebSocket
+/// upgrade), and the JSON body extractors `ApiJson`/`MaybeJson` (400 malformed JSON,
+/// 413 past [`BODY_LIMIT_BYTES`], 415 not `application/json`, 422 a body that does not
+/// fit the schema). Route-specific answers (403, 404, 409, …) stay on the routes.
+fn declare_common_errors(api: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::path::Operation;
+    use utoipa::openapi::security::SecurityRequirement;
+    use utoipa::openapi::{Content, Ref, RefOr, ResponseBuilder};
+
+    fn declare(op: &mut Operation, status: u16, description: &str) {
+        op.responses
+            .responses
+            .entry(status.to_string())
+            .or_insert_with(|| {
+                RefOr::T(
+                    ResponseBuilder::new()
+                        .description(description)
+                        .content(
+                            "application/json",
+                            Content::new(Some(Ref::from_schema_name("ErrorBody"))),
+                        )
+                        .build(),
+                )
+            });
+    }
+
+    for (path, item) in api.paths.paths.iter_mut() {
+        let authenticated = path.starts_with("/api/v1/");
+        for op in [
+            &mut item.get,
+            &mut item.put,
+            &mut item.post,
+            &mut item.delete,
+            &mut item.patch,
+        ]
+        .into_iter()
+        .flatten()
+        {
+            if authenticated {
+                op.security.get_or_insert_with(|| {
+                    vec![SecurityRequirement::new("bearer", Vec::<String>::new())]
+                });
+                declare(
+                    op,
+                    401,
+                    "no access token, or one that is not valid (unknown or revoked)",
+                );
+                declare(
+                    op,
+                    503,
+                    "the token store or the history is unavailable, or the service is shutting down",
+                );
+            }
+            let has_parameters = op.parameters.as_ref().is_some_and(|p| !p.is_empty());
+            if has_parameters {
+                declare(
+                    op,
+                    400,
+                    "a path or query parameter that does not parse or is out of range (the stream: not a WebSocket upgrade request)",
+                );
+            }
+            if op.request_body.is_some() {
+                declare(op, 400, "the body is not valid JSON");
+                declare(op, 413, "the body is larger than the limit (16 KiB)");
+                declare(op, 415, "the body is not `application/json`");
+                declare(
+                    op,
+                    422,
+                    "the body does not fit the schema: a missing or unknown field, a wrong type, a value out of range",
+                );
+            }
+        }
+    }
 }
 
 /// Counts every request by route (the matched pattern, never the raw path), method and

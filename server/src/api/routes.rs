@@ -172,6 +172,7 @@ pub async fn whoami(Require(identity, _): Require<Viewer>) -> Json<WhoAmI> {
 #[serde(deny_unknown_fields)]
 pub struct DigPassBody {
     /// p, pi, p-dob, p-ilc or p-dob-ilc (default p-dob-ilc).
+    #[schema(pattern = "^(p|pi|p-dob|p-ilc|p-dob-ilc)$")]
     pub controller: Option<String>,
 }
 
@@ -183,7 +184,7 @@ pub struct PassStarted {
 
 /// One pass with the chosen controller; the ILC learns from it.
 #[utoipa::path(post, path = "/api/v1/commands/dig-pass", tag = "commands", security(("bearer" = [])),
-    request_body(content = DigPassBody, description = "optional; `{}` digs with P-DOB-ILC"),
+    request_body(content = Option<DigPassBody>, description = "optional; none or `{}` digs with P-DOB-ILC"),
     responses((status = 202, body = PassStarted), (status = 409, body = ErrorBody),
         (status = 422, body = ErrorBody), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)))]
 pub async fn dig_pass(
@@ -205,10 +206,13 @@ pub async fn dig_pass(
 #[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AutoCutBody {
+    #[schema(pattern = "^(p|pi|p-dob|p-ilc|p-dob-ilc)$")]
     pub controller: Option<String>,
     /// Stop when a pass's d_xy RMS is under this, m (default 0.05).
+    #[schema(exclusive_minimum = 0.0, maximum = 1.0)]
     pub rms_target_m: Option<f64>,
     /// Most passes (default 12).
+    #[schema(minimum = 1, maximum = 100)]
     pub max_passes: Option<u32>,
 }
 
@@ -220,7 +224,7 @@ pub struct CutStarted {
 
 /// Passes on the cut until d_xy RMS < target or the pass limit.
 #[utoipa::path(post, path = "/api/v1/commands/auto-cut", tag = "commands", security(("bearer" = [])),
-    request_body = AutoCutBody,
+    request_body(content = Option<AutoCutBody>, description = "optional; none or `{}` takes the defaults"),
     responses((status = 202, body = CutStarted), (status = 409, body = ErrorBody),
         (status = 422, body = ErrorBody), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)))]
 pub async fn auto_cut(
@@ -250,14 +254,19 @@ pub async fn auto_cut(
 #[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AutoTrenchBody {
+    #[schema(pattern = "^(p|pi|p-dob|p-ilc|p-dob-ilc)$")]
     pub controller: Option<String>,
-    /// Trench length, m (default 3.6).
+    /// Trench length, m (default 3.6; at most `max_trench_length_m` of `GET /config`).
+    #[schema(exclusive_minimum = 0.0)]
     pub length_m: Option<f64>,
     /// Travel back between cuts, m (default 0.9).
+    #[schema(exclusive_minimum = 0.05, maximum = 5.0)]
     pub tram_m: Option<f64>,
     /// Per cut: stop when d_xy RMS is under this, m (default 0.05).
+    #[schema(exclusive_minimum = 0.0, maximum = 1.0)]
     pub rms_target_m: Option<f64>,
     /// Per cut: most passes (default 12).
+    #[schema(minimum = 1, maximum = 100)]
     pub max_passes_per_cut: Option<u32>,
 }
 
@@ -271,7 +280,7 @@ pub struct TrenchStarted {
 
 /// Auto cut; tram back; reset the ILC; repeat until the length is covered (6.2.4).
 #[utoipa::path(post, path = "/api/v1/commands/auto-trench", tag = "commands", security(("bearer" = [])),
-    request_body = AutoTrenchBody,
+    request_body(content = Option<AutoTrenchBody>, description = "optional; none or `{}` takes the defaults"),
     responses((status = 202, body = TrenchStarted), (status = 409, body = ErrorBody),
         (status = 422, body = ErrorBody), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)))]
 pub async fn auto_trench(
@@ -324,7 +333,8 @@ pub async fn auto_trench(
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TramBody {
-    /// Distance along the trench line, m (negative: backwards), at most 5 m.
+    /// Distance along the trench line, m (negative: backwards), at most 5 m; not 0.
+    #[schema(minimum = -5.0, maximum = 5.0)]
     pub dx_m: f64,
 }
 
@@ -379,7 +389,8 @@ pub struct Accepted {
 
 /// Stop after the current pass.
 #[utoipa::path(post, path = "/api/v1/commands/stop", tag = "commands", security(("bearer" = [])),
-    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody)))]
+    request_body(content = Option<Empty>, description = "optional: none or `{}`"),
+    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody), (status = 403, body = ErrorBody)))]
 pub async fn stop(
     State(app): State<AppState>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
@@ -392,7 +403,8 @@ pub async fn stop(
 
 /// Abort now: a controlled stop to neutral (not an e-stop).
 #[utoipa::path(post, path = "/api/v1/commands/abort", tag = "commands", security(("bearer" = [])),
-    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody)))]
+    request_body(content = Option<Empty>, description = "optional: none or `{}`"),
+    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody), (status = 403, body = ErrorBody)))]
 pub async fn abort(
     State(app): State<AppState>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
@@ -427,7 +439,7 @@ pub struct EStopAnswer {
 /// Emergency stop: any role, never rate limited. The next control tick commands
 /// neutral and disables the valves; latched until an operator resets it.
 #[utoipa::path(post, path = "/api/v1/estop", tag = "estop", security(("bearer" = [])),
-    request_body(content = EStopBody, description = "optional"),
+    request_body(content = Option<EStopBody>, description = "optional (a malformed one still e-stops, then is refused)"),
     responses((status = 200, body = EStopAnswer), (status = 401, body = ErrorBody)))]
 pub async fn estop(
     State(app): State<AppState>,
@@ -451,7 +463,8 @@ pub async fn estop(
 /// Operator reset of the e-stop or fault latch: the machine comes back idle, never
 /// resuming what was interrupted. 409 with the reason when it is unsafe.
 #[utoipa::path(post, path = "/api/v1/estop/reset", tag = "estop", security(("bearer" = [])),
-    responses((status = 200, body = EStopAnswer), (status = 409, body = ErrorBody)))]
+    request_body(content = Option<Empty>, description = "optional: none or `{}`"),
+    responses((status = 200, body = EStopAnswer), (status = 409, body = ErrorBody), (status = 403, body = ErrorBody)))]
 pub async fn estop_reset(
     State(app): State<AppState>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
@@ -468,9 +481,11 @@ pub async fn estop_reset(
 
 /// Paging of a list.
 #[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct Page {
     /// At most this many (default 50, at most 500).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<i64>,
     /// Only ids below this (the last id of the previous page).
     pub before: Option<i64>,
@@ -652,10 +667,13 @@ pub async fn samples_csv(
 
 /// `GET /events` filters.
 #[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct EventQuery {
     /// Only events of this kind (`estop`, `fault`, `reset`, …).
     pub kind: Option<String>,
+    /// At most this many (default 50, at most 500).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<i64>,
     pub before: Option<i64>,
 }
@@ -695,6 +713,8 @@ pub async fn audit(
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewToken {
+    /// 1 to 100 bytes of UTF-8, surrounding spaces trimmed.
+    #[schema(min_length = 1, max_length = 100)]
     pub name: String,
     pub role: Role,
 }
