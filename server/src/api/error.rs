@@ -153,14 +153,27 @@ async fn body_bytes<S: Send + Sync>(req: Request, state: &S) -> Result<(bool, By
     Ok((is_json.is_some(), bytes))
 }
 
+fn malformed(err: &serde_json::Error) -> ApiError {
+    ApiError::new(
+        StatusCode::BAD_REQUEST,
+        "malformed_body",
+        format!("the body is not valid JSON: {err}"),
+    )
+}
+
+/// Every body is a JSON object (serde would also take a struct from an array, so
+/// `["p"]` would dig with P): valid JSON of another type is a 422, invalid JSON a 400.
 fn parse<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
+    if first != Some(&b'{') {
+        return match serde_json::from_slice::<serde::de::IgnoredAny>(bytes) {
+            Ok(_) => Err(ApiError::invalid("the body must be a JSON object")),
+            Err(err) => Err(malformed(&err)),
+        };
+    }
     serde_json::from_slice(bytes).map_err(|err| match err.classify() {
         serde_json::error::Category::Data => ApiError::invalid(format!("invalid body: {err}")),
-        _ => ApiError::new(
-            StatusCode::BAD_REQUEST,
-            "malformed_body",
-            format!("the body is not valid JSON: {err}"),
-        ),
+        _ => malformed(&err),
     })
 }
 
@@ -169,7 +182,8 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
         let (_, bytes) = body_bytes(req, state).await?;
-        if bytes.is_empty() {
+        // Whitespace alone is no body, as for `MaybeJson`.
+        if bytes.iter().all(u8::is_ascii_whitespace) {
             return Err(ApiError::invalid("a JSON body is required"));
         }
         parse(&bytes).map(ApiJson)
