@@ -41,6 +41,12 @@ if ! rerun --version 2>/dev/null | grep -q '0\.36\.3'; then
   rerun --version 2>/dev/null | grep -q '0\.36\.3' || missing "could not install rerun-sdk 0.36.3 (pip install rerun-sdk==0.36.3)"
 fi
 
+echo "==> test tools: schemathesis 4.32.5 (st: the API against its OpenAPI document)"
+if ! st --version 2>/dev/null | grep -q '4\.32\.5'; then
+  python3 -m pip install --quiet 'schemathesis==4.32.5' || true
+  st --version 2>/dev/null | grep -q '4\.32\.5' || missing "could not install schemathesis 4.32.5 (pip install schemathesis==4.32.5)"
+fi
+
 echo "==> cargo fmt --check"
 cargo fmt --all --check
 
