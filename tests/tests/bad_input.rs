@@ -109,10 +109,10 @@ fn body_routes(doc: &Value) -> Vec<BodyRoute> {
     let resolve = |s: &Value| -> Value {
         let mut s = s.clone();
         // `Option<T>` is `oneOf: [{$ref}, {type: null}]`.
-        if let Some(one_of) = s["oneOf"].as_array() {
-            if let Some(r) = one_of.iter().find(|v| v.get("$ref").is_some()) {
-                s = r.clone();
-            }
+        if let Some(one_of) = s["oneOf"].as_array()
+            && let Some(r) = one_of.iter().find(|v| v.get("$ref").is_some())
+        {
+            s = r.clone();
         }
         match s["$ref"].as_str() {
             Some(r) => schemas[r.rsplit('/').next().unwrap()].clone(),
@@ -298,8 +298,9 @@ async fn each_kind_of_bad_body_gets_its_status_on_every_route() {
     let json = "application/json";
     let malformed = (400, "malformed_body");
     let invalid = (422, "invalid_body");
-    // (what, content type, body, the status and code it must get)
-    let cases: Vec<(&str, &str, Vec<u8>, (u16, &str))> = vec![
+    // What, content type, body, the status and code it must get.
+    type Case<'a> = (&'a str, &'a str, Vec<u8>, (u16, &'a str));
+    let cases: Vec<Case> = vec![
         ("truncated", json, b"{\"".to_vec(), malformed),
         ("truncated object", json, b"{".to_vec(), malformed),
         ("no key", json, b"{,}".to_vec(), malformed),
