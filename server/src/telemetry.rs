@@ -62,7 +62,10 @@ pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildE
         "The measured period handed to the controller."
     );
     describe_counter!(LOOP_MISSED, "Control ticks that missed their deadline.");
-    describe_counter!(CAN_FRAMES, "CAN frames by direction, kind and result.");
+    describe_counter!(
+        CAN_FRAMES,
+        "CAN frames by direction, kind and result (received: accepted, corrupt, repeated, lost per message; rejected in all)."
+    );
     describe_gauge!(
         CAN_BUS_LOAD,
         "Bus load of our frames at 100 Hz (worst-case bit stuffing, from the DBC)."
@@ -113,6 +116,21 @@ pub fn record_tick(t: &TickTelemetry) {
     counter!(CAN_FRAMES, "direction" => "received", "result" => "accepted").absolute(t.rx_accepted);
     counter!(CAN_FRAMES, "direction" => "received", "result" => "rejected").absolute(t.rx_rejected);
     counter!(CAN_FRAMES, "direction" => "sent", "result" => "failed").absolute(t.tx_failed);
+    // The same by message: accepted, and rejected as corrupt (checksum, DLC, range) or
+    // repeated (a repeated or out-of-sequence counter: replayed, stale or reordered),
+    // and inferred lost from counter jumps.
+    for (kind, rx) in crate::rt::control_loop::RX_KINDS.iter().zip(&t.rx_by_kind) {
+        let kind = kind.label();
+        for (result, n) in [
+            ("accepted", rx.accepted),
+            ("corrupt", rx.corrupt),
+            ("repeated", rx.repeated),
+            ("lost", rx.lost),
+        ] {
+            counter!(CAN_FRAMES, "direction" => "received", "kind" => kind, "result" => result)
+                .absolute(n);
+        }
+    }
     // Every tick sends the controller heartbeat and the arm and drive commands.
     for kind in [
         "controller_heartbeat",

@@ -490,6 +490,25 @@ impl MessageKind {
         self.spec().name
     }
 
+    /// The message's name in snake case (`encoder_feedback`): metrics labels and the
+    /// API's names.
+    pub const fn label(self) -> &'static str {
+        match self {
+            MessageKind::ControllerHeartbeat => "controller_heartbeat",
+            MessageKind::ValveCommandArm => "valve_command_arm",
+            MessageKind::ValveCommandDrive => "valve_command_drive",
+            MessageKind::PlcStatus => "plc_status",
+            MessageKind::EncoderFeedback => "encoder_feedback",
+            MessageKind::PressuresBoomStick => "pressures_boom_stick",
+            MessageKind::PressuresBucketSwing => "pressures_bucket_swing",
+        }
+    }
+
+    /// The message of a [`MessageKind::label`].
+    pub fn from_label(label: &str) -> Option<MessageKind> {
+        MessageKind::ALL.into_iter().find(|k| k.label() == label)
+    }
+
     /// Which node sends it.
     pub const fn direction(self) -> Direction {
         self.spec().direction

@@ -20,7 +20,11 @@
 //!   status frame. The simulator models line C (spools centred); depressurising (A),
 //!   locking (B) and stopping the engine (D) are reported but not simulated.
 //!
-//! For tests it can also fall silent, wholly or per message ([`PlcControl`]).
+//! For tests it can also fall silent, wholly or per message ([`PlcControl`]), and
+//! have its frames corrupted, replayed or reordered either way ([`faults`]: the
+//! [`FaultyBus`] that [`rig`] puts on its end of the bus). What it does — valves
+//! driven, currents applied, the controller's frames it accepted and rejected — it
+//! reports through [`PlcControl::readout`].
 //!
 //! [`rig`] wires it to the realtime loop ([`VirtualRig`]); [`bench`](mod@bench) measures
 //! the loop's lateness on it.
@@ -28,19 +32,23 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
+pub use faults::{FaultyBus, FrameFaultSettings, FrameFaults, InjectedCounts};
+
 use excavator_sim::{Excavator, SensorReadings, TruthState};
 use serde::Serialize;
 
 use crate::can::{
     ArmValveCommand, BoomStickPressures, BucketSwingPressures, BusError, BusStats, CanBus,
-    ControllerHeartbeat, DriveValveCommand, EncoderFeedback, Message, MessageKind, PlcFaults,
-    PlcFeedback, PlcStatus, Receiver, ReceiverStats, SafetyLines, TxCounters, ValveCommands,
+    ControllerHeartbeat, Direction, DriveValveCommand, EncoderFeedback, Message, MessageKind,
+    PlcFaults, PlcFeedback, PlcStatus, Receiver, ReceiverStats, RxStats, SafetyLines, TxCounters,
+    ValveCommands,
 };
 use crate::clock::{Clock, NS_PER_US, next_deadline_after};
 use crate::rt::sched::{self, RtPolicy, RtStatus};
 use crate::rt::{PERIOD_NS, PLC_PHASE_NS};
 
 pub mod bench;
+pub mod faults;
 pub mod rig;
 
 pub use rig::{VirtualMachine, VirtualReport, VirtualRig, virtual_setup};
@@ -73,17 +81,159 @@ impl Default for PlcConfig {
     }
 }
 
-/// Buttons and fault injection of the virtual PLC, shared with any thread.
-#[derive(Debug, Default)]
+/// Buttons and fault injection of the virtual PLC, shared with any thread, and what
+/// the PLC reports of itself.
+#[derive(Debug)]
 pub struct PlcControl {
     radio_estop: AtomicBool,
     mute_all: AtomicBool,
     mute_encoders: AtomicBool,
     mute_status: AtomicBool,
     shutdown: AtomicBool,
+    commands: FrameFaults,
+    feedback: FrameFaults,
+    readout: PlcReadout,
+}
+
+impl Default for PlcControl {
+    fn default() -> Self {
+        Self {
+            radio_estop: AtomicBool::new(false),
+            mute_all: AtomicBool::new(false),
+            mute_encoders: AtomicBool::new(false),
+            mute_status: AtomicBool::new(false),
+            shutdown: AtomicBool::new(false),
+            commands: FrameFaults::new(Direction::ControllerToPlc),
+            feedback: FrameFaults::new(Direction::PlcToController),
+            readout: PlcReadout::default(),
+        }
+    }
+}
+
+/// The controller → PLC messages, in the order of [`PlcReadout`]'s counters.
+pub const COMMAND_KINDS: [MessageKind; 3] = [
+    MessageKind::ControllerHeartbeat,
+    MessageKind::ValveCommandArm,
+    MessageKind::ValveCommandDrive,
+];
+
+/// What the virtual PLC did in its last cycle, updated every cycle (atomics: read it
+/// from any thread; the fields are each current, not one snapshot).
+#[derive(Debug, Default)]
+pub struct PlcReadout {
+    cycles: AtomicU64,
+    valves_enabled: AtomicBool,
+    command_timeout: AtomicBool,
+    /// Currents applied, mA, as f64 bits: boom, stick, bucket, swing, left, right track.
+    applied_ma_bits: [AtomicU64; 6],
+    /// Per [`COMMAND_KINDS`]: accepted, corrupt, repeated, lost.
+    rx: [[AtomicU64; 4]; 3],
+    timeout_cycles: AtomicU64,
+}
+
+/// A [`PlcReadout`] read at once.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PlcReading {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Whether the valves were driven in the last cycle.
+    pub valves_enabled: bool,
+    /// Whether the last cycle found no fresh command (neutralised on its own).
+    pub command_timeout: bool,
+    /// The currents applied in the last cycle, mA.
+    pub applied: ValveCommands,
+    /// Receive counters of the controller's messages, per [`COMMAND_KINDS`].
+    pub received: [RxStats; 3],
+    /// Cycles that neutralised the valves because no valid command was fresh.
+    pub timeout_cycles: u64,
+}
+
+impl PlcReadout {
+    fn update(
+        &self,
+        cycles: u64,
+        status: &PlcStatus,
+        applied: &ValveCommands,
+        rx: &ReceiverStats,
+        timeout_cycles: u64,
+    ) {
+        let a = applied;
+        let currents = [
+            a.boom_ma,
+            a.stick_ma,
+            a.bucket_ma,
+            a.swing_ma,
+            a.track_left_ma,
+            a.track_right_ma,
+        ];
+        for (slot, v) in self.applied_ma_bits.iter().zip(currents) {
+            slot.store(v.to_bits(), Ordering::Release);
+        }
+        for (slots, kind) in self.rx.iter().zip(COMMAND_KINDS) {
+            let s = rx.kind(kind);
+            for (slot, v) in slots
+                .iter()
+                .zip([s.accepted, s.corrupt, s.repeated, s.lost])
+            {
+                slot.store(v, Ordering::Release);
+            }
+        }
+        self.valves_enabled
+            .store(status.valves_enabled, Ordering::Release);
+        self.command_timeout
+            .store(status.faults.command_timeout, Ordering::Release);
+        self.timeout_cycles.store(timeout_cycles, Ordering::Release);
+        self.cycles.store(cycles, Ordering::Release);
+    }
+
+    /// The counters and the last cycle's figures.
+    pub fn read(&self) -> PlcReading {
+        let ma = |i: usize| f64::from_bits(self.applied_ma_bits[i].load(Ordering::Acquire));
+        let mut received = [RxStats::default(); 3];
+        for (r, slots) in received.iter_mut().zip(&self.rx) {
+            let [accepted, corrupt, repeated, lost] =
+                [0, 1, 2, 3].map(|i| slots[i].load(Ordering::Acquire));
+            *r = RxStats {
+                accepted,
+                repeated,
+                lost,
+                corrupt,
+            };
+        }
+        PlcReading {
+            cycles: self.cycles.load(Ordering::Acquire),
+            valves_enabled: self.valves_enabled.load(Ordering::Acquire),
+            command_timeout: self.command_timeout.load(Ordering::Acquire),
+            applied: ValveCommands {
+                boom_ma: ma(0),
+                stick_ma: ma(1),
+                bucket_ma: ma(2),
+                swing_ma: ma(3),
+                track_left_ma: ma(4),
+                track_right_ma: ma(5),
+            },
+            received,
+            timeout_cycles: self.timeout_cycles.load(Ordering::Acquire),
+        }
+    }
 }
 
 impl PlcControl {
+    /// Faults injected into the controller's frames before the PLC reads them.
+    pub fn command_frames(&self) -> &FrameFaults {
+        &self.commands
+    }
+
+    /// Faults injected into the PLC's frames as it sends them.
+    pub fn feedback_frames(&self) -> &FrameFaults {
+        &self.feedback
+    }
+
+    /// What the PLC did in its last cycle and what it received.
+    pub fn readout(&self) -> PlcReading {
+        self.readout.read()
+    }
+
     /// Presses the radio e-stop (stays pressed until released).
     pub fn press_radio_estop(&self) {
         self.radio_estop.store(true, Ordering::Release);
@@ -257,13 +407,24 @@ fn rejected(stats: &ReceiverStats) -> u64 {
 impl<B: CanBus> VirtualPlc<B> {
     /// A PLC driving `machine` on `bus`.
     pub fn new(bus: B, machine: Excavator, config: PlcConfig) -> Self {
+        Self::with_control(bus, machine, config, Arc::new(PlcControl::default()))
+    }
+
+    /// A PLC driving `machine` on `bus`, with `control` as its buttons (shared with a
+    /// [`FaultyBus`] under it).
+    pub fn with_control(
+        bus: B,
+        machine: Excavator,
+        config: PlcConfig,
+        control: Arc<PlcControl>,
+    ) -> Self {
         Self {
             config,
             bus,
             machine,
             receiver: Receiver::for_plc(),
             tx: TxCounters::new(),
-            control: Arc::new(PlcControl::default()),
+            control,
             probe: Arc::new(PlcProbe::default()),
             heartbeat: None,
             arm: None,
@@ -461,6 +622,13 @@ impl<B: CanBus> VirtualPlc<B> {
         self.cycles += 1;
         self.probe
             .update(&self.machine.truth(), status.valves_enabled);
+        self.control.readout.update(
+            self.cycles,
+            &status,
+            &self.applied,
+            &self.receiver.stats(),
+            self.timeout_cycles,
+        );
         PlcCycle {
             applied: self.applied,
             status,

@@ -1,6 +1,7 @@
 //! The virtual machine wired to the realtime path: the simulated excavator built for a
 //! pass setup, behind the [`VirtualPlc`] on an in-process bus, on its own thread, with
-//! the loop's [`Rig`] on the near end. This is the one place that puts a simulator
+//! the loop's [`Rig`] on the near end, and the frame fault injection
+//! ([`FaultyBus`]) on the PLC's end. This is the one place that puts a simulator
 //! behind the loop; `crate::rt` only ever sees the bus and a [`Peer`] thread.
 
 use std::sync::{Arc, OnceLock};
@@ -10,7 +11,7 @@ use excavator_sim::soil::SoilSpec;
 use excavator_sim::{Excavator, MachineSpec};
 use serde::Serialize;
 
-use super::{PlcConfig, PlcControl, PlcProbe, PlcSummary, VirtualPlc};
+use super::{FaultyBus, PlcConfig, PlcControl, PlcProbe, PlcSummary, VirtualPlc};
 use crate::can::MemoryBus;
 use crate::clock::Clock;
 use crate::rt::rig::RigError;
@@ -116,7 +117,10 @@ impl<C: Clock + 'static> VirtualRig<C> {
             machine.seed,
         )?;
         let (loop_bus, plc_bus) = MemoryBus::pair();
-        let plc = VirtualPlc::new(plc_bus, excavator, machine.plc_config);
+        // The fault injection of `POST /sim/faults` sits on the PLC's end of the bus.
+        let control = Arc::new(PlcControl::default());
+        let plc_bus = FaultyBus::new(plc_bus, Arc::clone(&control));
+        let plc = VirtualPlc::with_control(plc_bus, excavator, machine.plc_config, control);
         let control = plc.control();
         let probe = plc.probe();
         // The terrain is known before anyone asks for it.

@@ -45,7 +45,7 @@ use super::watchdog::{DeadlinePolicy, DeadlineWatchdog};
 use super::{LOOP_PHASE_NS, PERIOD_NS};
 use crate::can::{
     BusError, BusStats, CanBus, ControllerHeartbeat, ControllerState, EncoderFeedback, Message,
-    MessageKind, PlcStatus, Receiver, ReceiverStats, TxCounters, ValveCommands,
+    MessageKind, PlcStatus, Receiver, ReceiverStats, RxStats, TxCounters, ValveCommands,
 };
 use crate::clock::{Clock, NS_PER_US, next_deadline_after};
 
@@ -57,6 +57,13 @@ pub const RETIRED_QUEUE_CAPACITY: usize = 16;
 pub const TELEMETRY_CAPACITY: usize = 4096;
 /// Events one tick can report (more are counted in [`Events::overflow`]).
 pub const EVENTS_PER_TICK: usize = 12;
+/// The messages the loop receives, in the order of [`TickTelemetry::rx_by_kind`].
+pub const RX_KINDS: [MessageKind; 4] = [
+    MessageKind::PlcStatus,
+    MessageKind::EncoderFeedback,
+    MessageKind::PressuresBoomStick,
+    MessageKind::PressuresBucketSwing,
+];
 
 /// Timing and watchdog parameters of the loop.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -337,6 +344,9 @@ pub struct TickTelemetry {
     pub rx_accepted: u64,
     /// Frames rejected since start (stale counter, corrupt, unknown, wrong direction).
     pub rx_rejected: u64,
+    /// Receive counters since start of each PLC → controller message, in the order
+    /// of [`RX_KINDS`] (accepted, corrupt, repeated or out of sequence, lost).
+    pub rx_by_kind: [RxStats; RX_KINDS.len()],
     /// Frames that could not be sent since start.
     pub tx_failed: u64,
     /// Telemetry samples dropped since start (ring full).
@@ -985,6 +995,7 @@ impl<B: CanBus> ControlLoop<B> {
                 + rx.wrong_direction
                 + rx.not_data
                 + self.rx_errors,
+            rx_by_kind: RX_KINDS.map(|k| rx.kind(k)),
             tx_failed: self.tx_failed,
             telemetry_dropped: self.ends.telemetry.dropped(),
         };
