@@ -1,6 +1,7 @@
 //! The loop's watchdogs (SERVICE.md "E-stop and faults"): feedback stale for more than
-//! 5 ticks, a lost PLC heartbeat and repeated missed deadlines each command neutral and
-//! latch a fault; a reset is refused while it is unsafe, and never resumes the pass.
+//! 5 ticks, a lost PLC heartbeat, the PLC reporting that no valid command reaches it
+//! and repeated missed deadlines each command neutral and latch a fault; a reset is
+//! refused while it is unsafe, and never resumes the pass.
 #![allow(clippy::unwrap_used)]
 
 mod rt_common;
@@ -161,6 +162,53 @@ fn more_than_10_missed_deadlines_in_100_ticks_latch_neutral() {
             in_window: 11
         })
     );
+}
+
+#[test]
+fn commands_that_never_reach_the_plc_latch_the_loop_when_the_plc_neutralises() {
+    let mut m = moving(40);
+    // Every arm command corrupted on the way: the PLC rejects them and holds the last
+    // valid one for its 100 ms command timeout, then neutralises and says so.
+    m.plc_control()
+        .command_frames()
+        .set_message(Some(excavator::can::MessageKind::ValveCommandArm));
+    m.plc_control().command_frames().set_corrupt_every(1);
+    let t = (1..=20)
+        .map(|k| (k, m.step()))
+        .find(|(_, t)| t.state.is_latched())
+        .unwrap();
+    let (periods, t) = t;
+    // 10 cycles of holding, the 11th neutral; the loop reads that status next tick.
+    assert_eq!(periods, 12, "{:?}", t.events);
+    assert_eq!(latched_fault(&t), Some(LoopFault::PlcCommandTimeout));
+    assert!(is_neutral_and_disabled(&t));
+    assert_eq!(m.plc.applied(), ValveCommands::NEUTRAL);
+    assert!(m.plc.last_status().faults.command_timeout);
+    // Refused while the commands still do not get through; fine once they do.
+    m.reset_refused(ResetRefusal::PlcCommandTimeout);
+    m.plc_control().command_frames().clear();
+    m.step_n(2);
+    m.reset_to_idle();
+}
+
+#[test]
+fn a_stall_longer_than_the_stale_limit_latches_for_the_missed_deadlines() {
+    let mut m = moving(40);
+    // Neither the loop nor the PLC ran for 20 periods (a CPU hog above both): the
+    // feedback is old, but the cause is the missed deadlines, and that is the fault.
+    m.k += 20;
+    m.missed_next = 20;
+    let t = m.step();
+    assert_eq!(
+        latched_fault(&t),
+        Some(LoopFault::DeadlinesMissed {
+            consecutive: 20,
+            in_window: 20
+        }),
+        "{:?}",
+        t.events
+    );
+    assert!(is_neutral_and_disabled(&t));
 }
 
 /// A simulated clock whose wake-ups are reported late by a scripted amount: the

@@ -3,10 +3,10 @@
 //!
 //! 1. *read*: drain the bus (at most `rx_budget` frames) through the validating
 //!    [`Receiver`] — stale, repeated and corrupt frames are rejected and counted;
-//! 2. *update*: safety first (e-stop flag, PLC radio e-stop, bus, PLC heartbeat,
-//!    feedback staleness, missed deadlines — any of them latches a [`LoopFault`] and
-//!    commands neutral), then an operator reset or abort, then the controller step with
-//!    the measured period;
+//! 2. *update*: safety first (e-stop flag, PLC radio e-stop, bus, missed deadlines,
+//!    PLC heartbeat, feedback staleness, the PLC reporting that no valid command
+//!    reaches it — any of them latches a [`LoopFault`] and commands neutral), then an
+//!    operator reset or abort, then the controller step with the measured period;
 //! 3. *write*: the controller heartbeat (valve enable, e-stop request, state) and the
 //!    arm and drive valve commands;
 //!
@@ -156,6 +156,11 @@ pub enum LoopFault {
         /// Time since the last accepted status frame, µs.
         age_us: Option<u64>,
     },
+    /// The PLC's status says it neutralised the valves because no valid command
+    /// reached it for its command timeout (our frames are lost or rejected on the way:
+    /// corrupt, repeated, out of sequence), although the loop sends them every tick.
+    #[error("the PLC receives no valid command: it neutralised the valves (command timeout)")]
+    PlcCommandTimeout,
     /// Repeated missed deadlines.
     #[error("missed deadlines: {consecutive} in a row, {in_window} in the window")]
     DeadlinesMissed {
@@ -198,6 +203,9 @@ pub enum ResetRefusal {
     /// The PLC's status is stale.
     #[error("the PLC's heartbeat is lost")]
     PlcHeartbeatLost,
+    /// The PLC reports that no valid command reaches it.
+    #[error("the PLC receives no valid command (command timeout)")]
+    PlcCommandTimeout,
     /// The bus is gone.
     #[error("the CAN bus is disconnected")]
     BusDisconnected,
@@ -732,6 +740,8 @@ impl<B: CanBus> ControlLoop<B> {
             .is_stale(now_us, stale_us)
         {
             Some(ResetRefusal::FeedbackStale)
+        } else if self.status.is_some_and(|s| s.faults.command_timeout) {
+            Some(ResetRefusal::PlcCommandTimeout)
         } else {
             None
         }
@@ -765,6 +775,13 @@ impl<B: CanBus> ControlLoop<B> {
             })
         } else if self.bus_disconnected {
             Some(LoopFault::BusDisconnected)
+        } else if let Some(t) = deadline_trip {
+            // Before staleness: a loop that did not run for a while finds its feedback
+            // old too, but the cause is that it did not run.
+            Some(LoopFault::DeadlinesMissed {
+                consecutive: t.consecutive,
+                in_window: t.in_window,
+            })
         } else if status.is_stale(now_us, stale_us) {
             Some(LoopFault::PlcHeartbeatLost {
                 age_us: status.age_us(now_us),
@@ -773,11 +790,13 @@ impl<B: CanBus> ControlLoop<B> {
             Some(LoopFault::FeedbackStale {
                 age_us: encoders.age_us(now_us),
             })
+        } else if self.status.is_some_and(|s| s.faults.command_timeout) {
+            // The loop sends every tick, latched or not: a fresh status saying that
+            // nothing valid arrived for 100 ms means our frames do not get through, and
+            // the valves no longer follow the plan.
+            Some(LoopFault::PlcCommandTimeout)
         } else {
-            deadline_trip.map(|t| LoopFault::DeadlinesMissed {
-                consecutive: t.consecutive,
-                in_window: t.in_window,
-            })
+            None
         }
     }
 

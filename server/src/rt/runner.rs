@@ -415,8 +415,9 @@ impl<C: Clock> PassRunner<C> {
     /// Operator reset: waits until the loop is idle and the PLC drives the valves.
     pub fn reset(&mut self) -> Result<(), RunError> {
         // Right after start-up the PLC's first status or feedback frame may not have
-        // arrived yet (on a real bus it can take a period); a reset refused for that
-        // alone is retried, a bounded number of times, a period apart.
+        // arrived yet (on a real bus it can take a period), nor has the PLC heard our
+        // first commands; a reset refused for that alone is retried, a bounded number
+        // of times, a period apart.
         const RESET_ATTEMPTS: u32 = 20;
         let mut attempt = 0;
         let refusal = loop {
@@ -431,7 +432,9 @@ impl<C: Clock> PassRunner<C> {
             let not_yet_heard = matches!(
                 refusal,
                 Ok(Some(
-                    ResetRefusal::PlcHeartbeatLost | ResetRefusal::FeedbackStale
+                    ResetRefusal::PlcHeartbeatLost
+                        | ResetRefusal::FeedbackStale
+                        | ResetRefusal::PlcCommandTimeout
                 ))
             );
             if !not_yet_heard || attempt >= RESET_ATTEMPTS {

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use control_core::controller::ControllerKind;
 use excavator::can::{MemoryBus, ValveCommands};
-use excavator::plc::{PlcConfig, PlcControl, VirtualPlc};
+use excavator::plc::{FaultyBus, PlcConfig, PlcControl, VirtualPlc};
 use excavator::rt::control_loop::{LoopConfig, LoopEnds, ResetRefusal, SupervisorEnds};
 use excavator::rt::record::FrameTap;
 use excavator::rt::{
@@ -47,7 +47,8 @@ pub fn control_loop(bus: MemoryBus, setup: &Setup, ends: LoopEnds) -> ControlLoo
 
 pub struct Manual {
     pub lp: ControlLoop<MemoryBus>,
-    pub plc: VirtualPlc<MemoryBus>,
+    /// The PLC, behind the frame fault injection (off unless a test sets it).
+    pub plc: VirtualPlc<FaultyBus<MemoryBus>>,
     pub sup: SupervisorEnds,
     pub ctx: PlanContext,
     /// The next tick's index.
@@ -69,7 +70,9 @@ impl Manual {
         let ctx = PlanContext::new(setup.pass()).unwrap();
         let (loop_bus, plc_bus) = MemoryBus::pair();
         let machine = machine_at(&setup, &ctx, Waypoint::Park);
-        let mut plc = VirtualPlc::new(plc_bus, machine, PlcConfig::default());
+        let control = Arc::new(PlcControl::default());
+        let plc_bus = FaultyBus::new(plc_bus, Arc::clone(&control));
+        let mut plc = VirtualPlc::with_control(plc_bus, machine, PlcConfig::default(), control);
         plc.publish(0);
         let (ends, sup) = channels();
         let lp = control_loop(loop_bus, &setup, ends);
@@ -156,11 +159,21 @@ impl Manual {
         self.telemetry.last().unwrap()
     }
 
-    /// Reset, then periods until the loop is idle and the PLC drives the valves.
+    /// Reset, then periods until the loop is idle and the PLC drives the valves. A
+    /// reset refused because the PLC has not heard the loop's first commands yet is
+    /// asked again, as the runner does.
     pub fn arm(&mut self) {
         self.control().reset();
         for _ in 0..10 {
             let t = self.step();
+            if t.events.iter().any(|e| {
+                *e == LoopEvent::Reset {
+                    accepted: false,
+                    refusal: Some(ResetRefusal::PlcCommandTimeout),
+                }
+            }) {
+                self.control().reset();
+            }
             if t.state == LoopState::Idle && t.plc_status.is_some_and(|s| s.valves_enabled) {
                 return;
             }
