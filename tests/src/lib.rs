@@ -71,6 +71,17 @@ impl Server {
     /// [`Server::start`] with another build of the binary; `--sim-speed real` in
     /// `extra` runs the simulated machine on the real clock.
     pub async fn start_binary(bin: &Path, db: &Path, extra: &[&str]) -> anyhow::Result<Self> {
+        Self::start_logging(bin, db, &db.with_extension("log"), extra).await
+    }
+
+    /// [`Server::start_binary`] with its log (stderr) in `log` rather than beside the
+    /// database (e.g. when the database's file system is to fill up).
+    pub async fn start_logging(
+        bin: &Path,
+        db: &Path,
+        log: &Path,
+        extra: &[&str],
+    ) -> anyhow::Result<Self> {
         let mut args = vec![
             "serve".to_owned(),
             "--listen".into(),
@@ -94,7 +105,7 @@ impl Server {
             }
             args.push((*a).to_owned());
         }
-        let log = db.with_extension("log");
+        let log = log.to_owned();
         let stderr = std::fs::File::create(&log)?;
         let mut child = Command::new(bin)
             .args(&args)
@@ -258,6 +269,72 @@ impl Server {
             .to_owned()
     }
 
+    /// `GET /metrics`, parsed.
+    pub async fn metrics(&self) -> Metrics {
+        let text = self
+            .http
+            .get(format!("{}/metrics", self.base))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        Metrics::parse(&text)
+    }
+
+    /// The events of `kind`, newest first.
+    pub async fn events(&self, kind: &str) -> Vec<Value> {
+        let (code, events) = self
+            .get(
+                self.operator(),
+                &format!("/api/v1/events?kind={kind}&limit=500"),
+            )
+            .await;
+        assert_eq!(code, 200, "{events}");
+        events.as_array().cloned().unwrap_or_default()
+    }
+
+    /// Waits for an event of `kind` that `f` accepts (at most `timeout`).
+    pub async fn wait_event(
+        &self,
+        timeout: Duration,
+        kind: &str,
+        f: impl Fn(&Value) -> bool,
+    ) -> Value {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(e) = self.events(kind).await.into_iter().find(&f) {
+                return e;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "timed out waiting for a {kind} event\n{}",
+                self.log()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Waits until pass `id` has an outcome; the pass.
+    pub async fn pass_ended(&self, timeout: Duration, id: i64) -> Value {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let (code, p) = self
+                .get(self.operator(), &format!("/api/v1/passes/{id}"))
+                .await;
+            if code == 200 && !p["outcome"].is_null() {
+                return p;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "pass {id} never ended: {p}\n{}",
+                self.log()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
     /// The server's process id.
     pub fn pid(&self) -> Option<u32> {
         self.child.as_ref().and_then(Child::id)
@@ -309,3 +386,70 @@ pub fn cli_json(args: &[&str]) -> Value {
     );
     serde_json::from_slice(&out.stdout).unwrap()
 }
+
+/// A scrape of `/metrics`.
+#[derive(Debug)]
+pub struct Metrics {
+    pub text: String,
+    scrape: prometheus_parse::Scrape,
+}
+
+impl Metrics {
+    /// Parses the Prometheus text format.
+    pub fn parse(text: &str) -> Self {
+        Self {
+            text: text.to_owned(),
+            scrape: prometheus_parse::Scrape::parse(text.lines().map(|l| Ok(l.to_owned())))
+                .unwrap(),
+        }
+    }
+
+    /// The value of the first series of `metric` with (at least) `labels`; a
+    /// histogram's count.
+    pub fn value(&self, metric: &str, labels: &[(&str, &str)]) -> Option<f64> {
+        use prometheus_parse::Value as V;
+        self.scrape
+            .samples
+            .iter()
+            .filter(|x| x.metric == metric)
+            .find(|x| labels.iter().all(|(k, v)| x.labels.get(k) == Some(*v)))
+            .map(|x| match &x.value {
+                V::Counter(v) | V::Gauge(v) | V::Untyped(v) => *v,
+                V::Histogram(buckets) => buckets.last().map_or(0.0, |b| b.count),
+                V::Summary(_) => f64::NAN,
+            })
+    }
+
+    /// [`Metrics::value`], 0 when the series is absent (a counter not yet counted).
+    pub fn count(&self, metric: &str, labels: &[(&str, &str)]) -> f64 {
+        self.value(metric, labels).unwrap_or(0.0)
+    }
+
+    /// Frames the control loop received of `kind` with `result` (accepted, corrupt,
+    /// repeated, lost).
+    pub fn received(&self, kind: &str, result: &str) -> f64 {
+        self.count(
+            "excavator_can_frames_total",
+            &[
+                ("direction", "received"),
+                ("kind", kind),
+                ("result", result),
+            ],
+        )
+    }
+}
+
+/// The messages the PLC sends the controller.
+pub const FEEDBACK_KINDS: [&str; 4] = [
+    "plc_status",
+    "encoder_feedback",
+    "pressures_boom_stick",
+    "pressures_bucket_swing",
+];
+
+/// The messages the controller sends the PLC.
+pub const COMMAND_KINDS: [&str; 3] = [
+    "controller_heartbeat",
+    "valve_command_arm",
+    "valve_command_drive",
+];

@@ -1,6 +1,7 @@
 //! Faults injected into the simulated machine through the API (the virtual PLC's radio
 //! e-stop, silence of its feedback): each latches the machine the same way as the API
-//! e-stop, records the right event, aborts the pass, and never resumes by itself.
+//! e-stop, records the right event, aborts the pass, leaves the valves neutral, and
+//! never resumes by itself, not even when the fault goes away.
 
 #![allow(clippy::unwrap_used)]
 
@@ -150,7 +151,14 @@ async fn feedback_silence_mid_pass_is_a_latched_fault_that_waits_for_a_reset() {
         (p["outcome"].as_str(), p["abort_reason"].as_str()),
         (Some("aborted"), Some("fault"))
     );
-    // Feedback back: still latched (no automatic resume) until a reset.
+    // The PLC drives nothing: the loop commanded neutral and disabled the valves.
+    let plc = plc_after(&server, &manager, 0, |plc| {
+        plc["valves_enabled"] == false && neutral(plc)
+    })
+    .await;
+    // Feedback back: the loop accepts encoder frames again, and stays latched (no
+    // automatic resume) with the valves neutral, until a reset.
+    let accepted = encoder_frames_accepted(&server).await;
     server
         .post(
             &manager,
@@ -158,8 +166,67 @@ async fn feedback_silence_mid_pass_is_a_latched_fault_that_waits_for_a_reset() {
             Some(json!({"encoders_muted": false})),
         )
         .await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    let deadline = std::time::Instant::now() + LONG;
+    while encoder_frames_accepted(&server).await < accepted + 50.0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "encoder frames never came back"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let cycles = plc["cycles"].as_u64().unwrap();
+    let plc = plc_after(&server, &manager, cycles + 100, |_| true).await;
     assert_eq!(server.status().await["state"], "fault");
+    assert!(plc["valves_enabled"] == false && neutral(&plc), "{plc}");
     server.reset().await;
-    assert!(server.status().await["active"].is_null());
+    // A second of machine time later: idle, nothing started, the valves enabled but
+    // centred.
+    let cycles = plc["cycles"].as_u64().unwrap();
+    let plc = plc_after(&server, &manager, cycles + 100, |_| true).await;
+    let s = server.status().await;
+    assert_eq!(s["state"], "idle", "{s}");
+    assert!(s["active"].is_null(), "{s}");
+    assert!(neutral(&plc), "{plc}");
+    let (_, passes) = server.get(server.operator(), "/api/v1/passes").await;
+    assert_eq!(passes.as_array().unwrap().len(), 1, "{passes}");
+}
+
+fn neutral(plc: &Value) -> bool {
+    let a = &plc["applied"];
+    [
+        "boom_ma",
+        "stick_ma",
+        "bucket_ma",
+        "swing_ma",
+        "track_left_ma",
+        "track_right_ma",
+    ]
+    .iter()
+    .all(|k| a[k].as_f64() == Some(0.0))
+}
+
+/// The virtual PLC's readout once it has run `cycles` cycles and `f` holds.
+async fn plc_after(
+    server: &Server,
+    manager: &str,
+    cycles: u64,
+    f: impl Fn(&Value) -> bool,
+) -> Value {
+    let deadline = std::time::Instant::now() + LONG;
+    loop {
+        let (_, state) = server.get(manager, "/api/v1/sim/faults").await;
+        let plc = &state["plc"];
+        if plc["cycles"].as_u64().unwrap() >= cycles && f(plc) {
+            return plc.clone();
+        }
+        assert!(std::time::Instant::now() < deadline, "{state}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+async fn encoder_frames_accepted(server: &Server) -> f64 {
+    server
+        .metrics()
+        .await
+        .received("encoder_feedback", "accepted")
 }
