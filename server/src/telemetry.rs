@@ -27,6 +27,8 @@ pub const WS_DROPPED: &str = "excavator_ws_dropped_clients_total";
 pub const DB_QUEUE_DEPTH: &str = "excavator_db_write_queue_depth";
 pub const DB_WRITE_ERRORS: &str = "excavator_db_write_errors_total";
 pub const DB_WRITES_REFUSED: &str = "excavator_db_writes_refused_total";
+pub const DB_WRITES_LOST: &str = "excavator_db_writes_lost_total";
+pub const ALARM_ACTIVE: &str = "excavator_alarm_active";
 
 /// Installs the Prometheus recorder (once per process) and describes every series.
 pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildError> {
@@ -101,6 +103,14 @@ pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildE
     describe_counter!(
         DB_WRITES_REFUSED,
         "Writes refused because the queue was full."
+    );
+    describe_counter!(
+        DB_WRITES_LOST,
+        "Writes given up after their last retry (never stored)."
+    );
+    describe_gauge!(
+        ALARM_ACTIVE,
+        "1 while the alarm of this code is raised (as in /api/v1/status), 0 once it cleared."
     );
     gauge!(CAN_BUS_LOAD).set(crate::can::codec::bus_load(crate::can::codec::BITRATE_BPS));
     Ok(handle)

@@ -193,6 +193,8 @@ async fn metrics_text(
         .absolute(app.writes.stats().errors.load(Relaxed));
     metrics::counter!(crate::telemetry::DB_WRITES_REFUSED)
         .absolute(app.writes.stats().refused.load(Relaxed));
+    metrics::counter!(crate::telemetry::DB_WRITES_LOST)
+        .absolute(app.writes.stats().lost.load(Relaxed));
     handle.run_upkeep();
     (
         StatusCode::OK,

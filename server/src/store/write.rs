@@ -119,11 +119,13 @@ pub struct Alarms {
 }
 
 impl Alarms {
-    /// Raises (or updates the message of) alarm `code`; true if it is new.
+    /// Raises (or updates the message of) alarm `code`; true if it is new. Shown in
+    /// `/api/v1/status` and as `excavator_alarm_active{code}` in `/metrics`.
     pub fn raise(&self, code: &str, message: impl Into<String>) -> bool {
         let Ok(mut map) = self.inner.lock() else {
             return false;
         };
+        metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(1.0);
         let message = message.into();
         match map.get_mut(code) {
             Some(a) => {
@@ -146,10 +148,15 @@ impl Alarms {
 
     /// Clears alarm `code`; true if it was raised.
     pub fn clear(&self, code: &str) -> bool {
-        self.inner
+        let cleared = self
+            .inner
             .lock()
             .map(|mut m| m.remove(code).is_some())
-            .unwrap_or(false)
+            .unwrap_or(false);
+        if cleared {
+            metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(0.0);
+        }
+        cleared
     }
 
     /// The active alarms, by code.
