@@ -209,6 +209,10 @@ fn a_stall_longer_than_the_stale_limit_latches_for_the_missed_deadlines() {
         t.events
     );
     assert!(is_neutral_and_disabled(&t));
+    // A reset right after (the misses still in the watchdog's window) is accepted and
+    // stays accepted: the reset forgives them.
+    m.step();
+    m.reset_to_idle();
 }
 
 /// A simulated clock whose wake-ups are reported late by a scripted amount: the

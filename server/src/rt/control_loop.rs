@@ -840,7 +840,7 @@ impl<B: CanBus> ControlLoop<B> {
             self.estop_seen = estop_flag;
             events.push(LoopEvent::EStopFlag { set: estop_flag });
         }
-        let deadline_trip = self.watchdog.record(input.missed_deadlines);
+        let mut deadline_trip = self.watchdog.record(input.missed_deadlines);
         if reset_seq != self.seen_reset {
             self.seen_reset = reset_seq;
             if self.state.is_latched() {
@@ -851,7 +851,11 @@ impl<B: CanBus> ControlLoop<B> {
                     self.retire(0, pass);
                     let transit = self.transit.clear_fault();
                     self.retire(0, transit);
+                    // The reset forgives the misses that latched it, including the
+                    // trip just counted from them: else a reset within a second of
+                    // a stall would latch again at once.
                     self.watchdog.clear();
+                    deadline_trip = None;
                     self.state = LoopState::Idle;
                 }
                 events.push(LoopEvent::Reset {

@@ -387,13 +387,16 @@ impl<C: Clock> PassRunner<C> {
                 if let Some(observer) = observer.as_mut() {
                     observer(t, &self.ends.control);
                 }
-                if let Some(v) = f(t) {
-                    return Ok(Ok(v));
-                }
-                if let Some(fault) = t.events.iter().find_map(|e| match e {
+                let latched = t.events.iter().find_map(|e| match e {
                     LoopEvent::Latched { fault } => Some(*fault),
                     _ => None,
-                }) {
+                });
+                // A latch in the same tick as what was waited for (a reset accepted,
+                // then a fault) wins: the loop is latched after that tick.
+                if let Some(v) = f(t) {
+                    return Ok(latched.map_or(Ok(v), Err));
+                }
+                if let Some(fault) = latched {
                     return Ok(Err(fault));
                 }
                 if t.events.iter().any(|e| *e == LoopEvent::Aborted) {
