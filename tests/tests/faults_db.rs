@@ -1,0 +1,306 @@
+//! The database failing under the service (SERVICE.md "Persistence": a failing or full
+//! disk raises an alarm and control goes on): a full file system (a 4 MiB tmpfs that
+//! the test fills) and the database locked by another process (an exclusive
+//! transaction held from here). In both: passes run, an e-stop latches within 2 ticks,
+//! the alarm shows in `/api/v1/status` and `/metrics`, writes resume once they can,
+//! and everything the API acknowledged is stored.
+
+#![allow(clippy::unwrap_used)]
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::str::FromStr as _;
+use std::time::{Duration, Instant};
+
+use excavator::store::Store;
+use excavator_e2e::{Server, binary, exclusive, scratch};
+use serde_json::{Value, json};
+use sqlx::Connection as _;
+use sqlx::sqlite::{SqliteConnectOptions, SqliteConnection};
+
+const LONG: Duration = Duration::from_secs(120);
+
+/// A tmpfs of `size` mounted on a fresh directory; unmounted when dropped.
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(name: &str, size: &str) -> Option<Self> {
+        let dir = scratch(name).join("mnt");
+        std::fs::create_dir_all(&dir).unwrap();
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir)
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then(|| Self(dir))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// Fills the file system of `dir` with `file` until a write fails (no space left).
+fn fill(file: &Path) -> u64 {
+    let mut f = std::fs::File::create(file).unwrap();
+    let chunk = vec![0xA5u8; 4096];
+    let mut written = 0;
+    while f.write_all(&chunk).is_ok() {
+        written += chunk.len() as u64;
+    }
+    let _ = f.flush();
+    // What a partial last chunk left is freed again by nobody: the disk stays full.
+    written
+}
+
+fn alarm<'a>(status: &'a Value, code: &str) -> Option<&'a Value> {
+    status["alarms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["code"] == code)
+}
+
+async fn dig(server: &Server) -> i64 {
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(json!({})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    body["pass_id"].as_i64().unwrap()
+}
+
+/// An API e-stop; the status says estopped at once and the loop latched.
+async fn estop(server: &Server, reason: &str) {
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/estop",
+            Some(json!({"reason": reason})),
+        )
+        .await;
+    assert_eq!(code, 200, "{body}");
+    assert_eq!(body["latched"], true, "{body}");
+    server
+        .wait_for(LONG, "estopped", |s| s["state"] == "estopped")
+        .await;
+}
+
+/// The writer's failed attempts so far.
+async fn write_errors(server: &Server) -> f64 {
+    server
+        .metrics()
+        .await
+        .count("excavator_db_write_errors_total", &[])
+}
+
+/// While the database cannot be written: an alarm, counted errors, a pass that runs to
+/// the end and an e-stop that latches. Returns the ids of the passes acknowledged.
+async fn control_goes_on_without_the_database(server: &Server) -> Vec<i64> {
+    let first = dig(server).await;
+    let s = server
+        .wait_for(LONG, "the database alarm", |s| {
+            alarm(s, "db_write_failed").is_some()
+        })
+        .await;
+    let a = alarm(&s, "db_write_failed").unwrap();
+    assert!(a["message"].as_str().unwrap().contains("retrying"), "{a}");
+    assert!(write_errors(server).await >= 1.0);
+    // The pass runs to its end all the same (the machine never waits for the disk).
+    let s = server.wait_idle(LONG).await;
+    assert!(alarm(&s, "db_write_failed").is_some(), "{s}");
+    // Another pass, e-stopped mid-way: the e-stop wins as ever.
+    let second = dig(server).await;
+    server
+        .wait_for(LONG, "digging", |s| s["state"] == "digging")
+        .await;
+    estop(server, "test: e-stop while the database is unwritable").await;
+    // Control does not wait for the disk: reset and dig again.
+    server.reset().await;
+    let third = dig(server).await;
+    let s = server.wait_idle(LONG).await;
+    assert!(
+        alarm(&s, "db_write_failed").is_some(),
+        "the database came back by itself: {s}"
+    );
+    let m = server.metrics().await;
+    assert!(
+        m.count("excavator_db_write_errors_total", &[]) >= 2.0,
+        "{}",
+        m.text
+    );
+    assert!(
+        m.count("excavator_db_write_queue_depth", &[]) >= 1.0,
+        "{}",
+        m.text
+    );
+    assert_eq!(
+        m.value("excavator_alarm_active", &[("code", "db_write_failed")]),
+        Some(1.0),
+        "{}",
+        m.text
+    );
+    vec![first, second, third]
+}
+
+/// Once the database can be written again: the alarm clears, and every pass, the
+/// e-stop (with its latency) and the audit of each command are stored.
+async fn nothing_acknowledged_is_lost(server: &Server, manager: &str, passes: &[i64], digs: usize) {
+    server
+        .wait_for(LONG, "the alarm to clear", |s| {
+            alarm(s, "db_write_failed").is_none()
+        })
+        .await;
+    let outcomes: Vec<(String, Option<String>)> = {
+        let mut v = Vec::new();
+        for id in passes {
+            let p = server.pass_ended(LONG, *id).await;
+            v.push((
+                p["outcome"].as_str().unwrap().to_owned(),
+                p["abort_reason"].as_str().map(str::to_owned),
+            ));
+        }
+        v
+    };
+    let completed = ("completed".to_owned(), None);
+    assert_eq!(
+        outcomes,
+        [
+            completed.clone(),
+            ("aborted".to_owned(), Some("estop".to_owned())),
+            completed
+        ]
+    );
+    // The completed passes' samples were stored with them.
+    for id in [passes[0], passes[2]] {
+        let r = server
+            .http
+            .get(format!("{}/api/v1/passes/{id}/samples.csv", server.base))
+            .bearer_auth(server.operator())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200, "samples of pass {id}");
+        assert!(r.text().await.unwrap().lines().count() > 100);
+    }
+    // The e-stop, with its latency: within 2 ticks.
+    let e = server
+        .wait_event(LONG, "estop", |e| e["source"] == "api")
+        .await;
+    let ticks = e["latency_ticks"].as_u64().unwrap();
+    assert!(ticks <= 2, "e-stop latency {ticks} ticks: {e}");
+    server
+        .wait_event(LONG, "estop_requested", |e| {
+            e["message"]
+                .as_str()
+                .unwrap()
+                .contains("database is unwritable")
+        })
+        .await;
+    // Every command the API answered is in the audit log.
+    let (code, audit) = server.get(manager, "/api/v1/audit?limit=500").await;
+    assert_eq!(code, 200, "{audit}");
+    let count = |route: &str| {
+        audit
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|a| a["route"] == route && a["status"].as_u64().unwrap() < 300)
+            .count()
+    };
+    assert_eq!(count("/api/v1/commands/dig-pass"), digs, "{audit}");
+    assert_eq!(count("/api/v1/estop"), 1, "{audit}");
+    assert_eq!(count("/api/v1/estop/reset"), 2, "{audit}");
+    let m = server.metrics().await;
+    assert_eq!(m.count("excavator_db_writes_refused_total", &[]), 0.0);
+    assert_eq!(m.count("excavator_db_writes_lost_total", &[]), 0.0);
+    assert_eq!(
+        m.value("excavator_alarm_active", &[("code", "db_write_failed")]),
+        Some(0.0),
+        "{}",
+        m.text
+    );
+    // The file is sound.
+    let store = Store::open(&server.db).await.unwrap();
+    assert_eq!(store.integrity_check().await.unwrap(), "ok");
+    store.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_raises_an_alarm_control_goes_on_and_nothing_acknowledged_is_lost() {
+    let _turn = exclusive().await;
+    let mount = Tmpfs::mount("disk-full", "4m");
+    if !test_support::oracle::require(
+        "a tmpfs mount (mount -t tmpfs needs root)",
+        mount.is_some(),
+        "run the tests as root",
+    ) {
+        return;
+    }
+    let mount = mount.unwrap();
+    let db = mount.0.join("full.db");
+    // The log elsewhere: it must not be what fills up, nor be lost.
+    let log = scratch("disk-full-log").join("full.log");
+    let server = Server::start_logging(&binary(), &db, &log, &["--sim-speed", "5"])
+        .await
+        .unwrap();
+    let manager = server.create_token("manager", "site manager");
+    server.reset().await;
+    // A pass while there is room.
+    let warm = dig(&server).await;
+    server.wait_idle(LONG).await;
+    assert_eq!(server.pass_ended(LONG, warm).await["outcome"], "completed");
+
+    let filler = mount.0.join("filler");
+    let filled = fill(&filler);
+    assert!(filled > 0, "nothing written: the disk was full already");
+    let passes = control_goes_on_without_the_database(&server).await;
+    // Room again: the writer's next attempt succeeds.
+    std::fs::remove_file(&filler).unwrap();
+    nothing_acknowledged_is_lost(&server, &manager, &passes, 4).await;
+    assert!(
+        server.log().contains("database write failed"),
+        "{}",
+        server.log()
+    );
+    drop(server);
+    drop(mount);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_database_locked_by_another_process_raises_an_alarm_and_nothing_is_lost() {
+    let _turn = exclusive().await;
+    let dir = scratch("db-locked");
+    let db = dir.join("locked.db");
+    let server = Server::start(&db, &["--sim-speed", "5"]).await.unwrap();
+    let manager = server.create_token("manager", "site manager");
+    server.reset().await;
+
+    // Another process (this one) takes the write lock and keeps it.
+    let options = SqliteConnectOptions::from_str("sqlite://")
+        .unwrap()
+        .filename(&db)
+        .busy_timeout(Duration::from_secs(10));
+    let mut holder = SqliteConnection::connect_with(&options).await.unwrap();
+    sqlx::query("BEGIN EXCLUSIVE")
+        .execute(&mut holder)
+        .await
+        .unwrap();
+    let locked_at = Instant::now();
+    let passes = control_goes_on_without_the_database(&server).await;
+    // Held for several seconds at least (the writer waits 2 s for a lock each time).
+    let held = locked_at.elapsed();
+    if held < Duration::from_secs(5) {
+        tokio::time::sleep(Duration::from_secs(5) - held).await;
+    }
+    assert!(alarm(&server.status().await, "db_write_failed").is_some());
+    sqlx::query("COMMIT").execute(&mut holder).await.unwrap();
+    holder.close().await.unwrap();
+    nothing_acknowledged_is_lost(&server, &manager, &passes, 3).await;
+}
