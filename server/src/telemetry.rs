@@ -27,6 +27,8 @@ pub const WS_DROPPED: &str = "excavator_ws_dropped_clients_total";
 pub const DB_QUEUE_DEPTH: &str = "excavator_db_write_queue_depth";
 pub const DB_WRITE_ERRORS: &str = "excavator_db_write_errors_total";
 pub const DB_WRITES_REFUSED: &str = "excavator_db_writes_refused_total";
+pub const DB_WRITES_LOST: &str = "excavator_db_writes_lost_total";
+pub const ALARM_ACTIVE: &str = "excavator_alarm_active";
 
 /// Installs the Prometheus recorder (once per process) and describes every series.
 pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildError> {
@@ -62,7 +64,10 @@ pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildE
         "The measured period handed to the controller."
     );
     describe_counter!(LOOP_MISSED, "Control ticks that missed their deadline.");
-    describe_counter!(CAN_FRAMES, "CAN frames by direction, kind and result.");
+    describe_counter!(
+        CAN_FRAMES,
+        "CAN frames by direction, kind and result (received: accepted, corrupt, repeated, lost per message; rejected in all)."
+    );
     describe_gauge!(
         CAN_BUS_LOAD,
         "Bus load of our frames at 100 Hz (worst-case bit stuffing, from the DBC)."
@@ -99,6 +104,14 @@ pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildE
         DB_WRITES_REFUSED,
         "Writes refused because the queue was full."
     );
+    describe_counter!(
+        DB_WRITES_LOST,
+        "Writes given up after their last retry (never stored)."
+    );
+    describe_gauge!(
+        ALARM_ACTIVE,
+        "1 while the alarm of this code is raised (as in /api/v1/status), 0 once it cleared."
+    );
     gauge!(CAN_BUS_LOAD).set(crate::can::codec::bus_load(crate::can::codec::BITRATE_BPS));
     Ok(handle)
 }
@@ -113,6 +126,21 @@ pub fn record_tick(t: &TickTelemetry) {
     counter!(CAN_FRAMES, "direction" => "received", "result" => "accepted").absolute(t.rx_accepted);
     counter!(CAN_FRAMES, "direction" => "received", "result" => "rejected").absolute(t.rx_rejected);
     counter!(CAN_FRAMES, "direction" => "sent", "result" => "failed").absolute(t.tx_failed);
+    // The same by message: accepted, and rejected as corrupt (checksum, DLC, range) or
+    // repeated (a repeated or out-of-sequence counter: replayed, stale or reordered),
+    // and inferred lost from counter jumps.
+    for (kind, rx) in crate::rt::control_loop::RX_KINDS.iter().zip(&t.rx_by_kind) {
+        let kind = kind.label();
+        for (result, n) in [
+            ("accepted", rx.accepted),
+            ("corrupt", rx.corrupt),
+            ("repeated", rx.repeated),
+            ("lost", rx.lost),
+        ] {
+            counter!(CAN_FRAMES, "direction" => "received", "kind" => kind, "result" => result)
+                .absolute(n);
+        }
+    }
     // Every tick sends the controller heartbeat and the arm and drive commands.
     for kind in [
         "controller_heartbeat",

@@ -3,10 +3,10 @@
 //!
 //! 1. *read*: drain the bus (at most `rx_budget` frames) through the validating
 //!    [`Receiver`] — stale, repeated and corrupt frames are rejected and counted;
-//! 2. *update*: safety first (e-stop flag, PLC radio e-stop, bus, PLC heartbeat,
-//!    feedback staleness, missed deadlines — any of them latches a [`LoopFault`] and
-//!    commands neutral), then an operator reset or abort, then the controller step with
-//!    the measured period;
+//! 2. *update*: safety first (e-stop flag, PLC radio e-stop, bus, missed deadlines,
+//!    PLC heartbeat, feedback staleness, the PLC reporting that no valid command
+//!    reaches it — any of them latches a [`LoopFault`] and commands neutral), then an
+//!    operator reset or abort, then the controller step with the measured period;
 //! 3. *write*: the controller heartbeat (valve enable, e-stop request, state) and the
 //!    arm and drive valve commands;
 //!
@@ -45,7 +45,7 @@ use super::watchdog::{DeadlinePolicy, DeadlineWatchdog};
 use super::{LOOP_PHASE_NS, PERIOD_NS};
 use crate::can::{
     BusError, BusStats, CanBus, ControllerHeartbeat, ControllerState, EncoderFeedback, Message,
-    MessageKind, PlcStatus, Receiver, ReceiverStats, TxCounters, ValveCommands,
+    MessageKind, PlcStatus, Receiver, ReceiverStats, RxStats, TxCounters, ValveCommands,
 };
 use crate::clock::{Clock, NS_PER_US, next_deadline_after};
 
@@ -57,6 +57,13 @@ pub const RETIRED_QUEUE_CAPACITY: usize = 16;
 pub const TELEMETRY_CAPACITY: usize = 4096;
 /// Events one tick can report (more are counted in [`Events::overflow`]).
 pub const EVENTS_PER_TICK: usize = 12;
+/// The messages the loop receives, in the order of [`TickTelemetry::rx_by_kind`].
+pub const RX_KINDS: [MessageKind; 4] = [
+    MessageKind::PlcStatus,
+    MessageKind::EncoderFeedback,
+    MessageKind::PressuresBoomStick,
+    MessageKind::PressuresBucketSwing,
+];
 
 /// Timing and watchdog parameters of the loop.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -149,6 +156,11 @@ pub enum LoopFault {
         /// Time since the last accepted status frame, µs.
         age_us: Option<u64>,
     },
+    /// The PLC's status says it neutralised the valves because no valid command
+    /// reached it for its command timeout (our frames are lost or rejected on the way:
+    /// corrupt, repeated, out of sequence), although the loop sends them every tick.
+    #[error("the PLC receives no valid command: it neutralised the valves (command timeout)")]
+    PlcCommandTimeout,
     /// Repeated missed deadlines.
     #[error("missed deadlines: {consecutive} in a row, {in_window} in the window")]
     DeadlinesMissed {
@@ -191,6 +203,9 @@ pub enum ResetRefusal {
     /// The PLC's status is stale.
     #[error("the PLC's heartbeat is lost")]
     PlcHeartbeatLost,
+    /// The PLC reports that no valid command reaches it.
+    #[error("the PLC receives no valid command (command timeout)")]
+    PlcCommandTimeout,
     /// The bus is gone.
     #[error("the CAN bus is disconnected")]
     BusDisconnected,
@@ -337,6 +352,9 @@ pub struct TickTelemetry {
     pub rx_accepted: u64,
     /// Frames rejected since start (stale counter, corrupt, unknown, wrong direction).
     pub rx_rejected: u64,
+    /// Receive counters since start of each PLC → controller message, in the order
+    /// of [`RX_KINDS`] (accepted, corrupt, repeated or out of sequence, lost).
+    pub rx_by_kind: [RxStats; RX_KINDS.len()],
     /// Frames that could not be sent since start.
     pub tx_failed: u64,
     /// Telemetry samples dropped since start (ring full).
@@ -722,6 +740,8 @@ impl<B: CanBus> ControlLoop<B> {
             .is_stale(now_us, stale_us)
         {
             Some(ResetRefusal::FeedbackStale)
+        } else if self.status.is_some_and(|s| s.faults.command_timeout) {
+            Some(ResetRefusal::PlcCommandTimeout)
         } else {
             None
         }
@@ -755,6 +775,13 @@ impl<B: CanBus> ControlLoop<B> {
             })
         } else if self.bus_disconnected {
             Some(LoopFault::BusDisconnected)
+        } else if let Some(t) = deadline_trip {
+            // Before staleness: a loop that did not run for a while finds its feedback
+            // old too, but the cause is that it did not run.
+            Some(LoopFault::DeadlinesMissed {
+                consecutive: t.consecutive,
+                in_window: t.in_window,
+            })
         } else if status.is_stale(now_us, stale_us) {
             Some(LoopFault::PlcHeartbeatLost {
                 age_us: status.age_us(now_us),
@@ -763,11 +790,13 @@ impl<B: CanBus> ControlLoop<B> {
             Some(LoopFault::FeedbackStale {
                 age_us: encoders.age_us(now_us),
             })
+        } else if self.status.is_some_and(|s| s.faults.command_timeout) {
+            // The loop sends every tick, latched or not: a fresh status saying that
+            // nothing valid arrived for 100 ms means our frames do not get through, and
+            // the valves no longer follow the plan.
+            Some(LoopFault::PlcCommandTimeout)
         } else {
-            deadline_trip.map(|t| LoopFault::DeadlinesMissed {
-                consecutive: t.consecutive,
-                in_window: t.in_window,
-            })
+            None
         }
     }
 
@@ -811,7 +840,7 @@ impl<B: CanBus> ControlLoop<B> {
             self.estop_seen = estop_flag;
             events.push(LoopEvent::EStopFlag { set: estop_flag });
         }
-        let deadline_trip = self.watchdog.record(input.missed_deadlines);
+        let mut deadline_trip = self.watchdog.record(input.missed_deadlines);
         if reset_seq != self.seen_reset {
             self.seen_reset = reset_seq;
             if self.state.is_latched() {
@@ -822,7 +851,11 @@ impl<B: CanBus> ControlLoop<B> {
                     self.retire(0, pass);
                     let transit = self.transit.clear_fault();
                     self.retire(0, transit);
+                    // The reset forgives the misses that latched it, including the
+                    // trip just counted from them: else a reset within a second of
+                    // a stall would latch again at once.
                     self.watchdog.clear();
+                    deadline_trip = None;
                     self.state = LoopState::Idle;
                 }
                 events.push(LoopEvent::Reset {
@@ -985,6 +1018,7 @@ impl<B: CanBus> ControlLoop<B> {
                 + rx.wrong_direction
                 + rx.not_data
                 + self.rx_errors,
+            rx_by_kind: RX_KINDS.map(|k| rx.kind(k)),
             tx_failed: self.tx_failed,
             telemetry_dropped: self.ends.telemetry.dropped(),
         };

@@ -387,13 +387,16 @@ impl<C: Clock> PassRunner<C> {
                 if let Some(observer) = observer.as_mut() {
                     observer(t, &self.ends.control);
                 }
-                if let Some(v) = f(t) {
-                    return Ok(Ok(v));
-                }
-                if let Some(fault) = t.events.iter().find_map(|e| match e {
+                let latched = t.events.iter().find_map(|e| match e {
                     LoopEvent::Latched { fault } => Some(*fault),
                     _ => None,
-                }) {
+                });
+                // A latch in the same tick as what was waited for (a reset accepted,
+                // then a fault) wins: the loop is latched after that tick.
+                if let Some(v) = f(t) {
+                    return Ok(latched.map_or(Ok(v), Err));
+                }
+                if let Some(fault) = latched {
                     return Ok(Err(fault));
                 }
                 if t.events.iter().any(|e| *e == LoopEvent::Aborted) {
@@ -415,8 +418,9 @@ impl<C: Clock> PassRunner<C> {
     /// Operator reset: waits until the loop is idle and the PLC drives the valves.
     pub fn reset(&mut self) -> Result<(), RunError> {
         // Right after start-up the PLC's first status or feedback frame may not have
-        // arrived yet (on a real bus it can take a period); a reset refused for that
-        // alone is retried, a bounded number of times, a period apart.
+        // arrived yet (on a real bus it can take a period), nor has the PLC heard our
+        // first commands; a reset refused for that alone is retried, a bounded number
+        // of times, a period apart.
         const RESET_ATTEMPTS: u32 = 20;
         let mut attempt = 0;
         let refusal = loop {
@@ -431,7 +435,9 @@ impl<C: Clock> PassRunner<C> {
             let not_yet_heard = matches!(
                 refusal,
                 Ok(Some(
-                    ResetRefusal::PlcHeartbeatLost | ResetRefusal::FeedbackStale
+                    ResetRefusal::PlcHeartbeatLost
+                        | ResetRefusal::FeedbackStale
+                        | ResetRefusal::PlcCommandTimeout
                 ))
             );
             if !not_yet_heard || attempt >= RESET_ATTEMPTS {
