@@ -418,7 +418,8 @@ pub async fn abort(
 /// Resume an auto cut or trench paused for want of an operator (presence lost): the
 /// next pass of its cut, or the rest of its tram. Needs an operator present.
 #[utoipa::path(post, path = "/api/v1/commands/resume", tag = "commands", security(("bearer" = [])),
-    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody)))]
+    request_body(content = Option<Empty>, description = "optional: none or `{}`"),
+    responses((status = 202, body = Accepted), (status = 409, body = ErrorBody), (status = 403, body = ErrorBody)))]
 pub async fn resume(
     State(app): State<AppState>,
     ConnectInfo(peer): ConnectInfo<SocketAddr>,
