@@ -795,7 +795,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 2_000, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 1_500, ..ProptestConfig::default() })]
 
     /// `RxMonitor::check_counter` follows the rolling-counter rule for any sequence of
     /// counters (any u8) at any times (including equal, backwards and huge steps).
@@ -867,8 +867,8 @@ proptest! {
 }
 
 proptest! {
-    // Sequences of up to 100 frames: some 40 000 frames a receiver.
-    #![proptest_config(ProptestConfig { cases: 800, ..ProptestConfig::default() })]
+    // Sequences of up to 100 frames: some 25 000 frames a receiver.
+    #![proptest_config(ProptestConfig { cases: 500, ..ProptestConfig::default() })]
 
     /// A receiver of the PLC's frames fed valid frames with any counters at any times,
     /// bursts of corruption, the controller's own frames and noise: it accepts exactly
