@@ -178,8 +178,9 @@ fn commands_that_never_reach_the_plc_latch_the_loop_when_the_plc_neutralises() {
         .find(|(_, t)| t.state.is_latched())
         .unwrap();
     let (periods, t) = t;
-    // 10 cycles of holding, the 11th neutral; the loop reads that status next tick.
-    assert_eq!(periods, 12, "{:?}", t.events);
+    // 10 cycles of holding, the 11th neutral; the loop reads that status at the next
+    // tick and latches at the one after, the timeout reported twice.
+    assert_eq!(periods, 13, "{:?}", t.events);
     assert_eq!(latched_fault(&t), Some(LoopFault::PlcCommandTimeout));
     assert!(is_neutral_and_disabled(&t));
     assert_eq!(m.plc.applied(), ValveCommands::NEUTRAL);

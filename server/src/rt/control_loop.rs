@@ -57,6 +57,10 @@ pub const RETIRED_QUEUE_CAPACITY: usize = 16;
 pub const TELEMETRY_CAPACITY: usize = 4096;
 /// Events one tick can report (more are counted in [`Events::overflow`]).
 pub const EVENTS_PER_TICK: usize = 12;
+/// Consecutive PLC status frames reporting its command timeout before the loop latches
+/// [`LoopFault::PlcCommandTimeout`] (or refuses a reset for it): the status the PLC sent
+/// before it heard the loop's first frames says so once, at start-up.
+pub const PLC_TIMEOUT_REPORTS: u32 = 2;
 /// The messages the loop receives, in the order of [`TickTelemetry::rx_by_kind`].
 pub const RX_KINDS: [MessageKind; 4] = [
     MessageKind::PlcStatus,
@@ -156,9 +160,10 @@ pub enum LoopFault {
         /// Time since the last accepted status frame, µs.
         age_us: Option<u64>,
     },
-    /// The PLC's status says it neutralised the valves because no valid command
-    /// reached it for its command timeout (our frames are lost or rejected on the way:
-    /// corrupt, repeated, out of sequence), although the loop sends them every tick.
+    /// The PLC's status says, [`PLC_TIMEOUT_REPORTS`] times in a row, that it
+    /// neutralised the valves because no valid command reached it for its command
+    /// timeout (our frames are lost or rejected on the way: corrupt, repeated, out of
+    /// sequence), although the loop sends them every tick.
     #[error("the PLC receives no valid command: it neutralised the valves (command timeout)")]
     PlcCommandTimeout,
     /// Repeated missed deadlines.
@@ -529,6 +534,8 @@ pub struct ControlLoop<B: CanBus> {
     active: Option<Active>,
     encoders: Option<EncoderFeedback>,
     status: Option<PlcStatus>,
+    /// Consecutive accepted status frames reporting the PLC's command timeout.
+    plc_timeout_reports: u32,
     watchdog: DeadlineWatchdog,
     ends: LoopEnds,
     tap: Option<FrameTap>,
@@ -574,6 +581,7 @@ impl<B: CanBus> ControlLoop<B> {
             active: None,
             encoders: None,
             status: None,
+            plc_timeout_reports: 0,
             watchdog: DeadlineWatchdog::new(config.deadlines),
             ends,
             tap: None,
@@ -704,7 +712,14 @@ impl<B: CanBus> ControlLoop<B> {
                     }
                     match self.receiver.receive(&frame, now_us) {
                         Ok(Message::EncoderFeedback(e)) => self.encoders = Some(e),
-                        Ok(Message::PlcStatus(s)) => self.status = Some(s),
+                        Ok(Message::PlcStatus(s)) => {
+                            self.plc_timeout_reports = if s.faults.command_timeout {
+                                self.plc_timeout_reports.saturating_add(1)
+                            } else {
+                                0
+                            };
+                            self.status = Some(s);
+                        }
                         // Pressures are telemetry for the supervisor's plots (not used by
                         // the arm controller); rejections are counted by the receiver.
                         Ok(_) | Err(_) => {}
@@ -740,7 +755,7 @@ impl<B: CanBus> ControlLoop<B> {
             .is_stale(now_us, stale_us)
         {
             Some(ResetRefusal::FeedbackStale)
-        } else if self.status.is_some_and(|s| s.faults.command_timeout) {
+        } else if self.plc_timeout_reports >= PLC_TIMEOUT_REPORTS {
             Some(ResetRefusal::PlcCommandTimeout)
         } else {
             None
@@ -790,10 +805,10 @@ impl<B: CanBus> ControlLoop<B> {
             Some(LoopFault::FeedbackStale {
                 age_us: encoders.age_us(now_us),
             })
-        } else if self.status.is_some_and(|s| s.faults.command_timeout) {
-            // The loop sends every tick, latched or not: a fresh status saying that
-            // nothing valid arrived for 100 ms means our frames do not get through, and
-            // the valves no longer follow the plan.
+        } else if self.plc_timeout_reports >= PLC_TIMEOUT_REPORTS {
+            // The loop sends every tick, latched or not: a fresh status saying again
+            // that nothing valid arrived for 100 ms means our frames do not get
+            // through, and the valves no longer follow the plan.
             Some(LoopFault::PlcCommandTimeout)
         } else {
             None

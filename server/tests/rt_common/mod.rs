@@ -159,21 +159,11 @@ impl Manual {
         self.telemetry.last().unwrap()
     }
 
-    /// Reset, then periods until the loop is idle and the PLC drives the valves. A
-    /// reset refused because the PLC has not heard the loop's first commands yet is
-    /// asked again, as the runner does.
+    /// Reset, then periods until the loop is idle and the PLC drives the valves.
     pub fn arm(&mut self) {
         self.control().reset();
         for _ in 0..10 {
             let t = self.step();
-            if t.events.iter().any(|e| {
-                *e == LoopEvent::Reset {
-                    accepted: false,
-                    refusal: Some(ResetRefusal::PlcCommandTimeout),
-                }
-            }) {
-                self.control().reset();
-            }
             if t.state == LoopState::Idle && t.plc_status.is_some_and(|s| s.valves_enabled) {
                 return;
             }
