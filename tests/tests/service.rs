@@ -700,6 +700,7 @@ async fn the_openapi_document_lists_every_route() {
         ("/api/v1/commands/tram", "post"),
         ("/api/v1/commands/stop", "post"),
         ("/api/v1/commands/abort", "post"),
+        ("/api/v1/commands/resume", "post"),
         ("/api/v1/estop", "post"),
         ("/api/v1/estop/reset", "post"),
         ("/api/v1/trenches", "get"),

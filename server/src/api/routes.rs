@@ -899,6 +899,9 @@ pub struct SimFaults {
     pub feedback_frames: Option<FrameFaultsBody>,
 }
 
+/// The largest frame count a fault takes (10,000 s of one message at 100 Hz).
+pub const MAX_FRAME_COUNT: u32 = 1_000_000;
+
 /// Frame faults of one direction. Counts are per message: "every Nth frame" is every
 /// Nth frame of each message. Absent fields stay as they are; 0 turns a fault off.
 #[derive(Debug, Default, Deserialize, ToSchema)]
@@ -906,19 +909,24 @@ pub struct SimFaults {
 pub struct FrameFaultsBody {
     /// Corrupt the checksum (CRC) of every Nth frame (0: off; 1: every frame, a
     /// sustained stream of bad frames).
+    #[schema(maximum = 1_000_000)]
     pub corrupt_every: Option<u32>,
     /// Corrupt the checksum of the next N frames (a burst; counts down as they pass,
     /// replacing a burst under way).
+    #[schema(maximum = 1_000_000)]
     pub corrupt_burst: Option<u32>,
     /// After every Nth frame, send an old frame of the same message again (a replay;
     /// 0: off).
+    #[schema(maximum = 1_000_000)]
     pub replay_every: Option<u32>,
     /// How old a replayed frame is, in frames of its message: 0 repeats the frame just
     /// sent (a duplicate), at most 8 (a 4-bit rolling counter cannot tell older frames
     /// from lost ones). Default 3.
+    #[schema(maximum = 8)]
     pub replay_age: Option<u32>,
     /// Hold back every Nth frame and deliver it right after the next frame of its
     /// message (two frames out of order; 0: off).
+    #[schema(maximum = 1_000_000)]
     pub reorder_every: Option<u32>,
     /// Only this message (its snake_case name, e.g. `encoder_feedback`), or `all`
     /// (the default) for every message of the direction.
@@ -1092,6 +1100,20 @@ fn check_frame_faults<'a>(
         return Err(ApiError::invalid(format!(
             "{field}.replay_age must be at most {MAX_REPLAY_AGE} frames, got {age}"
         )));
+    }
+    for (name, n) in [
+        ("corrupt_every", body.corrupt_every),
+        ("corrupt_burst", body.corrupt_burst),
+        ("replay_every", body.replay_every),
+        ("reorder_every", body.reorder_every),
+    ] {
+        if let Some(n) = n
+            && n > MAX_FRAME_COUNT
+        {
+            return Err(ApiError::invalid(format!(
+                "{field}.{name} must be at most {MAX_FRAME_COUNT} frames, got {n}"
+            )));
+        }
     }
     let names = || {
         MessageKind::ALL
