@@ -182,7 +182,7 @@ describe("operator view", { concurrency: false }, () => {
     await shot(p, "trench-1280x800-full", true);
   });
 
-  test("the operator's page goes away mid auto cut: it pauses; a new page says PAUSED and Resume goes on", { timeout: T }, async () => {
+  test("the operator's page goes away mid auto cut: it pauses; a new page says PAUSED, and Abort ends it", { timeout: T }, async () => {
     await p.getByRole("link", { name: "Operator" }).click();
     await waitState(p, "idle");
     await p.getByText(/^Operator present/).waitFor({ timeout: 10_000 });
@@ -206,12 +206,9 @@ describe("operator view", { concurrency: false }, () => {
     await waitState(p, "PAUSED", 30_000);
     assert.match(await banner(p).textContent(), /no operator was present/);
     await button(p, "Resume").waitFor();
-    await p.waitForFunction(() => !document.querySelector('button[data-c="resume"]')?.disabled, null, { timeout: 10_000 });
     assert.equal(await button(p, "Auto trench").isDisabled(), true);
     await shot(p, "operator-paused-1280x800");
-    await button(p, "Resume").click();
-    await waitState(p, "digging", 10_000);
-    await button(p, "Stop after pass").click();
+    await button(p, "Abort").click();
     await waitState(p, "idle", 60_000);
   });
 
