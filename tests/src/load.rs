@@ -86,7 +86,8 @@ async fn metrics(server: &Server) -> anyhow::Result<String> {
         .await?)
 }
 
-fn rss_kib(pid: u32) -> Option<u64> {
+/// The resident memory of process `pid`, KiB (`VmRSS`).
+pub fn rss_kib(pid: u32) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     status
         .lines()
@@ -94,7 +95,8 @@ fn rss_kib(pid: u32) -> Option<u64> {
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
 }
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
+/// The `p`th percentile (nearest rank) of `sorted`; NaN when empty.
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }

@@ -121,8 +121,9 @@ impl ToolRecording {
                 dob_ma: record.dob_ma[j][k],
                 ilc_ma: record.ilc_ma[j][k],
             };
+            let rows: Vec<[f64; 7]> = (0..n).map(|k| tick(k).series()).collect();
             for (s, (series, _)) in JOINT_SERIES.iter().enumerate() {
-                let values = (0..n).map(|k| tick(k).series()[s]);
+                let values = rows.iter().map(|r| r[s]);
                 if let Ok(columns) = rerun::Scalars::new(values).columns_of_unit_batches() {
                     let _ =
                         self.stream

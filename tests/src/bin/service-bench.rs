@@ -14,16 +14,9 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
+use excavator_e2e::load::{percentile, rss_kib};
 use excavator_e2e::{Server, scratch};
 use serde_json::{Value, json};
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
-}
 
 fn summary(mut v: Vec<f64>) -> Value {
     v.sort_by(f64::total_cmp);
@@ -33,14 +26,6 @@ fn summary(mut v: Vec<f64>) -> Value {
         "p99": percentile(&v, 99.0),
         "max": v.last().copied().unwrap_or(f64::NAN),
     })
-}
-
-fn rss_kib(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
 }
 
 async fn estop_trials(bin: &std::path::Path, trials: usize) -> anyhow::Result<Value> {
