@@ -55,6 +55,11 @@ if ! st --version 2>/dev/null | grep -q '4\.32\.5'; then
   st --version 2>/dev/null | grep -q '4\.32\.5' || missing "could not install schemathesis 4.32.5 (pip install schemathesis==4.32.5)"
 fi
 
+# A fresh clone builds once: incremental state would only add gigabytes to the target.
+if in_ci; then
+  export CARGO_INCREMENTAL=0
+fi
+
 echo "==> cargo fmt --check"
 cargo fmt --all --check
 
