@@ -2,7 +2,8 @@
 //! "Persistence": after kill -9 the database is consistent, the interrupted pass is
 //! marked aborted, and nothing acknowledged is lost). After each restart:
 //! `PRAGMA integrity_check` is `ok`; every pass seen finished through the API before
-//! the kill is there unchanged; no pass is left without an outcome, and the one that
+//! the kill is there unchanged; every trench whose start the API answered (202) is
+//! there, also when the kill comes right after the answer (every third round); no pass is left without an outcome, and the one that
 //! was running (shown by the status and stored) is `aborted` with reason `restart`, as
 //! is its trench; the machine is latched (`estopped`).
 //!
@@ -82,7 +83,8 @@ async fn look(server: &Server, seen: &mut BTreeMap<i64, Seen>) {
     }
 }
 
-async fn start_trench(server: &Server) -> bool {
+/// Starts an auto trench; its id when accepted.
+async fn start_trench(server: &Server) -> Option<i64> {
     let (code, body) = server
         .post(
             server.operator(),
@@ -92,7 +94,7 @@ async fn start_trench(server: &Server) -> bool {
         .await;
     // Refused (409) when the machine has trammed to the end of its ground.
     assert!(code == 202 || code == 409, "{body}");
-    code == 202
+    (code == 202).then(|| body["trench_id"].as_i64().unwrap())
 }
 
 /// What was running when the kill came.
@@ -118,6 +120,7 @@ async fn kill_9_at_random_moments_of_auto_trenches_loses_nothing_acknowledged() 
     let mut seen: BTreeMap<i64, Seen> = BTreeMap::new();
     let mut interrupted_passes = 0;
     let mut last: Option<AtKill> = None;
+    let mut acknowledged_trenches: Vec<i64> = Vec::new();
     let started = Instant::now();
     for round in 0..=kills {
         let mut server = Server::start(&db, &[]).await.unwrap();
@@ -145,6 +148,15 @@ async fn kill_9_at_random_moments_of_auto_trenches_loses_nothing_acknowledged() 
                     .get(id)
                     .unwrap_or_else(|| panic!("round {round}: pass {id} is gone"));
                 assert_eq!(&Seen::of(p), before, "round {round}: pass {id} changed");
+            }
+            for id in &acknowledged_trenches {
+                let (code, t) = server
+                    .get(server.operator(), &format!("/api/v1/trenches/{id}"))
+                    .await;
+                assert_eq!(
+                    code, 200,
+                    "round {round}: acknowledged trench {id} is gone: {t}"
+                );
             }
             for p in &now {
                 assert!(
@@ -184,7 +196,21 @@ async fn kill_9_at_random_moments_of_auto_trenches_loses_nothing_acknowledged() 
             break;
         }
         server.reset().await;
-        start_trench(&server).await;
+        let first = start_trench(&server).await;
+        acknowledged_trenches.extend(first);
+        if round % 3 == 2 && first.is_some() {
+            // The kill right after the answer: what it acknowledged must be stored.
+            server.kill9().await;
+            eprintln!(
+                "kill {} of {kills} right after the answer (trench {first:?})",
+                round + 1
+            );
+            last = Some(AtKill {
+                pass: None,
+                trench: first,
+            });
+            continue;
+        }
         let moment = rng.millis(50, 5000);
         let until = Instant::now() + moment;
         let mut at = AtKill::default();
@@ -193,7 +219,7 @@ async fn kill_9_at_random_moments_of_auto_trenches_loses_nothing_acknowledged() 
             let s = server.status().await;
             if s["state"] == "idle" && s["active"].is_null() {
                 // The trench was done before the moment came: another one.
-                start_trench(&server).await;
+                acknowledged_trenches.extend(start_trench(&server).await);
             }
             tokio::time::sleep(Duration::from_millis(30)).await;
         }

@@ -91,9 +91,18 @@ fn cut_plan(
     ))
 }
 
+/// How long an accepted command's answer waits for the database to store what the
+/// command started (its trench, cut and pass rows): with a healthy database an id the
+/// API returns is on disk before the answer, so a crash right after cannot lose it.
+/// A failing database (alarmed) delays the answer by at most this, never the machine.
+const STORED_BEFORE_ANSWER: std::time::Duration = std::time::Duration::from_secs(1);
+
 async fn run(app: &AppState, command: Command, who: Who) -> Result<Option<i64>, ApiError> {
     match app.supervisor.command(command, who).await? {
-        Answer::Accepted { id } => Ok(id),
+        Answer::Accepted { id } => {
+            let _ = tokio::time::timeout(STORED_BEFORE_ANSWER, app.writes.flush()).await;
+            Ok(id)
+        }
         Answer::Refused { reason } => Err(ApiError::conflict(reason)),
     }
 }

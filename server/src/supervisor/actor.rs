@@ -506,11 +506,13 @@ impl Actor {
                     controller: controller.to_string(),
                     ilc_reset,
                 });
-                let _ = self.stream.send(stream_json(
+                // Announced once its row is stored, like the pass's end: a pass the
+                // stream reported survives a crash.
+                self.writes.push(WriteOp::Announce(stream_json(
                     "pass_started",
                     json!({"pass_id": pass_id, "cut_id": cut_id, "trench_id": trench_id,
                            "index": index, "controller": controller.to_string(), "ilc_reset": ilc_reset}),
-                ));
+                )));
                 let job = Job::Pass {
                     pass_id,
                     cut_id,
