@@ -24,6 +24,7 @@ pub const HTTP_REQUESTS: &str = "excavator_http_requests_total";
 pub const HTTP_LATENCY: &str = "excavator_http_request_duration_seconds";
 pub const WS_CLIENTS: &str = "excavator_ws_clients";
 pub const WS_DROPPED: &str = "excavator_ws_dropped_clients_total";
+pub const WS_REFUSED: &str = "excavator_ws_refused_clients_total";
 pub const DB_QUEUE_DEPTH: &str = "excavator_db_write_queue_depth";
 pub const DB_WRITE_ERRORS: &str = "excavator_db_write_errors_total";
 pub const DB_WRITES_REFUSED: &str = "excavator_db_writes_refused_total";
@@ -92,6 +93,10 @@ pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildE
     );
     describe_gauge!(WS_CLIENTS, "Clients of the WebSocket stream.");
     describe_counter!(WS_DROPPED, "Stream clients dropped for being slow.");
+    describe_counter!(
+        WS_REFUSED,
+        "Stream clients refused because the stream had its maximum of clients."
+    );
     describe_gauge!(
         DB_QUEUE_DEPTH,
         "Writes waiting in the database writer's queue."

@@ -670,6 +670,80 @@ async fn the_stream_delivers_telemetry_events_and_finished_passes() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_close() {
+    let _turn = exclusive().await;
+    let dir = scratch("stream-cap");
+    let server = Server::start(&dir.join("c.db"), &["--max-stream-clients", "2"])
+        .await
+        .unwrap();
+    let connect = || {
+        let mut req = format!("ws://{}/api/v1/stream", server.addr)
+            .into_client_request()
+            .unwrap();
+        req.headers_mut().insert(
+            "authorization",
+            format!("Bearer {}", server.operator()).parse().unwrap(),
+        );
+        tokio_tungstenite::connect_async(req)
+    };
+    let (mut first, _) = connect().await.unwrap();
+    let (_second, _) = connect().await.unwrap();
+    // The third is refused with the JSON error, saying why.
+    let refused = connect().await.unwrap_err();
+    let tokio_tungstenite::tungstenite::Error::Http(response) = refused else {
+        panic!("expected an HTTP refusal, got {refused:?}");
+    };
+    assert_eq!(response.status().as_u16(), 503);
+    let body: Value = serde_json::from_slice(response.body().as_deref().unwrap()).unwrap();
+    assert_eq!(body["error"]["code"], "unavailable", "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("2 clients"),
+        "{body}"
+    );
+    // Those connected are unaffected.
+    let hello: Value =
+        serde_json::from_str(first.next().await.unwrap().unwrap().to_text().unwrap()).unwrap();
+    assert_eq!(hello["type"], "state");
+    // A client that leaves frees its place.
+    first.close(None).await.unwrap();
+    drop(first);
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let _third = loop {
+        match connect().await {
+            Ok((ws, _)) => break ws,
+            Err(e) => {
+                assert!(
+                    tokio::time::Instant::now() < deadline,
+                    "no place freed: {e}"
+                );
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        }
+    };
+    let m = server.metrics().await;
+    assert_eq!(m.value("excavator_ws_clients", &[]), Some(2.0));
+    assert_eq!(
+        m.value("excavator_ws_refused_clients_total", &[]),
+        Some(1.0)
+    );
+    // A cap out of range is refused at start.
+    let out = std::process::Command::new(excavator_e2e::binary())
+        .args(["serve", "--max-stream-clients", "0", "--db"])
+        .arg(dir.join("d.db"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("max_stream_clients must be between 1 and"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_openapi_document_lists_every_route() {
     let _turn = exclusive().await;
     let dir = scratch("openapi");

@@ -288,6 +288,8 @@ async fn metrics_text(
         .set(app.stream_stats.clients.load(Relaxed) as f64);
     metrics::counter!(crate::telemetry::WS_DROPPED)
         .absolute(app.stream_stats.dropped.load(Relaxed));
+    metrics::counter!(crate::telemetry::WS_REFUSED)
+        .absolute(app.stream_stats.refused.load(Relaxed));
     metrics::gauge!(crate::telemetry::DB_QUEUE_DEPTH).set(app.writes.depth() as f64);
     metrics::counter!(crate::telemetry::DB_WRITE_ERRORS)
         .absolute(app.writes.stats().errors.load(Relaxed));

@@ -30,13 +30,66 @@ use crate::store::Role;
 /// A message not accepted by a client within this is a slow client: dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(1);
 
+/// Stream clients at most at once unless configured (`serve --max-stream-clients`):
+/// each holds a task and up to 128 KiB of kernel send buffer, so the cap bounds the
+/// memory a crowd of clients (or a runaway script) can take.
+pub const DEFAULT_MAX_CLIENTS: usize = 256;
+/// The largest cap that may be configured.
+pub const MAX_CLIENTS_LIMIT: usize = 10_000;
+
 /// Clients of the stream.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct StreamStats {
     /// Connected now.
     pub clients: AtomicU64,
     /// Dropped for being slow.
     pub dropped: AtomicU64,
+    /// Refused for the cap.
+    pub refused: AtomicU64,
+    max_clients: u64,
+}
+
+impl Default for StreamStats {
+    fn default() -> Self {
+        Self::with_max_clients(DEFAULT_MAX_CLIENTS)
+    }
+}
+
+impl StreamStats {
+    pub fn with_max_clients(max_clients: usize) -> Self {
+        Self {
+            clients: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+            refused: AtomicU64::new(0),
+            max_clients: max_clients as u64,
+        }
+    }
+
+    /// The cap on clients at once.
+    pub fn max_clients(&self) -> u64 {
+        self.max_clients
+    }
+
+    /// Takes a client's place, or None when the stream is full.
+    fn admit(self: &std::sync::Arc<Self>) -> Option<Place> {
+        let before = self.clients.fetch_add(1, Ordering::AcqRel);
+        if before >= self.max_clients {
+            self.clients.fetch_sub(1, Ordering::AcqRel);
+            self.refused.fetch_add(1, Ordering::Relaxed);
+            return None;
+        }
+        Some(Place(std::sync::Arc::clone(self)))
+    }
+}
+
+/// A client's place on the stream, given back when dropped (however the client ends,
+/// including an upgrade that never completes).
+struct Place(std::sync::Arc<StreamStats>);
+
+impl Drop for Place {
+    fn drop(&mut self) {
+        self.0.clients.fetch_sub(1, Ordering::AcqRel);
+    }
 }
 
 fn origin_allowed(app: &AppState, headers: &HeaderMap) -> bool {
@@ -57,7 +110,8 @@ fn origin_allowed(app: &AppState, headers: &HeaderMap) -> bool {
 #[utoipa::path(get, path = "/api/v1/stream", tag = "stream", security(("bearer" = [])),
     params(("token" = Option<String>, Query, description = "the access token, for browsers")),
     responses((status = 101, description = "WebSocket of JSON messages with a `type`: state, scene, terrain, telemetry, event, pass_started, pass_finished, cut_finished, trench_finished, shutdown"),
-        (status = 401, body = super::error::ErrorBody), (status = 403, body = super::error::ErrorBody)))]
+        (status = 401, body = super::error::ErrorBody), (status = 403, body = super::error::ErrorBody),
+        (status = 503, description = "the stream has its maximum of clients (`serve --max-stream-clients`)", body = super::error::ErrorBody)))]
 pub async fn stream(
     State(app): State<AppState>,
     Require(identity, _): Require<Viewer>,
@@ -72,8 +126,14 @@ pub async fn stream(
     let ws = ws.map_err(|e| {
         ApiError::invalid_query(format!("not a WebSocket request: {}", e.body_text()))
     })?;
+    let Some(place) = app.stream_stats.admit() else {
+        return Err(ApiError::unavailable(format!(
+            "the live stream has its {} clients already (serve --max-stream-clients); try again later",
+            app.stream_stats.max_clients()
+        )));
+    };
     let counts_as_presence = identity.role >= Role::Operator;
-    Ok(ws.on_upgrade(move |socket| client(app, socket, counts_as_presence)))
+    Ok(ws.on_upgrade(move |socket| client(app, socket, counts_as_presence, place)))
 }
 
 /// A client's message is a heartbeat.
@@ -86,9 +146,8 @@ fn is_heartbeat(text: &str) -> bool {
     serde_json::from_str::<Incoming<'_>>(text).is_ok_and(|m| m.kind == "heartbeat")
 }
 
-async fn client(app: AppState, mut socket: WebSocket, counts_as_presence: bool) {
+async fn client(app: AppState, mut socket: WebSocket, counts_as_presence: bool, place: Place) {
     let mut rx = app.stream.subscribe();
-    app.stream_stats.clients.fetch_add(1, Ordering::Relaxed);
     // The state first, so a client never shows an empty screen as live.
     let mut hello = serde_json::to_value(app.supervisor.status()).unwrap_or_default();
     if let serde_json::Value::Object(map) = &mut hello {
@@ -143,5 +202,5 @@ async fn client(app: AppState, mut socket: WebSocket, counts_as_presence: bool) 
             },
         }
     }
-    app.stream_stats.clients.fetch_sub(1, Ordering::Relaxed);
+    drop(place);
 }

@@ -70,6 +70,9 @@ pub struct ServeArgs {
     /// No operator heartbeat for this long stops an auto cut or trench, s (default 3).
     #[arg(long, value_name = "SECONDS")]
     presence_timeout_s: Option<f64>,
+    /// Live-stream clients at most at once (default 256); one more is refused with 503.
+    #[arg(long, value_name = "N")]
+    max_stream_clients: Option<usize>,
 }
 
 fn parse_speed(s: &str) -> Result<f64, String> {
@@ -101,6 +104,7 @@ struct ConfigFile {
     /// Operator presence required for auto cuts and trenches (default true).
     presence: Option<bool>,
     presence_timeout_s: Option<f64>,
+    max_stream_clients: Option<usize>,
     #[serde(default)]
     defaults: DefaultsFile,
 }
@@ -229,6 +233,16 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         .unwrap_or_else(|| "marulan".to_owned());
     let defaults = defaults(&file.defaults)?;
     let presence = presence_config(&args, &file)?;
+    let max_stream_clients = args
+        .max_stream_clients
+        .or(file.max_stream_clients)
+        .unwrap_or(api::stream::DEFAULT_MAX_CLIENTS);
+    if !(1..=api::stream::MAX_CLIENTS_LIMIT).contains(&max_stream_clients) {
+        bail!(
+            "max_stream_clients must be between 1 and {}, got {max_stream_clients}",
+            api::stream::MAX_CLIENTS_LIMIT
+        );
+    }
     let mut allowed_origins = file.allow_origins.clone();
     allowed_origins.extend(args.allow_origins.iter().cloned());
 
@@ -372,7 +386,9 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         supervisor: supervisor.clone(),
         alarms,
         stream: stream_tx.clone(),
-        stream_stats: Arc::default(),
+        stream_stats: Arc::new(api::stream::StreamStats::with_max_clients(
+            max_stream_clients,
+        )),
         defaults,
         max_trench_length_m: if can.is_some() {
             MAX_TRENCH_LENGTH_M.max(100.0)
