@@ -7,6 +7,7 @@
 
 #![allow(clippy::unwrap_used)]
 
+pub mod fanout;
 pub mod load;
 
 use std::path::{Path, PathBuf};

@@ -7,7 +7,10 @@
 //! - the server's resident memory after each of 10 trenches;
 //! - with `--load [SECONDS]` only: the service under load (`excavator_e2e::load`, 50
 //!   WebSocket clients and 20 REST requests/s for 60 s while an auto trench runs, then
-//!   200 e-stops with the load still on).
+//!   200 e-stops with the load still on);
+//! - with `--fanout [SECONDS]` only: WebSocket fan-out (`excavator_e2e::fanout`), 1, 10,
+//!   50, 100 and 200 stream clients for SECONDS (10) each while an auto trench runs:
+//!   messages per client and in all per second, telemetry delivery delay p50/p99/max.
 //!
 //! Prints a JSON report on stdout, a summary on stderr.
 
@@ -232,6 +235,31 @@ async fn main() -> anyhow::Result<()> {
     let target =
         std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), Into::into);
     let bin = target.join("release").join("excavator");
+    let fanout_seconds = std::env::args()
+        .skip_while(|a| a != "--fanout")
+        .nth(1)
+        .map(|n| n.parse())
+        .transpose()
+        .context("--fanout SECONDS")?
+        .or_else(|| std::env::args().any(|a| a == "--fanout").then_some(10.0));
+    if let Some(seconds) = fanout_seconds {
+        let dir = scratch("bench-fanout");
+        let server =
+            Server::start_binary(&bin, &dir.join("b.db"), &["--sim-speed", "real"]).await?;
+        let report = excavator_e2e::fanout::run(
+            &server,
+            &excavator_e2e::fanout::FanoutOptions {
+                clients: vec![1, 10, 50, 100, 200],
+                seconds,
+            },
+        )
+        .await?;
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({"fanout": report}))?
+        );
+        return Ok(());
+    }
     if let Some(seconds) = load_seconds {
         let dir = scratch("bench-load");
         let server =
