@@ -9,6 +9,7 @@
 #   /usr/local/bin/excavator                       the binary
 #   /usr/local/share/excavator/web/                the dashboard (the config's `web`)
 #   /usr/local/share/excavator/excavator.example.toml, excavator.dbc
+#   /usr/local/share/excavator/machines/           the shipped machine profiles (`machine`)
 #   /usr/local/share/doc/excavator/operations.md
 #   /usr/local/lib/excavator/can0-up.sh            brings can0 up (can0.service)
 #   /etc/excavator/excavator.toml                  from the example, only if there is none
@@ -143,6 +144,9 @@ put 0755 "$binary" /usr/local/bin/excavator
 put 0755 "$repo/deploy/can0-up.sh" /usr/local/lib/excavator/can0-up.sh
 put 0644 "$repo/deploy/excavator.example.toml" /usr/local/share/excavator/excavator.example.toml
 put 0644 "$repo/deploy/excavator.dbc" /usr/local/share/excavator/excavator.dbc
+for profile in "$repo"/deploy/machines/*.toml; do
+  put 0644 "$profile" "/usr/local/share/excavator/machines/$(basename "$profile")"
+done
 put 0644 "$repo/docs/operations.md" /usr/local/share/doc/excavator/operations.md
 put 0644 "$repo/deploy/excavator.service" /etc/systemd/system/excavator.service
 put 0644 "$repo/deploy/can0.service" /etc/systemd/system/can0.service

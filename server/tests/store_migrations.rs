@@ -1,7 +1,7 @@
 //! Upgrading a database: one written by an earlier release (only the first migration
 //! applied, with trenches, passes and their samples) is migrated on open without losing
 //! a row or a reference, and then stores what the new release needs (a pass aborted for
-//! `presence_lost`).
+//! `presence_lost`, the machine profile of every pass).
 
 #![allow(clippy::unwrap_used)]
 
@@ -97,6 +97,12 @@ async fn a_database_of_the_first_release_upgrades_without_losing_anything() {
             .is_err(),
         "the CHECK constraint is kept"
     );
+    // Passes stored before machine profiles ran with the thesis's parameters.
+    let profiles: Vec<String> = sqlx::query_scalar("SELECT machine_profile FROM passes")
+        .fetch_all(pool)
+        .await
+        .unwrap();
+    assert_eq!(profiles, vec!["thesis", "thesis"]);
     drop(store);
     // Opening again migrates nothing more.
     let again = Store::open(&path).await.unwrap();

@@ -505,6 +505,11 @@ fn install_stages_the_files_where_the_units_expect_them() {
         read(&under("/usr/local/share/excavator/excavator.dbc")),
         read(&deploy("excavator.dbc"))
     );
+    // The shipped machine profiles, where the example's comment says, and loadable.
+    let profile = under("/usr/local/share/excavator/machines/pc05-sim.toml");
+    assert_eq!(read(&profile), read(&deploy("machines/pc05-sim.toml")));
+    assert!(config.contains("/usr/local/share/excavator/machines/pc05-sim.toml"));
+    excavator::profile::load_machine(profile.to_str().unwrap()).unwrap();
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains("staged"), "{said}");
 

@@ -743,6 +743,106 @@ async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_cl
     );
 }
 
+/// Digs one P pass on seed 1 and returns the stored pass.
+async fn one_stored_pass(server: &Server) -> Value {
+    server.reset().await;
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(json!({"controller": "p"})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    let id = body["pass_id"].as_i64().unwrap();
+    server.pass_ended(LONG, id).await;
+    let (code, pass) = server
+        .get(server.operator(), &format!("/api/v1/passes/{id}"))
+        .await;
+    assert_eq!(code, 200, "{pass}");
+    pass
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_service_runs_the_machine_profile_it_was_given_and_stores_it_with_every_pass() {
+    let _turn = exclusive().await;
+    let dir = scratch("service-profile");
+    let tuned = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/machines/pc05-sim.toml")
+        .canonicalize()
+        .unwrap();
+    let tuned = tuned.to_str().unwrap();
+
+    // The default: the thesis's tables.
+    let server = Server::start(&dir.join("thesis.db"), &[]).await.unwrap();
+    let profile = server.status().await["machine"]["profile"].clone();
+    assert_eq!(profile["name"], "thesis", "{profile}");
+    assert!(
+        profile["source"].as_str().unwrap().contains("thesis"),
+        "{profile}"
+    );
+    let thesis = one_stored_pass(&server).await;
+    assert_eq!(thesis["machine_profile"], "thesis", "{thesis}");
+    drop(server);
+
+    // The tuned profile: shown, stored, and what the controller ran with (the same
+    // pass on the same soil digs differently).
+    let server = Server::start(&dir.join("tuned.db"), &["--machine", tuned])
+        .await
+        .unwrap();
+    let profile = server.status().await["machine"]["profile"].clone();
+    assert_eq!(profile["name"], tuned, "{profile}");
+    assert!(
+        profile["machine"].as_str().unwrap().contains("PC05-7"),
+        "{profile}"
+    );
+    let pass = one_stored_pass(&server).await;
+    assert_eq!(pass["machine_profile"], tuned, "{pass}");
+    let (t, p) = (
+        thesis["dxy_rms_m"].as_f64().unwrap(),
+        pass["dxy_rms_m"].as_f64().unwrap(),
+    );
+    assert!(
+        (t - p).abs() > 1e-4,
+        "the tuned gains changed nothing: d_xy {t} and {p}"
+    );
+    drop(server);
+
+    // An incomplete profile is refused at start, naming what is missing; so is an
+    // unknown name.
+    let text = std::fs::read_to_string(tuned).unwrap();
+    let broken = dir.join("broken.toml");
+    std::fs::write(
+        &broken,
+        text.replace("[q_filter]\norder = 2\n", "[q_filter]\n"),
+    )
+    .unwrap();
+    for (machine, says) in [
+        (broken.to_str().unwrap(), "order"),
+        ("pc05", "unknown machine profile"),
+    ] {
+        let out = std::process::Command::new(excavator_e2e::binary())
+            .args([
+                "serve",
+                "--listen",
+                "127.0.0.1:0",
+                "--machine",
+                machine,
+                "--db",
+            ])
+            .arg(dir.join("refused.db"))
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{machine}: {stderr}");
+        assert!(stderr.contains(says), "{machine}: {stderr}");
+    }
+    assert!(
+        !dir.join("refused.db").exists(),
+        "a refused start touched the disk"
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_openapi_document_lists_every_route() {
     let _turn = exclusive().await;

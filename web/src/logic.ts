@@ -29,6 +29,29 @@ export interface Status {
   alarms?: { code: string; message: string; since: string }[];
   /** Operator presence (supervised autonomy); absent from older services. */
   presence?: { required: boolean; present: boolean; timeout_s: number };
+  /** What is behind the bus, and the machine profile the controllers run with. */
+  machine?: {
+    transport: string;
+    sim_speed: number | null;
+    profile?: { name: string; machine: string; date: string; source: string };
+  };
+}
+
+/** One line on the machine: what is behind the bus and which profile runs it. */
+export function machineText(status: Status | null): string {
+  const m = status?.machine;
+  if (!m) return "";
+  const speed = m.sim_speed == null ? "" : m.sim_speed === 0 ? ", simulated time as fast as possible" : `, simulated time at ${m.sim_speed}×`;
+  const p = m.profile;
+  const profile = p ? ` · machine profile ${p.name}${p.name === p.machine ? "" : ` (${p.machine}, ${p.date})`}` : "";
+  return `Machine: ${m.transport}${speed}${profile}`;
+}
+
+/** A CSV field: quoted when it holds a comma, a quote or a line break (RFC 4180). */
+export function csvField(v: unknown): string {
+  if (v == null) return "";
+  const s = String(v);
+  return /[",\r\n]/.test(s) ? `"${s.replace(/"/g, '""')}"` : s;
 }
 
 export interface Banner {

@@ -5,10 +5,15 @@
 import uPlot from "uplot";
 import { api, ApiFailure, download } from "./api";
 import { perPassChart } from "./charts";
-import { durationS, parseCsv, sortTrenches, thin, type SortKey, type TrenchRow } from "./logic";
+import { csvField, durationS, parseCsv, sortTrenches, thin, type SortKey, type TrenchRow } from "./logic";
 import type { App } from "./main";
 
 const esc = (s: string) => s.replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
+/** " · machine profile X" for the profiles a trench's passes ran with (none: older service). */
+const profiles = (passes: { machine_profile?: string }[]) => {
+  const names = [...new Set(passes.map((p) => p.machine_profile).filter((n): n is string => !!n))];
+  return names.length ? ` · machine profile ${esc(names.join(", "))}` : "";
+};
 const cm = (m: number | null | undefined) => (m == null ? "—" : (m * 100).toFixed(1) + " cm");
 const when = (iso: string) => {
   const d = new Date(iso);
@@ -107,6 +112,8 @@ interface PassV {
   duration_s: number | null;
   soil_removed_m3: number | null;
   saturation: { boom: number | null; stick: number | null; bucket: number | null };
+  /** The machine profile the controller ran with (absent from older services). */
+  machine_profile?: string;
 }
 interface CutV {
   id: number;
@@ -158,7 +165,7 @@ export class TrenchDetailView {
       <section class="panel summary" aria-label="Trench summary">
         <h2>Trench ${t.id} <span class="outcome o-${esc(t.status)}">${esc(t.status)}</span></h2>
         <p>${esc(when(t.started_at))} · ${t.length_m.toFixed(1)} m, tram ${t.tram_m.toFixed(2)} m · ${t.cuts.length} of ${t.cuts_planned} cuts ·
-          ${passes.length} passes · ${esc(t.controller)} · target ${cm(t.rms_target_m)}${t.abort_reason ? ` · stopped: ${esc(t.abort_reason)}` : ""}</p>
+          ${passes.length} passes · ${esc(t.controller)} · target ${cm(t.rms_target_m)}${profiles(passes)}${t.abort_reason ? ` · stopped: ${esc(t.abort_reason)}` : ""}</p>
         <p class="links">
           <button type="button" data-dl="passes">Download passes (CSV)</button>
           ${t.recording ? `<button type="button" data-dl="recording">Download Rerun recording (.rrd)</button>` : `<span class="muted">No Rerun recording for this trench (serve --rerun-save DIR)</span>`}
@@ -209,11 +216,11 @@ export class TrenchDetailView {
     if (t.cuts.length) void this.drawTraces(t.cuts[0].id);
     const msg = this.el.querySelector<HTMLElement>(".message")!;
     this.el.querySelector("button[data-dl=passes]")!.addEventListener("click", () => {
-      const header = "trench_id,cut,pass_id,pass,controller,dxy_rms_m,theta_rms_rad,saturation_boom,saturation_stick,saturation_bucket,duration_s,soil_removed_m3,outcome";
+      const header = "trench_id,cut,pass_id,pass,controller,dxy_rms_m,theta_rms_rad,saturation_boom,saturation_stick,saturation_bucket,duration_s,soil_removed_m3,outcome,machine_profile";
       const lines = t.cuts.flatMap((c) =>
         c.passes.map((p) =>
-          [t.id, c.index, p.id, p.index, p.controller, p.dxy_rms_m, p.theta_rms_rad, p.saturation.boom, p.saturation.stick, p.saturation.bucket, p.duration_s, p.soil_removed_m3, p.outcome]
-            .map((v) => (v == null ? "" : String(v)))
+          [t.id, c.index, p.id, p.index, p.controller, p.dxy_rms_m, p.theta_rms_rad, p.saturation.boom, p.saturation.stick, p.saturation.bucket, p.duration_s, p.soil_removed_m3, p.outcome, p.machine_profile]
+            .map(csvField)
             .join(","),
         ),
       );

@@ -4,7 +4,7 @@
 
 import { api, ApiFailure } from "./api";
 import { JointChart, RmsBars } from "./charts";
-import { enablement, presenceText, progressText, type Control } from "./logic";
+import { enablement, machineText, presenceText, progressText, type Control } from "./logic";
 import { SideView } from "./sideview";
 import type { App } from "./main";
 
@@ -55,6 +55,7 @@ export class OperatorView {
         <h2>Commands</h2>
         <p class="why" aria-live="polite"></p>
         <p class="presence" aria-live="polite"></p>
+        <p class="machine muted"></p>
         <label>Controller <select name="controller"></select></label>
         <div class="row">
           <button type="button" data-c="dig-pass">Dig pass</button>
@@ -255,6 +256,9 @@ export class OperatorView {
     const ptext = presenceText(this.app.status, this.app.role);
     if (presence.textContent !== ptext) presence.textContent = ptext;
     presence.classList.toggle("bad", !!this.app.status?.presence && !this.app.status.presence.required);
+    const machine = this.el.querySelector(".machine")!;
+    const mtext = machineText(this.app.status);
+    if (machine.textContent !== mtext) machine.textContent = mtext;
     const a = this.app.status?.active ?? null;
     if (a?.kind === "trench" && a.tram_m) this.lastTramM = a.tram_m;
     this.progress.textContent = progressText(a, this.lastTramM);

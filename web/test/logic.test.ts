@@ -5,8 +5,10 @@ import {
   backoffMs,
   bannerFor,
   bounds,
+  csvField,
   enablement,
   fit,
+  machineText,
   newerStatus,
   parseCsv,
   presenceText,
@@ -116,6 +118,23 @@ describe("operator presence", () => {
     expect(presenceText(status("idle", presence(true, false)), "viewer")).toMatch(/No operator present.*viewers do not count/);
     expect(presenceText(status("idle", presence(false, false)), "operator")).toMatch(/OFF/);
     expect(presenceText(status("idle"), "operator")).toBe("");
+  });
+});
+
+describe("machine line", () => {
+  it("says what is behind the bus and which machine profile runs the controllers", () => {
+    const profile = { name: "deploy/machines/pc05-sim.toml", machine: "simulated PC05-7", date: "2026-12-01", source: "excavator tune" };
+    expect(machineText(status("idle", { machine: { transport: "virtual PLC", sim_speed: 20, profile } }))).toBe(
+      "Machine: virtual PLC, simulated time at 20× · machine profile deploy/machines/pc05-sim.toml (simulated PC05-7, 2026-12-01)",
+    );
+    expect(machineText(status("idle", { machine: { transport: "CAN can0", sim_speed: null } }))).toBe("Machine: CAN can0");
+    expect(machineText(null)).toBe("");
+  });
+  it("CSV fields with a comma or a quote are quoted, others are not", () => {
+    expect(csvField("a,b")).toBe('"a,b"');
+    expect(csvField('say "x"')).toBe('"say ""x"""');
+    expect(csvField(0.25)).toBe("0.25");
+    expect(csvField(null)).toBe("");
   });
 });
 

@@ -70,6 +70,11 @@ pub struct ServeArgs {
     /// No operator heartbeat for this long stops an auto cut or trench, s (default 3).
     #[arg(long, value_name = "SECONDS")]
     presence_timeout_s: Option<f64>,
+    /// Machine profile the controllers run with: "thesis" (Tables 3.1, 4.1, 4.2, the
+    /// default) or a TOML file written by `excavator tune`; shown in the status and
+    /// stored with every pass.
+    #[arg(long = "machine", value_name = "FILE|thesis")]
+    machine: Option<String>,
     /// Live-stream clients at most at once (default 256); one more is refused with 503.
     #[arg(long, value_name = "N")]
     max_stream_clients: Option<usize>,
@@ -105,6 +110,8 @@ struct ConfigFile {
     presence: Option<bool>,
     presence_timeout_s: Option<f64>,
     max_stream_clients: Option<usize>,
+    /// The machine profile: "thesis" or a TOML file.
+    machine: Option<String>,
     #[serde(default)]
     defaults: DefaultsFile,
 }
@@ -248,6 +255,12 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
 
     // Every input is checked before anything touches the disk.
     let soil = load_soil(&soil_name)?;
+    let profile_name = args
+        .machine
+        .clone()
+        .or(file.machine.clone())
+        .unwrap_or_else(|| excavator::profile::DEFAULT_MACHINE.to_owned());
+    let profile = excavator::profile::load_machine(&profile_name)?;
     let metrics = excavator::telemetry::install().context("installing the metrics recorder")?;
 
     // The history: open, migrate, repair what a killed process left.
@@ -295,6 +308,8 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     // The machine.
     let mut setup = Setup::thesis(defaults.controller, seed);
     setup.soil = soil;
+    (setup.controller, setup.q_filter) =
+        excavator::profile::pass_parameters(&profile, defaults.controller);
     let cut_length_m = setup.cut.length_m;
     let (kind, config) = match &can {
         Some(iface) => {
@@ -329,7 +344,14 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let transport = machine.transport.clone();
     let sim_faults = machine.plc.clone();
 
+    tracing::info!(profile = %profile_name, machine = %profile.machine, date = %profile.date, "machine profile");
     let (supervisor, supervisor_task) = actor::spawn(SupervisorParts {
+        profile: actor::ProfileView {
+            name: profile_name.clone(),
+            machine: profile.machine.clone(),
+            date: profile.date.clone(),
+            source: profile.source.clone(),
+        },
         machine,
         reports: reports_rx,
         writes: writes.clone(),
@@ -418,7 +440,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let listener = bind(listen).with_context(|| format!("listening on {listen}"))?;
     let addr = listener.local_addr()?;
     eprintln!(
-        "excavator serve: listening on http://{addr} ({transport}{}; database {}); the machine is latched until an operator resets it",
+        "excavator serve: listening on http://{addr} ({transport}{}; machine profile {profile_name}; database {}); the machine is latched until an operator resets it",
         match sim_speed {
             Some(0.0) => ", simulated time as fast as possible".to_owned(),
             Some(x) => format!(", simulated time at {x}x"),

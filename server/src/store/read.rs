@@ -44,6 +44,9 @@ pub struct PassView {
     pub abort_reason: Option<String>,
     pub started_at: String,
     pub finished_at: Option<String>,
+    /// The machine profile the controller ran with: `thesis` or the profile's path
+    /// (`serve --machine`).
+    pub machine_profile: String,
 }
 
 /// One cut with its passes.
@@ -131,7 +134,7 @@ macro_rules! select_passes {
             "SELECT id, idx AS \"index\", cut_id, trench_id, controller, dxy_rms_m,
                 theta_rms_rad, overshoot_m, saturation_boom AS boom, saturation_stick AS stick,
                 saturation_bucket AS bucket, duration_s, soil_removed_m3, ilc_reset, outcome,
-                abort_reason, started_at, finished_at
+                abort_reason, started_at, finished_at, machine_profile
              FROM passes ",
             $tail
         )

@@ -58,6 +58,8 @@ pub enum WriteOp {
         index: u32,
         controller: String,
         ilc_reset: bool,
+        /// The machine profile its controller runs with.
+        machine_profile: String,
     },
     /// The pass's metrics and samples in one transaction; `ack` hears the commit.
     PassFinished {
@@ -396,10 +398,11 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
             index,
             controller,
             ilc_reset,
+            machine_profile,
         } => {
             sqlx::query(
-                "INSERT INTO passes (id, cut_id, trench_id, idx, controller, ilc_reset, started_at)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                "INSERT INTO passes (id, cut_id, trench_id, idx, controller, ilc_reset, started_at, machine_profile)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
             )
             .bind(id)
             .bind(cut_id)
@@ -408,6 +411,7 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
             .bind(controller)
             .bind(ilc_reset)
             .bind(&now)
+            .bind(machine_profile)
             .execute(pool)
             .await?;
         }

@@ -105,6 +105,21 @@ pub struct PresenceView {
 pub struct MachineView {
     pub transport: String,
     pub sim_speed: Option<f64>,
+    /// The machine profile the controllers run with (`serve --machine`).
+    pub profile: ProfileView,
+}
+
+/// A machine profile, as the status shows it (issue 12).
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct ProfileView {
+    /// `thesis` or the path of the TOML profile, as given; stored with every pass.
+    pub name: String,
+    /// The machine it was measured on.
+    pub machine: String,
+    /// When it was measured.
+    pub date: String,
+    /// How its values were obtained.
+    pub source: String,
 }
 
 /// `GET /api/v1/status` (without the alarms, which the API adds).
@@ -263,6 +278,8 @@ pub struct SupervisorParts {
     pub travel_range_m: (f64, f64),
     /// Operator presence: the rule and the heartbeats.
     pub presence: Arc<Presence>,
+    /// The machine profile the controllers run with.
+    pub profile: ProfileView,
 }
 
 /// How often the actor looks at the heartbeats' age.
@@ -294,6 +311,7 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
         ids,
         travel_range_m,
         presence,
+        profile,
     } = parts;
     let (tx, mut rx) = mpsc::channel(COMMAND_QUEUE_CAPACITY);
     let state =
@@ -301,6 +319,7 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
     let machine_view = MachineView {
         transport: machine.transport.clone(),
         sim_speed: machine.sim_speed,
+        profile,
     };
     let control = Arc::clone(machine.control());
     let (status_tx, status_rx) = watch::channel(status_of(&state, &machine_view, &presence));
@@ -505,6 +524,7 @@ impl Actor {
                     index,
                     controller: controller.to_string(),
                     ilc_reset,
+                    machine_profile: self.machine_view.profile.name.clone(),
                 });
                 // Announced once its row is stored, like the pass's end: a pass the
                 // stream reported survives a crash.
@@ -886,6 +906,7 @@ impl Actor {
             abort_reason: row.abort_reason.map(str::to_owned),
             started_at: String::new(),
             finished_at: Some(now_rfc3339()),
+            machine_profile: self.machine_view.profile.name.clone(),
         };
         let (ack, acked) = oneshot::channel();
         self.writes.push(WriteOp::PassFinished {
