@@ -12,13 +12,13 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use futures_util::StreamExt;
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 use crate::Server;
-use crate::load::{percentile, rss_kib};
+use crate::load::{percentile, rss_kib, start_digging_trench};
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -85,22 +85,7 @@ async fn client(
 pub async fn run(server: &Server, o: &FanoutOptions) -> anyhow::Result<Value> {
     let token = server.operator().to_owned();
     let pid = server.pid().context("the server's pid")?;
-    server.reset().await;
-    let (code, body) = server
-        .post(
-            &token,
-            "/api/v1/commands/auto-trench",
-            Some(json!({"length_m": 3.6})),
-        )
-        .await;
-    if code != 202 {
-        bail!("auto-trench: {code} {body}");
-    }
-    server
-        .wait_for(Duration::from_secs(30), "digging", |s| {
-            s["state"] == "digging"
-        })
-        .await;
+    start_digging_trench(server).await?;
     let epoch = Instant::now();
     let mut phases = Vec::new();
     for &n in &o.clients {

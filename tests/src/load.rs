@@ -104,14 +104,13 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[rank.clamp(1, sorted.len()) - 1]
 }
 
-/// Runs the load on `server` (started on the real clock, latched) and reports.
-pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
-    let token = server.operator().to_owned();
-    let pid = server.pid().context("the server's pid")?;
+/// Resets the latched machine, starts a 3.6 m auto trench and waits until it digs: the
+/// work the load and fan-out runs measure the service under.
+pub async fn start_digging_trench(server: &Server) -> anyhow::Result<()> {
     server.reset().await;
     let (code, body) = server
         .post(
-            &token,
+            server.operator(),
             "/api/v1/commands/auto-trench",
             Some(json!({"length_m": 3.6})),
         )
@@ -124,6 +123,14 @@ pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
             s["state"] == "digging"
         })
         .await;
+    Ok(())
+}
+
+/// Runs the load on `server` (started on the real clock, latched) and reports.
+pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
+    let token = server.operator().to_owned();
+    let pid = server.pid().context("the server's pid")?;
+    start_digging_trench(server).await?;
     let phase = Duration::from_secs_f64(o.seconds);
 
     // Unloaded: the trench alone.

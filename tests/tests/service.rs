@@ -754,13 +754,9 @@ async fn one_stored_pass(server: &Server) -> Value {
         )
         .await;
     assert_eq!(code, 202, "{body}");
-    let id = body["pass_id"].as_i64().unwrap();
-    server.pass_ended(LONG, id).await;
-    let (code, pass) = server
-        .get(server.operator(), &format!("/api/v1/passes/{id}"))
-        .await;
-    assert_eq!(code, 200, "{pass}");
-    pass
+    server
+        .pass_ended(LONG, body["pass_id"].as_i64().unwrap())
+        .await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
