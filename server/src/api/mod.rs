@@ -284,8 +284,7 @@ async fn metrics_text(
         return error::ApiError::not_found("metrics are not enabled").into_response();
     };
     use std::sync::atomic::Ordering::Relaxed;
-    metrics::gauge!(crate::telemetry::WS_CLIENTS)
-        .set(app.stream_stats.clients.load(Relaxed) as f64);
+    metrics::gauge!(crate::telemetry::WS_CLIENTS).set(app.stream_stats.clients() as f64);
     metrics::counter!(crate::telemetry::WS_DROPPED)
         .absolute(app.stream_stats.dropped.load(Relaxed));
     metrics::counter!(crate::telemetry::WS_REFUSED)

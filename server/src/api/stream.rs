@@ -13,6 +13,7 @@
 //! set that header on a WebSocket, with `?token=TOKEN`. The Origin, when sent, must be
 //! the service's own (or one configured with `--allow-origin`).
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
@@ -21,6 +22,7 @@ use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::http::{HeaderMap, header};
 use axum::response::Response;
 use tokio::sync::broadcast::error::RecvError;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use super::AppState;
 use super::auth::{Require, Viewer};
@@ -37,58 +39,45 @@ pub const DEFAULT_MAX_CLIENTS: usize = 256;
 /// The largest cap that may be configured.
 pub const MAX_CLIENTS_LIMIT: usize = 10_000;
 
-/// Clients of the stream.
+/// Clients of the stream: their places (a semaphore of `max_clients` permits, each
+/// client holding one until it ends, however it ends) and what was dropped or refused.
 #[derive(Debug)]
 pub struct StreamStats {
-    /// Connected now.
-    pub clients: AtomicU64,
     /// Dropped for being slow.
     pub dropped: AtomicU64,
     /// Refused for the cap.
     pub refused: AtomicU64,
-    max_clients: u64,
-}
-
-impl Default for StreamStats {
-    fn default() -> Self {
-        Self::with_max_clients(DEFAULT_MAX_CLIENTS)
-    }
+    places: Arc<Semaphore>,
+    max_clients: usize,
 }
 
 impl StreamStats {
     pub fn with_max_clients(max_clients: usize) -> Self {
         Self {
-            clients: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
             refused: AtomicU64::new(0),
-            max_clients: max_clients as u64,
+            places: Arc::new(Semaphore::new(max_clients)),
+            max_clients,
         }
     }
 
     /// The cap on clients at once.
-    pub fn max_clients(&self) -> u64 {
+    pub fn max_clients(&self) -> usize {
         self.max_clients
     }
 
-    /// Takes a client's place, or None when the stream is full.
-    fn admit(self: &std::sync::Arc<Self>) -> Option<Place> {
-        let before = self.clients.fetch_add(1, Ordering::AcqRel);
-        if before >= self.max_clients {
-            self.clients.fetch_sub(1, Ordering::AcqRel);
-            self.refused.fetch_add(1, Ordering::Relaxed);
-            return None;
-        }
-        Some(Place(std::sync::Arc::clone(self)))
+    /// Connected now.
+    pub fn clients(&self) -> usize {
+        self.max_clients - self.places.available_permits()
     }
-}
 
-/// A client's place on the stream, given back when dropped (however the client ends,
-/// including an upgrade that never completes).
-struct Place(std::sync::Arc<StreamStats>);
-
-impl Drop for Place {
-    fn drop(&mut self) {
-        self.0.clients.fetch_sub(1, Ordering::AcqRel);
+    /// Takes a client's place, or None when the stream is full.
+    fn admit(&self) -> Option<OwnedSemaphorePermit> {
+        let place = Arc::clone(&self.places).try_acquire_owned().ok();
+        if place.is_none() {
+            self.refused.fetch_add(1, Ordering::Relaxed);
+        }
+        place
     }
 }
 
@@ -146,7 +135,12 @@ fn is_heartbeat(text: &str) -> bool {
     serde_json::from_str::<Incoming<'_>>(text).is_ok_and(|m| m.kind == "heartbeat")
 }
 
-async fn client(app: AppState, mut socket: WebSocket, counts_as_presence: bool, place: Place) {
+async fn client(
+    app: AppState,
+    mut socket: WebSocket,
+    counts_as_presence: bool,
+    place: OwnedSemaphorePermit,
+) {
     let mut rx = app.stream.subscribe();
     // The state first, so a client never shows an empty screen as live.
     let mut hello = serde_json::to_value(app.supervisor.status()).unwrap_or_default();
