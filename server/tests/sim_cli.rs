@@ -226,29 +226,76 @@ swell_factor = 1.2
 }
 
 /// `compare --oracle` adds `"oracle": {"mean_dxy_rms_m_by_pass": [...]}` (issue 12) and
-/// nothing else changes; without it the field is absent.
+/// `--floor` adds `"floor"`; nothing else changes, and without them the fields are absent.
 #[test]
-fn compare_oracle_json_contract() {
+fn compare_oracle_and_floor_json_contract() {
     let base = ["compare", "--seeds", "1-1", "--passes", "2", "--json"];
     let plain = json(&base);
     assert!(plain.get("oracle").is_none());
-    let mut with = json(&[&base[..], &["--oracle"]].concat());
-    let o = with["oracle"]["mean_dxy_rms_m_by_pass"]
-        .as_array()
-        .unwrap()
-        .clone();
-    assert_eq!(o.len(), 2);
-    // The oracle's first attempt is the P-ILC pass, so its pass 1 is no worse.
+    assert!(plain.get("floor").is_none());
+    let mut with = json(&[&base[..], &["--oracle", "--floor"]].concat());
+    let oracle = &with["oracle"];
+    for key in ["mean_dxy_rms_m_by_pass", "learned_mean_dxy_rms_m_by_pass"] {
+        assert_eq!(oracle[key].as_array().unwrap().len(), 2, "{key}");
+    }
+    // The learned oracle's first attempt is the P-ILC pass, so its pass 1 is no worse.
     let p_ilc = plain["controllers"]["p-ilc"]["mean_dxy_rms_m_by_pass"][0]
         .as_f64()
         .unwrap();
-    assert!(o[0].as_f64().unwrap() <= p_ilc);
+    assert!(
+        oracle["learned_mean_dxy_rms_m_by_pass"][0]
+            .as_f64()
+            .unwrap()
+            <= p_ilc
+    );
+    let capacity = &oracle["capacity_by_pass"][0];
+    for key in ["valve_saturated", "pressure_limited", "stalled"] {
+        let f = capacity[key].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&f), "{key} {f}");
+    }
+    // The floor decomposes the last pass of every controller, as dug and as compare
+    // reports it.
+    let floor = &with["floor"];
+    assert_eq!(floor["pass"], 2);
+    for (name, curves) in plain["controllers"].as_object().unwrap() {
+        let dug = floor["controllers"][name]["dxy_rms_m"].as_f64().unwrap();
+        let reported = curves["mean_dxy_rms_m_by_pass"][1].as_f64().unwrap();
+        assert_eq!(dug, reported, "{name}");
+    }
     let obj = with.as_object_mut().unwrap();
     obj.remove("oracle");
+    obj.remove("floor");
     obj.remove("wall_time_s");
     let mut plain = plain;
     plain.as_object_mut().unwrap().remove("wall_time_s");
     assert_eq!(with, plain);
+}
+
+/// `--substeps` sets the simulator's integration step; out of range it is refused.
+#[test]
+fn substeps_change_the_step_and_are_checked() {
+    let run = |n: &str| {
+        json(&[
+            "sim",
+            "--controller",
+            "p",
+            "--passes",
+            "1",
+            "--free-motion",
+            "--substeps",
+            n,
+            "--json",
+        ])
+    };
+    let coarse = run("5")["passes"][0]["dxy_rms_m"].as_f64().unwrap();
+    let fine = run("40")["passes"][0]["dxy_rms_m"].as_f64().unwrap();
+    assert_ne!(coarse, fine);
+    assert!((coarse - fine).abs() < 0.3 * fine, "{coarse} {fine}");
+    for bad in ["0", "1001", "ten"] {
+        let out = excavator(&["sim", "--controller", "p", "--substeps", bad]);
+        assert!(!out.status.success(), "--substeps {bad} was accepted");
+        assert!(stderr(&out).contains("--substeps"), "{}", stderr(&out));
+    }
 }
 
 /// `sim --free-motion`: the cut's passes with the ground far below (the tracking floor

@@ -11,7 +11,7 @@ use control_core::metrics::{PassRecord, relative_improvement};
 use control_core::{CONTROL_PERIOD_S, JointModel, ParamError};
 use serde::Serialize;
 
-use crate::lockstep::{Lockstep, PassOutcome, Setup};
+use crate::lockstep::{Lockstep, PassCapacity, PassOutcome, Setup};
 
 /// An experiment could not be run.
 #[derive(Debug, thiserror::Error)]
@@ -77,6 +77,8 @@ pub struct ControllerCurves {
     /// Extension: mean overshoot below the profile and boom saturation by pass.
     pub mean_overshoot_m_by_pass: Vec<f64>,
     pub mean_boom_saturation_by_pass: Vec<f64>,
+    /// Extension (issue 12): where the machine met its limits, by pass (means).
+    pub capacity_by_pass: Vec<PassCapacity>,
 }
 
 /// The relative improvements of eq (6.1) the thesis reports.
@@ -101,43 +103,88 @@ pub struct CompareJson {
     /// Extension (`compare --oracle`, issue 12): the oracle bound.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub oracle: Option<OracleJson>,
+    /// Extension (`compare --floor`, issue 12): the last pass's error decomposed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub floor: Option<crate::floor::FloorJson>,
 }
 
-/// The oracle bound of issue 12: the best any predictive controller told the pass's own
-/// disturbance could dig on this machine (`Lockstep::run_oracle_pass`).
+/// The oracle bounds of issue 12 (`compare --oracle`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct OracleJson {
+    /// The plant oracle (`Lockstep::run_plant_oracle_pass`): a controller told the true
+    /// plant, the pass's own soil forces and the true joint angles. How much any
+    /// controller could gain on this machine.
     pub mean_dxy_rms_m_by_pass: Vec<f64>,
-    /// Extension: attempts per pass.
+    /// Extension: attempts per pass of the learned oracle.
     pub attempts: usize,
+    /// Extension: the learned oracle (`Lockstep::run_oracle_pass`): P-ILC digging each
+    /// pass [`ORACLE_ATTEMPTS`] times from the same state, each attempt learning the
+    /// pass's disturbance from the last by eq (5.1); the best is kept. How much a better
+    /// ILC could still gain.
+    pub learned_mean_dxy_rms_m_by_pass: Vec<f64>,
+    /// Extension: where the plant oracle met the machine's limits, by pass (means).
+    pub capacity_by_pass: Vec<PassCapacity>,
 }
 
-/// Attempts per pass of the oracle.
+/// Attempts per pass of the learned oracle.
 pub const ORACLE_ATTEMPTS: usize = 4;
 
-/// The oracle bound over `seeds` of `base` (its soil, cut, filter and gains), `passes`
-/// passes each, run as P-ILC with [`ORACLE_ATTEMPTS`] attempts per pass.
+/// Mean of `f` over runs, pass by pass.
+fn mean_by_pass<R>(runs: &[Vec<R>], passes: usize, f: impl Fn(&R) -> f64) -> Vec<f64> {
+    (0..passes)
+        .map(|p| runs.iter().map(|r| f(&r[p])).sum::<f64>() / runs.len().max(1) as f64)
+        .collect()
+}
+
+/// Mean capacity figures over runs, pass by pass.
+fn capacity_by_pass(runs: &[Vec<(f64, PassCapacity)>], passes: usize) -> Vec<PassCapacity> {
+    let valve = mean_by_pass(runs, passes, |r| r.1.valve_saturated);
+    let pressure = mean_by_pass(runs, passes, |r| r.1.pressure_limited);
+    let stalled = mean_by_pass(runs, passes, |r| r.1.stalled);
+    (0..passes)
+        .map(|p| PassCapacity {
+            valve_saturated: valve[p],
+            pressure_limited: pressure[p],
+            stalled: stalled[p],
+        })
+        .collect()
+}
+
+/// The oracle bounds over `seeds` of `base` (its soil, cut, filter and gains), `passes`
+/// passes each: the plant oracle, and P-ILC with [`ORACLE_ATTEMPTS`] attempts per pass.
 pub fn oracle(base: &Setup, seeds: &[u64], passes: usize) -> Result<OracleJson, ExperimentError> {
     if passes == 0 || seeds.is_empty() {
         return Err(ExperimentError::Empty(
             "the oracle needs at least one seed and one pass",
         ));
     }
-    let runs = parallel_map(seeds, |&seed| -> Result<Vec<f64>, ParamError> {
-        let mut sim = Lockstep::new(base.with_controller(ControllerKind::PIlc, seed))?;
-        (0..passes)
-            .map(|_| {
-                sim.run_oracle_pass(ORACLE_ATTEMPTS)
-                    .map(|o| o.metrics.dxy_rms_m)
-            })
-            .collect()
-    });
-    let runs: Vec<Vec<f64>> = runs.into_iter().collect::<Result<_, _>>()?;
+    let jobs: Vec<(bool, u64)> = [true, false]
+        .iter()
+        .flat_map(|&plant| seeds.iter().map(move |&s| (plant, s)))
+        .collect();
+    let runs = parallel_map(
+        &jobs,
+        |&(plant, seed)| -> Result<Vec<(f64, PassCapacity)>, ParamError> {
+            let mut sim = Lockstep::new(base.with_controller(ControllerKind::PIlc, seed))?;
+            (0..passes)
+                .map(|_| {
+                    let outcome = if plant {
+                        sim.run_plant_oracle_pass()?
+                    } else {
+                        sim.run_oracle_pass(ORACLE_ATTEMPTS)?
+                    };
+                    Ok((outcome.metrics.dxy_rms_m, sim.last_capacity()))
+                })
+                .collect()
+        },
+    );
+    let runs: Vec<Vec<(f64, PassCapacity)>> = runs.into_iter().collect::<Result<_, _>>()?;
+    let (plant, learned) = runs.split_at(seeds.len());
     Ok(OracleJson {
-        mean_dxy_rms_m_by_pass: (0..passes)
-            .map(|p| runs.iter().map(|r| r[p]).sum::<f64>() / runs.len() as f64)
-            .collect(),
+        mean_dxy_rms_m_by_pass: mean_by_pass(plant, passes, |r| r.0),
         attempts: ORACLE_ATTEMPTS,
+        learned_mean_dxy_rms_m_by_pass: mean_by_pass(learned, passes, |r| r.0),
+        capacity_by_pass: capacity_by_pass(plant, passes),
     })
 }
 
@@ -155,14 +202,16 @@ pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson
         .collect();
     let results = parallel_map(
         &jobs,
-        |&(kind, seed)| -> Result<Vec<PassOutcome>, ParamError> {
+        |&(kind, seed)| -> Result<Vec<(PassOutcome, PassCapacity)>, ParamError> {
             let mut sim = Lockstep::new(base.with_controller(kind, seed))?;
-            (0..passes).map(|_| sim.run_pass()).collect()
+            (0..passes)
+                .map(|_| Ok((sim.run_pass()?, sim.last_capacity())))
+                .collect()
         },
     );
     let mut controllers = BTreeMap::new();
     for kind in ControllerKind::ALL {
-        let runs: Vec<&Vec<PassOutcome>> = jobs
+        let runs: Vec<&Vec<(PassOutcome, PassCapacity)>> = jobs
             .iter()
             .zip(&results)
             .filter(|((k, _), _)| *k == kind)
@@ -170,9 +219,13 @@ pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson
             .collect::<Result<_, ParamError>>()?;
         let mean = |f: &dyn Fn(&PassOutcome) -> f64| -> Vec<f64> {
             (0..passes)
-                .map(|p| runs.iter().map(|r| f(&r[p])).sum::<f64>() / runs.len() as f64)
+                .map(|p| runs.iter().map(|r| f(&r[p].0)).sum::<f64>() / runs.len() as f64)
                 .collect()
         };
+        let capacity: Vec<Vec<(f64, PassCapacity)>> = runs
+            .iter()
+            .map(|r| r.iter().map(|(o, c)| (o.metrics.dxy_rms_m, *c)).collect())
+            .collect();
         controllers.insert(
             kind.to_string(),
             ControllerCurves {
@@ -180,6 +233,7 @@ pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson
                 mean_theta_rms_rad_by_pass: mean(&|o| o.metrics.theta_rms_rad),
                 mean_overshoot_m_by_pass: mean(&|o| o.metrics.overshoot_m),
                 mean_boom_saturation_by_pass: mean(&|o| o.metrics.saturation[0]),
+                capacity_by_pass: capacity_by_pass(&capacity, passes),
             },
         );
     }
@@ -200,6 +254,7 @@ pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson
         seeds: seeds.to_vec(),
         wall_time_s: f64::NAN,
         oracle: None,
+        floor: None,
     })
 }
 

@@ -12,6 +12,7 @@
 
 pub mod arm;
 pub mod experiments;
+pub mod floor;
 pub mod hydraulics;
 pub mod lockstep;
 pub mod soil;
@@ -173,6 +174,37 @@ pub struct TruthState {
     pub spilled_m3: f64,
     pub supply_pressure_pa: f64,
     pub spool: [f64; 3],
+    /// Extension: chamber pressures (head A, rod B) per joint, Pa.
+    pub chamber_pressure_pa: [[f64; 2]; 3],
+}
+
+impl TruthState {
+    /// Joints whose cylinder is pressure-limited: the chamber the valve feeds is within
+    /// `margin_pa` of the supply (no pressure drop left across the valve to drive flow)
+    /// or at its port relief, so more command cannot give more force (issue 12's "time
+    /// at relief pressure").
+    pub fn pressure_limited(&self, spec: &MachineSpec, margin_pa: f64) -> [bool; 3] {
+        std::array::from_fn(|j| {
+            let opening = self.spool[j] * spec.cylinders[j].direction;
+            if opening.abs() < 1e-3 {
+                return false;
+            }
+            let fed = self.chamber_pressure_pa[j][usize::from(opening < 0.0)];
+            fed >= self.supply_pressure_pa - margin_pa
+                || fed >= spec.supply.port_relief_pa - margin_pa
+        })
+    }
+}
+
+/// Counterfactual switches of the simulated physics, for diagnostics only (issue 12's
+/// decomposition of the last-pass floor): each removes one cause so that its share of
+/// the error can be measured. The product never sets them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counterfactual {
+    /// The soil offers no resistance (it is still carved and still fills the bucket).
+    pub no_soil_force: bool,
+    /// A full bucket's heap rides out of the cut with it instead of falling back.
+    pub no_heap_fallback: bool,
 }
 
 /// Deterministic random source for sensor noise.
@@ -211,6 +243,7 @@ pub struct Excavator {
     spilled_bank_m3: f64,
     soil_force_n: [f64; 2],
     noise: Noise,
+    counterfactual: Counterfactual,
 }
 
 impl Excavator {
@@ -265,6 +298,7 @@ impl Excavator {
                 rng: ChaCha8Rng::seed_from_u64(seed ^ 0x005e_ed0f_5e45),
                 normal,
             },
+            counterfactual: Counterfactual::default(),
         };
         machine.balance_pressures();
         Ok(machine)
@@ -294,6 +328,11 @@ impl Excavator {
 
     pub fn spec(&self) -> &MachineSpec {
         &self.spec
+    }
+
+    /// Remove causes from the physics from now on (diagnostics only).
+    pub fn set_counterfactual(&mut self, counterfactual: Counterfactual) {
+        self.counterfactual = counterfactual;
     }
 
     pub fn ground(&self) -> &Ground {
@@ -332,6 +371,7 @@ impl Excavator {
             spilled_m3: self.spilled_bank_m3,
             supply_pressure_pa: self.supply_pa,
             spool: self.spool,
+            chamber_pressure_pa: self.pressure_pa,
         }
     }
 
@@ -543,7 +583,11 @@ impl Excavator {
                 .ground
                 .resistance_n(tip_world[0], tip_world[1], layer_m, &tool);
             let upward = heading[1].max(0.0);
-            let limit_n = resistance * (1.0 - (1.0 - bucket.lift_resistance_factor) * upward);
+            let limit_n = if self.counterfactual.no_soil_force {
+                0.0
+            } else {
+                resistance * (1.0 - (1.0 - bucket.lift_resistance_factor) * upward)
+            };
             if limit_n > 0.0 {
                 // Joint response to a unit force along the heading: w = M⁻¹ Jᵀ ĥ, and the
                 // tip's effective mass along ĥ is 1 / (ĥᵀ J w).
@@ -617,7 +661,11 @@ impl Excavator {
         if out_of_cut && self.heap_m3 > 0.0 {
             // Leaving the soil: part of the heap rides out on the full bucket, the rest
             // stays in the cut where it was last pushed (no soil created or lost).
-            let carried = bucket.heap_carried_fraction * self.heap_m3;
+            let carried = if self.counterfactual.no_heap_fallback {
+                self.heap_m3
+            } else {
+                bucket.heap_carried_fraction * self.heap_m3
+            };
             let spilled = self.heap_m3 - carried;
             let outside_m2 = self.ground.deposit(
                 self.heap_x_m,

@@ -11,8 +11,9 @@
 
 use serde::Serialize;
 
+use crate::arm::solve3;
 use crate::soil::SoilSpec;
-use crate::{Excavator, MachineSpec, TruthState};
+use crate::{Counterfactual, Excavator, MachineSpec, TruthState};
 use control_core::controller::{
     ArmController, ControllerConfig, ControllerKind, DobKind, PassPlan, TickStatus,
 };
@@ -95,6 +96,87 @@ pub struct Lockstep {
     /// The measurement of the previous tick: moves are planned from it, as on the
     /// realtime path where a plan is prepared off-thread and loaded a tick later.
     previous_measured: [f64; 3],
+    /// Where the last pass met the machine's limits.
+    last_capacity: PassCapacity,
+    /// Diagnostics only: the controller reads the true joint angles, not the encoders.
+    ideal_sensors: bool,
+}
+
+/// How much of a pass's cut (penetration to the end of the lift) the machine spent at
+/// its limits (issue 12: is the machine capacity-limited or controller-limited?).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct PassCapacity {
+    /// Fraction of the samples with any valve demand beyond its ±10 mA.
+    pub valve_saturated: f64,
+    /// Fraction with any cylinder pressure-limited: the chamber its valve feeds within
+    /// [`PRESSURE_LIMIT_MARGIN_PA`] of the supply or at port relief, so that more
+    /// command gives no more force.
+    pub pressure_limited: f64,
+    /// Fraction with the bucket held by the soil: in contact, and the tip moving at less
+    /// than [`STALL_SPEED_FRACTION`] of the reference's speed.
+    pub stalled: f64,
+}
+
+/// A fed chamber this close to the supply pressure has no pressure drop left to drive
+/// flow through its valve, Pa.
+pub const PRESSURE_LIMIT_MARGIN_PA: f64 = 1.0e6;
+/// The tip is stalled below this fraction of the reference's tip speed.
+pub const STALL_SPEED_FRACTION: f64 = 0.25;
+/// The plant oracle's prediction horizon, ticks (100 ms: longer than the joints' lag
+/// and the hydraulic mode's period, so that its plan does not ring the mode).
+pub const ORACLE_HORIZON_TICKS: usize = 10;
+/// The tip error a change of 1 mA of the plant oracle's command must buy at least, m.
+pub const ORACLE_M_PER_MA: f64 = 2e-4;
+/// Weight of the bucket's orientation error in the plant oracle's objective, m/rad.
+pub const ORACLE_THETA_WEIGHT_M: f64 = 0.1;
+
+impl PassCapacity {
+    /// From the pass's record and the ground truth after each of its ticks.
+    fn of(
+        reference: &CutReference,
+        record: &PassRecord,
+        truth: &[TruthState],
+        spec: &MachineSpec,
+    ) -> Self {
+        let window = reference.cut_window();
+        let end = window.end.min(truth.len()).min(record.len());
+        let start = window.start.min(end);
+        let n = (end - start).max(1) as f64;
+        let mut saturated = 0usize;
+        let mut limited = 0usize;
+        let mut stalled = 0usize;
+        for k in start..end {
+            if (0..3).any(|j| record.demand_ma[j][k].abs() > VALVE_LIMIT_MA) {
+                saturated += 1;
+            }
+            if truth[k]
+                .pressure_limited(spec, PRESSURE_LIMIT_MARGIN_PA)
+                .iter()
+                .any(|&l| l)
+            {
+                limited += 1;
+            }
+            if k > 0 && k + 1 < reference.tip.len() {
+                let a = &truth[k - 1].tip_world_m;
+                let b = &truth[k].tip_world_m;
+                let speed = (b[0] - a[0]).hypot(b[1] - a[1]);
+                let (ra, rb) = (&reference.tip[k], &reference.tip[k + 1]);
+                let reference_speed = (rb.x_m - ra.x_m).hypot(rb.y_m - ra.y_m);
+                let in_soil = truth[k].soil_force_n[0].hypot(truth[k].soil_force_n[1]) > 0.0;
+                if in_soil
+                    && reference_speed > 1e-4
+                    && speed < STALL_SPEED_FRACTION * reference_speed
+                {
+                    stalled += 1;
+                }
+            }
+        }
+        Self {
+            valve_saturated: saturated as f64 / n,
+            pressure_limited: limited as f64 / n,
+            stalled: stalled as f64 / n,
+        }
+    }
 }
 
 impl Lockstep {
@@ -143,6 +225,8 @@ impl Lockstep {
             last_record: None,
             last_truth: Vec::new(),
             previous_measured,
+            last_capacity: PassCapacity::default(),
+            ideal_sensors: false,
         };
         // The machine starts latched: valves neutral while the operator's reset is
         // handled (sequence::STARTUP_NEUTRAL_TICKS, as on the realtime path).
@@ -152,9 +236,30 @@ impl Lockstep {
         Ok(sim)
     }
 
+    /// The joint angles the controller reads.
+    fn sensed(&self) -> [f64; 3] {
+        if self.ideal_sensors {
+            self.machine.joint_rad()
+        } else {
+            self.machine.measured_rad()
+        }
+    }
+
+    /// Diagnostics only (the floor decomposition of issue 12): remove causes from the
+    /// simulated physics, or let the controller read the true joint angles.
+    pub fn set_counterfactual(&mut self, counterfactual: Counterfactual, ideal_sensors: bool) {
+        self.machine.set_counterfactual(counterfactual);
+        self.ideal_sensors = ideal_sensors;
+    }
+
+    /// Where the last pass met the machine's limits.
+    pub fn last_capacity(&self) -> PassCapacity {
+        self.last_capacity
+    }
+
     /// One control period of the machine with these commands, as the bus delivers them.
     fn step_machine(&mut self, command_ma: [f64; 3]) {
-        self.previous_measured = self.machine.measured_rad();
+        self.previous_measured = self.sensed();
         self.machine
             .step(command_ma.map(bus_command_ma), CONTROL_PERIOD_S);
     }
@@ -190,13 +295,11 @@ impl Lockstep {
         // Settle for a short time at the end.
         let n = reference.len();
         self.transit.clear_fault();
-        let now = self.machine.measured_rad();
+        let now = self.sensed();
         self.transit
             .load(PassPlan::without_prediction(reference), now);
         for _ in 0..n + sequence::TRANSIT_SETTLE_TICKS as usize {
-            let cmd = self
-                .transit
-                .step(self.machine.measured_rad(), CONTROL_PERIOD_S);
+            let cmd = self.transit.step(self.sensed(), CONTROL_PERIOD_S);
             let valve = if matches!(cmd.status, TickStatus::Running { .. }) {
                 cmd.valve_ma
             } else {
@@ -222,12 +325,10 @@ impl Lockstep {
         let mut tip_path = Vec::with_capacity(n);
         let dumped_before = self.machine.truth().dumped_m3;
         self.controller.clear_fault();
-        self.controller.load(plan, self.machine.measured_rad());
+        self.controller.load(plan, self.sensed());
         let mut faulted = false;
         for _ in 0..n {
-            let cmd = self
-                .controller
-                .step(self.machine.measured_rad(), CONTROL_PERIOD_S);
+            let cmd = self.controller.step(self.sensed(), CONTROL_PERIOD_S);
             if let TickStatus::Faulted(_) = cmd.status {
                 faulted = true;
                 break;
@@ -245,14 +346,174 @@ impl Lockstep {
         if !faulted && self.setup.controller.kind.uses_ilc() {
             self.ilc.update(&record.measured_rad, &record.valve_ma)?;
         }
+        Ok(self.finish_pass(record, tip_path, soil_removed_m3, faulted))
+    }
+
+    fn finish_pass(
+        &mut self,
+        record: PassRecord,
+        truth: Vec<TruthState>,
+        soil_removed_m3: f64,
+        faulted: bool,
+    ) -> PassOutcome {
         let metrics = pass_metrics(&self.reference, &record, VALVE_LIMIT_MA);
+        self.last_capacity =
+            PassCapacity::of(&self.reference, &record, &truth, &self.setup.machine);
         self.last_record = Some(record);
-        self.last_truth = tip_path;
-        Ok(PassOutcome {
+        self.last_truth = truth;
+        PassOutcome {
             metrics,
             soil_removed_m3,
             faulted,
+        }
+    }
+
+    /// The plant oracle's pass (issue 12; a diagnostic, never a product controller): the
+    /// pass dug by a controller that knows the plant exactly — the simulator itself,
+    /// with this pass's own soil forces and the true joint angles. Every tick it plans
+    /// the next [`ORACLE_HORIZON_TICKS`] commands as the reference's feedforward plus one
+    /// offset per joint, chosen so that the joints predicted by a copy of the machine
+    /// stay as close to the reference as they can over the horizon (least squares,
+    /// Gauss-Newton with a finite-difference Jacobian), and sends the first (model
+    /// predictive control with the true model). Only the machine's own limits (valve
+    /// range and flow, supply and relief pressure, the spool lag, the soil's strength)
+    /// keep it off the reference. No ILC: it has nothing to learn.
+    pub fn run_plant_oracle_pass(&mut self) -> Result<PassOutcome, ParamError> {
+        let start = self.reference.joints.angles(0);
+        let above = sequence::above_p1(&self.reference, &self.setup.machine.geometry)?;
+        self.move_to(above, sequence::APPROACH_ABOVE_MIN_S)?;
+        self.move_to(start, sequence::APPROACH_P1_MIN_S)?;
+        let n = self.reference.len();
+        let mut record = PassRecord::with_capacity(CONTROL_PERIOD_S, n);
+        let mut truth = Vec::with_capacity(n);
+        let dumped_before = self.machine.truth().dumped_m3;
+        let mut offset_ma = [0.0; 3];
+        for k in 0..n {
+            let demand;
+            (offset_ma, demand) = self.plan_offset(k, offset_ma);
+            let valve = demand.map(|v| v.clamp(-VALVE_LIMIT_MA, VALVE_LIMIT_MA));
+            let measured = self.sensed();
+            let reference = self.reference.joints.angles(k);
+            for j in 0..3 {
+                record.measured_rad[j].push(measured[j]);
+                record.reference_rad[j].push(reference[j]);
+                record.valve_ma[j].push(valve[j]);
+                record.demand_ma[j].push(demand[j]);
+                record.dob_ma[j].push(0.0);
+                record.ilc_ma[j].push(0.0);
+                record.feedback_ma[j].push(valve[j] - self.reference.joints.feedforward_ma[j][k]);
+            }
+            self.step_machine(valve);
+            truth.push(self.machine.truth());
+        }
+        for _ in 0..sequence::PASS_SETTLE_TICKS {
+            self.step_machine([0.0; 3]);
+        }
+        let soil_removed_m3 = self.machine.truth().dumped_m3 - dumped_before;
+        Ok(self.finish_pass(record, truth, soil_removed_m3, false))
+    }
+
+    /// The oracle's command of sample `k + i` with `offset_ma` (as demanded).
+    fn oracle_command(&self, k: usize, i: usize, offset_ma: [f64; 3]) -> [f64; 3] {
+        let last = self.reference.len() - 1;
+        std::array::from_fn(|j| {
+            self.reference.joints.feedforward_ma[j][(k + i).min(last)] + offset_ma[j]
         })
+    }
+
+    /// The tip's errors from the reference after each tick of the horizon, holding
+    /// the plan of sample `k` with `offset_ma`, on a copy of the machine.
+    fn oracle_residual(&self, k: usize, offset_ma: [f64; 3]) -> [[f64; 3]; ORACLE_HORIZON_TICKS] {
+        let last = self.reference.len() - 1;
+        let geometry = &self.setup.machine.geometry;
+        let mut machine = self.machine.clone();
+        std::array::from_fn(|i| {
+            let command = self.oracle_command(k, i, offset_ma).map(bus_command_ma);
+            machine.step(command, CONTROL_PERIOD_S);
+            let tip = geometry.forward(&machine.joint_rad());
+            let target = &self.reference.tip[(k + i + 1).min(last)];
+            // What the pass is judged on: the tip's position (eq 3.2), and its
+            // orientation (eq 3.4) weighted as a position error at the bucket's length.
+            [
+                tip.x_m - target.x_m,
+                tip.y_m - target.y_m,
+                ORACLE_THETA_WEIGHT_M * (tip.theta_rad - target.theta_rad),
+            ]
+        })
+    }
+
+    /// The offset of sample `k`'s plan from the guess `guess_ma`, and the command it
+    /// demands now: two damped Gauss-Newton (Levenberg-Marquardt) steps sharing one
+    /// finite-difference Jacobian.
+    fn plan_offset(&self, k: usize, guess_ma: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+        const PROBE_MA: f64 = 0.2;
+        // The command now stays within the valve's range: an offset beyond it would
+        // saturate harder without changing anything, and would hide the way back (a
+        // clamped command has no gradient).
+        let feedforward = self.oracle_command(k, 0, [0.0; 3]);
+        let within = |offset: [f64; 3]| -> [f64; 3] {
+            std::array::from_fn(|j| {
+                (feedforward[j] + offset[j]).clamp(-VALVE_LIMIT_MA, VALVE_LIMIT_MA) - feedforward[j]
+            })
+        };
+        let mut offset = within(guess_ma);
+        let r0 = self.oracle_residual(k, offset);
+        let mut jac = [[[0.0; 3]; 3]; ORACLE_HORIZON_TICKS];
+        for p in 0..3 {
+            let mut probe = offset;
+            // Probe inward from the valve's limit.
+            let step = if feedforward[p] + probe[p] + PROBE_MA > VALVE_LIMIT_MA {
+                -PROBE_MA
+            } else {
+                PROBE_MA
+            };
+            probe[p] += step;
+            let r = self.oracle_residual(k, probe);
+            for i in 0..ORACLE_HORIZON_TICKS {
+                for j in 0..3 {
+                    jac[i][j][p] = (r[i][j] - r0[i][j]) / step;
+                }
+            }
+        }
+        // Normal equations (JᵀJ + λI) Δ = −Jᵀ r, λ a small fraction of the curvature.
+        let mut jtj = [[0.0; 3]; 3];
+        for a in 0..3 {
+            for b in 0..3 {
+                jtj[a][b] = jac
+                    .iter()
+                    .map(|row| (0..3).map(|j| row[j][a] * row[j][b]).sum::<f64>())
+                    .sum();
+            }
+        }
+        // Levenberg-Marquardt damping in the command's units: a change of 1 mA must
+        // buy at least ORACLE_MM_PER_MA of tip error over the horizon, so a stalled
+        // joint (no response) is not driven to a huge command, and a valve that cannot
+        // help does not draw the shared supply down for nothing.
+        let lambda = ORACLE_HORIZON_TICKS as f64 * ORACLE_M_PER_MA * ORACLE_M_PER_MA;
+        for (a, row) in jtj.iter_mut().enumerate() {
+            row[a] += lambda;
+        }
+        let mut r = r0;
+        let mut demand = self.oracle_command(k, 0, offset);
+        for iteration in 0..2 {
+            if iteration > 0 {
+                r = self.oracle_residual(k, offset);
+            }
+            let jtr: [f64; 3] = std::array::from_fn(|a| {
+                -jac.iter()
+                    .zip(&r)
+                    .map(|(row, ri)| (0..3).map(|j| row[j][a] * ri[j]).sum::<f64>())
+                    .sum::<f64>()
+            });
+            let delta = solve3(&jtj, &jtr);
+            if delta.iter().any(|d| !d.is_finite()) {
+                break;
+            }
+            let wanted: [f64; 3] = std::array::from_fn(|j| offset[j] + delta[j]);
+            demand = self.oracle_command(k, 0, wanted);
+            offset = within(wanted);
+        }
+        (offset, demand)
     }
 
     /// The oracle's pass (issue 12; a diagnostic, never a product controller): from this

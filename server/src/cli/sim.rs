@@ -41,6 +41,10 @@ pub struct SoilArgs {
     /// machine profile's.
     #[arg(long)]
     q_filter_hz: Option<f64>,
+    /// Integration sub-steps of the simulated machine per 10 ms control period
+    /// (default 10, a 1 ms step); for the step-size study of docs/simulation.md.
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1000))]
+    substeps: Option<u16>,
     #[command(flatten)]
     machine: MachineArg,
 }
@@ -100,6 +104,9 @@ impl SoilArgs {
                 order: 2,
                 cutoff_hz: fc,
             };
+        }
+        if let Some(n) = self.substeps {
+            setup.machine.substeps = usize::from(n);
         }
         // Refuse infeasible cuts before starting (unreachable, too fast, too short).
         Lockstep::new(setup.clone()).context("the cut cannot be dug with this machine")?;
@@ -447,6 +454,11 @@ pub struct CompareArgs {
     /// diagnostic of how much any controller could gain on this machine.
     #[arg(long)]
     oracle: bool,
+    /// Also decompose the last pass's error (issue 12): counterfactuals without the
+    /// encoders' quantisation, the soil's forces or the heap falling back, the free-motion
+    /// floor, and the error by phase, joint and valve saturation.
+    #[arg(long)]
+    floor: bool,
     #[arg(long)]
     json: bool,
 }
@@ -488,6 +500,9 @@ pub fn run_compare(args: CompareArgs) -> anyhow::Result<()> {
     if args.oracle {
         out.oracle = Some(oracle(&base, &seeds, args.passes)?);
     }
+    if args.floor {
+        out.floor = Some(excavator_sim::floor::floor(&base, &seeds, args.passes)?);
+    }
     out.wall_time_s = started.elapsed().as_secs_f64();
     if let Some(plot) = &args.plot {
         super::plot::figure_6_4(plot, &out.controllers, seeds.len())?;
@@ -513,18 +528,88 @@ fn print_compare(out: &CompareJson, seeds: &str) {
         println!("  {name:<10} {}", row.join(" "));
     }
     if let Some(o) = &out.oracle {
-        let row: Vec<String> = o
-            .mean_dxy_rms_m_by_pass
-            .iter()
-            .map(|v| format!("{v:.3}"))
-            .collect();
-        println!("  {:<10} {}", "oracle", row.join(" "));
+        let row = |values: &[f64]| -> String {
+            values
+                .iter()
+                .map(|v| format!("{v:.3}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        println!("  {:<10} {}", "oracle", row(&o.mean_dxy_rms_m_by_pass));
+        println!(
+            "  {:<10} {}",
+            "learned",
+            row(&o.learned_mean_dxy_rms_m_by_pass)
+        );
+        println!(
+            "oracle: the plant oracle (told the true plant and soil); learned: P-ILC with {} attempts at each pass",
+            o.attempts
+        );
+        let percent = |f: &dyn Fn(&excavator_sim::lockstep::PassCapacity) -> f64| -> String {
+            o.capacity_by_pass
+                .iter()
+                .map(|c| format!("{:.0}", 100.0 * f(c)))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        println!(
+            "plant oracle at its limits by pass (% of the cut): valve saturated {}; pressure-limited {}; stalled {}",
+            percent(&|c| c.valve_saturated),
+            percent(&|c| c.pressure_limited),
+            percent(&|c| c.stalled)
+        );
     }
     println!(
         "RI: p-ilc vs p {:.0} %, p-dob-ilc vs p-dob {:.0} %, p-dob-ilc vs p-ilc {:.0} % (thesis 45, 29, 25)",
         100.0 * out.ri.p_ilc_vs_p,
         100.0 * out.ri.p_dob_ilc_vs_p_dob,
         100.0 * out.ri.p_dob_ilc_vs_p_ilc
+    );
+    if let Some(floor) = &out.floor {
+        print_floor(floor);
+    }
+}
+
+fn print_floor(floor: &excavator_sim::floor::FloorJson) {
+    println!(
+        "pass {} d_xy RMS (cm): as dug, and with one cause removed",
+        floor.pass
+    );
+    println!(
+        "  {:<10} {:>6} {:>8} {:>8} {:>8} {:>8}  {:<17} {:<17} {:>5} {:>5} {:>5}",
+        "",
+        "dug",
+        "encoder",
+        "no soil",
+        "no heap",
+        "air",
+        "by joint b/s/k",
+        "share pen/drag/lift",
+        "sat",
+        "p-lim",
+        "stall"
+    );
+    for (name, f) in &floor.controllers {
+        let cm = |v: f64| format!("{:.1}", 100.0 * v);
+        let joints = f.dxy_rms_m_by_joint.map(cm).join(" ");
+        let shares = f
+            .error_share_by_phase
+            .map(|v| format!("{:.0}", 100.0 * v))
+            .join(" ");
+        println!(
+            "  {name:<10} {:>6} {:>8} {:>8} {:>8} {:>8}  {joints:<17} {shares:<17} {:>4}% {:>4}% {:>4}%",
+            cm(f.dxy_rms_m),
+            cm(f.ideal_encoders_dxy_rms_m),
+            cm(f.no_soil_force_dxy_rms_m),
+            cm(f.no_heap_fallback_dxy_rms_m),
+            cm(f.free_motion_dxy_rms_m),
+            format!("{:.0}", 100.0 * f.error_share_saturated),
+            format!("{:.0}", 100.0 * f.capacity.pressure_limited),
+            format!("{:.0}", 100.0 * f.capacity.stalled),
+        );
+    }
+    println!(
+        "  encoder: true joint angles; no soil: no resistance in this pass; no heap: no heap falls back in the cut; air: free motion; sat: share of the squared error while a valve saturates"
     );
 }
 

@@ -1,0 +1,65 @@
+//! The diagnostics of issue 12: the plant oracle and the floor decomposition.
+
+use control_core::controller::ControllerKind;
+use excavator_sim::lockstep::{Lockstep, Setup};
+
+/// In free motion nothing limits the machine: the controller that knows the plant must
+/// track the cut better than P does.
+#[test]
+fn the_plant_oracle_tracks_better_than_p_in_free_motion() {
+    let setup = Setup::thesis(ControllerKind::P, 1);
+    let mut p = Lockstep::free_motion(setup.clone()).expect("setup");
+    let mut oracle = Lockstep::free_motion(setup).expect("setup");
+    let p_dxy = p.run_pass().expect("pass").metrics.dxy_rms_m;
+    let oracle_dxy = oracle
+        .run_plant_oracle_pass()
+        .expect("pass")
+        .metrics
+        .dxy_rms_m;
+    eprintln!("free motion d_xy: P {p_dxy:.4} m, plant oracle {oracle_dxy:.4} m");
+    assert!(oracle_dxy < 0.5 * p_dxy);
+}
+
+/// The decomposition of a last pass: each counterfactual is a real re-run (removing
+/// the soil's forces must lower the error, the encoders cost millimetres), and the
+/// shares of the error add up.
+#[test]
+fn the_floor_decomposition_attributes_the_last_pass() {
+    let setup = Setup::thesis(ControllerKind::P, 1);
+    let floor = excavator_sim::floor::floor(&setup, &[1], 3).expect("floor");
+    assert_eq!(floor.pass, 3);
+    assert_eq!(floor.controllers.len(), 5);
+    let p = &floor.controllers["p"];
+    eprintln!("{p:#?}");
+    assert!(
+        p.dxy_rms_m > 0.02,
+        "a third pass in marulan is not on the profile yet"
+    );
+    assert!(p.no_soil_force_dxy_rms_m < 0.5 * p.dxy_rms_m);
+    assert!(p.free_motion_dxy_rms_m < 0.02);
+    assert!((p.ideal_encoders_dxy_rms_m - p.dxy_rms_m).abs() < 0.02);
+    let shares: f64 = p.error_share_by_phase.iter().sum();
+    assert!((shares - 1.0).abs() < 1e-9, "phase shares sum to {shares}");
+    assert!((0.0..=1.0).contains(&p.error_share_saturated));
+    assert!(p.capacity.stalled > 0.0 && p.capacity.stalled < 1.0);
+    assert!(p.soil_removed_m3 > 0.0);
+    // The worst joint explains most of the tip error.
+    let worst = p.dxy_rms_m_by_joint.iter().cloned().fold(0.0, f64::max);
+    assert!(worst > 0.3 * p.dxy_rms_m);
+}
+
+/// A controller that tracks exactly fills the bucket early in virgin soil: the plant
+/// oracle's first pass in marulan stalls far more than P's, and both spend most of it
+/// pressure-limited.
+#[test]
+fn the_plant_oracle_is_capacity_limited_in_a_first_pass() {
+    let setup = Setup::thesis(ControllerKind::P, 1);
+    let mut p = Lockstep::new(setup.clone()).expect("setup");
+    let mut oracle = Lockstep::new(setup).expect("setup");
+    p.run_pass().expect("pass");
+    oracle.run_plant_oracle_pass().expect("pass");
+    let (pc, oc) = (p.last_capacity(), oracle.last_capacity());
+    eprintln!("P {pc:?}\noracle {oc:?}");
+    assert!(oc.stalled > 2.0 * pc.stalled);
+    assert!(pc.pressure_limited > 0.5 && oc.pressure_limited > 0.5);
+}
