@@ -16,7 +16,10 @@
 //! 4. The Q-filter: the cut-off below which the pass-to-pass prediction error's spectrum
 //!    stays under the disturbance's (section 5.4.2, Fig 5.9), lowered until the ILC's
 //!    convergence condition (eq 2.35 in the frequency domain, below) holds on the
-//!    identified model with margin [`ILC_CONVERGENCE_MAX`].
+//!    identified model with margin [`ILC_CONVERGENCE_MAX`]; at least
+//!    [`RECORD_LENGTH_FACTOR`] over the pass's length (eq 2.35 is written for long
+//!    passes), and raised until both ILC controllers, in free motion, never dig a
+//!    learned pass worse than their first (the check on the machine).
 //! 5. PI: K_i with its corner a decade below the crossover; the anti-windup threshold of
 //!    eq (4.5) at the valve limit.
 //!
@@ -50,6 +53,14 @@ pub const PHASE_MARGIN_DEG: f64 = 45.0;
 pub const DOB_MODE_FACTOR: f64 = 3.0;
 /// Eq (2.35) must hold with `max |Q (1 − Δ) S|` at most this.
 pub const ILC_CONVERGENCE_MAX: f64 = 0.9;
+/// The Q-filter's transient (about 1/f_c) is at most the pass over this factor.
+pub const RECORD_LENGTH_FACTOR: f64 = 10.0;
+/// Passes of the free-motion check (a cut's, chapter 6).
+pub const FREE_MOTION_CHECK_PASSES: usize = 7;
+/// A candidate Q-filter that fails the check is raised by this factor…
+const Q_FILTER_RAISE: f64 = 1.25;
+/// … up to this cut-off, Hz.
+pub const MAX_Q_FILTER_HZ: f64 = 10.0;
 /// Relay amplitude of the mode experiment, mA, and its hysteresis, rad (two encoder
 /// counts, so quantisation does not chatter the relay).
 const RELAY_MA: f64 = 2.0;
@@ -114,8 +125,41 @@ pub struct Tuning {
     pub joints: TunedJoints,
     /// Extension: the cut-off the prediction-error spectrum alone gives, Hz (before eq 2.35).
     pub spectrum_q_filter_hz: f64,
+    /// Extension: after lowering it until eq (2.35) holds, Hz.
+    pub eq_2_35_q_filter_hz: f64,
+    /// Extension: the least cut-off whose transient is short against the pass, Hz.
+    pub record_length_q_filter_hz: f64,
+    /// Extension: the free-motion checks, from the least admissible cut-off up.
+    pub q_filter_checks: Vec<QFilterCheck>,
     #[serde(skip)]
     pub profile: MachineProfile,
+}
+
+/// One candidate Q-filter tried in free motion (step 4's check).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct QFilterCheck {
+    pub cutoff_hz: f64,
+    /// d_xy RMS of each pass of the cut in free motion, m.
+    pub p_ilc_free_motion_dxy_m: Vec<f64>,
+    pub p_dob_ilc_free_motion_dxy_m: Vec<f64>,
+    /// No learned pass of either controller is worse than its first.
+    pub converges: bool,
+}
+
+impl QFilterCheck {
+    /// The worst learned pass over the first (unlearned) one, of either controller.
+    pub fn worst_ratio(&self) -> f64 {
+        [
+            &self.p_ilc_free_motion_dxy_m,
+            &self.p_dob_ilc_free_motion_dxy_m,
+        ]
+        .iter()
+        .map(|curve| match curve.split_first() {
+            Some((first, rest)) if *first > 0.0 => rest.iter().copied().fold(0.0, f64::max) / first,
+            _ => f64::INFINITY,
+        })
+        .fold(0.0, f64::max)
+    }
 }
 
 /// Identified model of one joint beyond eq (3.1).
@@ -569,10 +613,40 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
             .map(|j| ilc_convergence(&plants[j], &models[j], kps[j], order, fc))
             .collect::<Vec<_>>()
     };
-    let mut cutoff_hz = spectrum_hz.min(10.0);
-    while worst(cutoff_hz).iter().any(|&c| c > ILC_CONVERGENCE_MAX) && cutoff_hz > 0.1 {
+    let holds = |fc: f64| worst(fc).iter().all(|&c| c <= ILC_CONVERGENCE_MAX);
+    let mut cutoff_hz = spectrum_hz.min(MAX_Q_FILTER_HZ);
+    while !holds(cutoff_hz) && cutoff_hz > 0.1 {
         cutoff_hz *= 0.95;
     }
+    let eq_2_35_hz = cutoff_hz;
+    // The record-length bound: eq (2.35) is written for long passes; a zero-phase
+    // filter whose transient (about 1/f_c at each end, twice for filtfilt) is not short
+    // against the pass learns its own end effects. Then the free-motion check on the
+    // machine: in free motion the disturbance repeats exactly, so learning must never
+    // make a pass worse than the first, unlearned one.
+    let pass_s = setup.reference()?.joints.duration_s();
+    let record_hz = RECORD_LENGTH_FACTOR / pass_s;
+    let mut checks = Vec::new();
+    let mut candidate = cutoff_hz.max(record_hz);
+    while candidate <= MAX_Q_FILTER_HZ && holds(candidate) {
+        let check = free_motion_check(setup, &profile, order, candidate)?;
+        let converges = check.converges;
+        checks.push(check);
+        if converges {
+            break;
+        }
+        candidate *= Q_FILTER_RAISE;
+    }
+    cutoff_hz = checks
+        .iter()
+        .find(|c| c.converges)
+        .or_else(|| {
+            // None converges: the one whose worst pass is least bad.
+            checks
+                .iter()
+                .min_by(|a, b| a.worst_ratio().total_cmp(&b.worst_ratio()))
+        })
+        .map_or(cutoff_hz, |c| c.cutoff_hz);
     for (f, c) in figures.iter_mut().zip(worst(cutoff_hz)) {
         f.ilc_convergence_max = c;
     }
@@ -595,6 +669,41 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
             bucket: next()?,
         },
         spectrum_q_filter_hz: spectrum_hz,
+        eq_2_35_q_filter_hz: eq_2_35_hz,
+        record_length_q_filter_hz: record_hz,
+        q_filter_checks: checks,
         profile,
+    })
+}
+
+/// The ILC controllers' passes in free motion with the profile at Q-filter `cutoff_hz`.
+fn free_motion_check(
+    setup: &Setup,
+    profile: &MachineProfile,
+    order: usize,
+    cutoff_hz: f64,
+) -> Result<QFilterCheck, ExperimentError> {
+    let mut curves = [ControllerKind::PIlc, ControllerKind::PDobIlc].map(|kind| {
+        let mut s = setup.with_controller(kind, setup.seed);
+        s.controller = profile.controller_config(kind);
+        s.q_filter = QFilter::Butterworth { order, cutoff_hz };
+        (s, Vec::with_capacity(FREE_MOTION_CHECK_PASSES))
+    });
+    for (s, curve) in &mut curves {
+        let mut sim = Lockstep::free_motion(s.clone())?;
+        for _ in 0..FREE_MOTION_CHECK_PASSES {
+            curve.push(sim.run_pass()?.metrics.dxy_rms_m);
+        }
+    }
+    let [(_, p_ilc), (_, p_dob_ilc)] = curves;
+    let check = QFilterCheck {
+        cutoff_hz,
+        p_ilc_free_motion_dxy_m: p_ilc,
+        p_dob_ilc_free_motion_dxy_m: p_dob_ilc,
+        converges: false,
+    };
+    Ok(QFilterCheck {
+        converges: check.worst_ratio() <= 1.0,
+        ..check
     })
 }

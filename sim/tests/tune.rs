@@ -10,7 +10,8 @@ use control_core::controller::ControllerKind;
 use control_core::sensors::ENCODER_RESOLUTION_RAD;
 use excavator_sim::lockstep::{Setup, step_identification};
 use excavator_sim::tune::{
-    DOB_MODE_FACTOR, GAIN_MARGIN, ILC_CONVERGENCE_MAX, JointTuning, PHASE_MARGIN_DEG, Tuning, tune,
+    DOB_MODE_FACTOR, FREE_MOTION_CHECK_PASSES, GAIN_MARGIN, ILC_CONVERGENCE_MAX, JointTuning,
+    MAX_Q_FILTER_HZ, PHASE_MARGIN_DEG, Tuning, tune,
 };
 
 fn tuned() -> (Setup, Tuning) {
@@ -111,10 +112,33 @@ fn observer_sits_below_the_mode_and_is_stable() {
     }
 }
 
+/// Step 4: the Q-filter satisfies eq (2.35), is not shorter-lived than the record
+/// allows, and passed the free-motion check on the machine — both ILC controllers dig
+/// no learned pass worse than their first, and end well below it.
 #[test]
 fn q_filter_satisfies_eq_2_35_and_the_profile_is_valid() {
     let (_, t) = tuned();
-    assert!(t.q_filter_hz > 0.0 && t.q_filter_hz <= t.spectrum_q_filter_hz);
+    assert!(t.q_filter_hz > 0.0 && t.q_filter_hz <= MAX_Q_FILTER_HZ);
+    assert!(t.eq_2_35_q_filter_hz <= t.spectrum_q_filter_hz);
+    assert!(t.q_filter_hz >= t.record_length_q_filter_hz);
+    let chosen = t
+        .q_filter_checks
+        .iter()
+        .find(|c| c.cutoff_hz == t.q_filter_hz)
+        .expect("the chosen Q-filter was checked");
+    assert!(chosen.converges, "{chosen:?}");
+    assert!(chosen.worst_ratio() <= 1.0);
+    for curve in [
+        &chosen.p_ilc_free_motion_dxy_m,
+        &chosen.p_dob_ilc_free_motion_dxy_m,
+    ] {
+        assert_eq!(curve.len(), FREE_MOTION_CHECK_PASSES);
+        assert!(curve[curve.len() - 1] < 0.6 * curve[0], "{curve:?}");
+    }
+    // Candidates are tried from the lowest admissible one up, each failing but the last.
+    let (last, failed) = t.q_filter_checks.split_last().expect("checks");
+    assert!(last.converges && failed.iter().all(|c| !c.converges));
+    assert!(failed.windows(2).all(|w| w[0].cutoff_hz < w[1].cutoff_hz));
     for (joint, j) in joints(&t) {
         assert!(j.ilc_convergence_max < ILC_CONVERGENCE_MAX, "{joint:?}");
     }

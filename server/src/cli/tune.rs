@@ -64,9 +64,32 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
     );
     println!("  loop delay {:.3} s", tuning.delay_s);
     println!(
-        "  Q-filter {:.2} Hz (prediction-error spectrum: {:.2} Hz)",
-        tuning.q_filter_hz, tuning.spectrum_q_filter_hz
+        "  Q-filter {:.2} Hz (prediction-error spectrum {:.2} Hz, eq 2.35 {:.2} Hz, record length at least {:.2} Hz)",
+        tuning.q_filter_hz,
+        tuning.spectrum_q_filter_hz,
+        tuning.eq_2_35_q_filter_hz,
+        tuning.record_length_q_filter_hz
     );
+    for check in &tuning.q_filter_checks {
+        let cm = |curve: &[f64]| {
+            curve
+                .iter()
+                .map(|v| format!("{:.2}", 100.0 * v))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        println!(
+            "    free motion at {:.2} Hz: p-ilc {} cm; p-dob-ilc {} cm ({})",
+            check.cutoff_hz,
+            cm(&check.p_ilc_free_motion_dxy_m),
+            cm(&check.p_dob_ilc_free_motion_dxy_m),
+            if check.converges {
+                "no learned pass worse than the first"
+            } else {
+                "a learned pass is worse than the first"
+            }
+        );
+    }
     let joints: [(&str, &JointTuning); 3] = [
         ("boom", &tuning.joints.boom),
         ("stick", &tuning.joints.stick),
