@@ -102,6 +102,11 @@ pub struct MachineSpec {
     pub travel_speed_m_per_s: f64,
     /// Integration sub-steps per control period.
     pub substeps: usize,
+    /// The soil stops a sticking tip outright (the exact 2D Coulomb impulse) instead of
+    /// only along its heading. Step-independent, but not what the soils were calibrated
+    /// with (docs/simulation.md, "Step dependence"); off by default.
+    #[serde(default)]
+    pub exact_soil_stick: bool,
 }
 
 impl MachineSpec {
@@ -140,6 +145,7 @@ impl Default for MachineSpec {
             pressure_noise_pa: 0.05e6,
             travel_speed_m_per_s: control_core::sequence::TRAVEL_SPEED_M_PER_S,
             substeps: 10,
+            exact_soil_stick: false,
         }
     }
 }
@@ -588,9 +594,11 @@ impl Excavator {
             } else {
                 resistance * (1.0 - (1.0 - bucket.lift_resistance_factor) * upward)
             };
-            if limit_n > 0.0 {
+            if limit_n > 0.0 && !self.spec.exact_soil_stick {
                 // Joint response to a unit force along the heading: w = M⁻¹ Jᵀ ĥ, and the
-                // tip's effective mass along ĥ is 1 / (ĥᵀ J w).
+                // tip's effective mass along ĥ is 1 / (ĥᵀ J w). Only the motion along the
+                // heading is stopped (the contact the soils were calibrated with; see
+                // `MachineSpec::exact_soil_stick`).
                 let jt_h = [
                     jac[0][0] * heading[0] + jac[1][0] * heading[1],
                     jac[0][1] * heading[0] + jac[1][1] * heading[1],
@@ -604,6 +612,44 @@ impl Excavator {
                     qd[j] -= impulse * w[j];
                 }
                 soil_force = [-impulse / h * heading[0], -impulse / h * heading[1]];
+            } else if limit_n > 0.0 {
+                // Joint response to unit tip forces along x and y: W = M⁻¹ Jᵀ, and the
+                // tip's mobility K = J W (2×2, symmetric positive definite).
+                let wx = solve3(&terms.mass, &[jac[0][0], jac[0][1], jac[0][2]]);
+                let wy = solve3(&terms.mass, &[jac[1][0], jac[1][1], jac[1][2]]);
+                let k = [
+                    [
+                        jac[0][0] * wx[0] + jac[0][1] * wx[1] + jac[0][2] * wx[2],
+                        jac[0][0] * wy[0] + jac[0][1] * wy[1] + jac[0][2] * wy[2],
+                    ],
+                    [
+                        jac[1][0] * wx[0] + jac[1][1] * wx[1] + jac[1][2] * wx[2],
+                        jac[1][0] * wy[0] + jac[1][1] * wy[1] + jac[1][2] * wy[2],
+                    ],
+                ];
+                // Sticking: the impulse that stops the tip outright, p = −K⁻¹ v. Stopping
+                // only the motion along the heading (the default above) leaves the part
+                // of the response the arm's anisotropic mobility turns sideways: a creep
+                // of the order of the step, which makes the stalls depend on it.
+                let det = k[0][0] * k[1][1] - k[0][1] * k[1][0];
+                let stop = if det > 1e-18 {
+                    [
+                        -(k[1][1] * v[0] - k[0][1] * v[1]) / det,
+                        -(-k[1][0] * v[0] + k[0][0] * v[1]) / det,
+                    ]
+                } else {
+                    [f64::INFINITY; 2]
+                };
+                let impulse = if stop[0].hypot(stop[1]) <= limit_n * h {
+                    stop
+                } else {
+                    // Slipping: the full resistance against the motion.
+                    [-limit_n * h * heading[0], -limit_n * h * heading[1]]
+                };
+                for j in 0..3 {
+                    qd[j] += impulse[0] * wx[j] + impulse[1] * wy[j];
+                }
+                soil_force = [impulse[0] / h, impulse[1] / h];
             }
         }
         self.soil_force_n = soil_force;

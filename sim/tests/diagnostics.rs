@@ -63,3 +63,23 @@ fn the_plant_oracle_is_capacity_limited_in_a_first_pass() {
     assert!(oc.stalled > 2.0 * pc.stalled);
     assert!(pc.pressure_limited > 0.5 && oc.pressure_limited > 0.5);
 }
+
+/// The step-size study: with the exact 2D stick of the soil contact a first pass does
+/// not depend on the integration step (within 5 % of a 4× finer one); the calibrated
+/// default, which stops only the motion along the heading, does.
+#[test]
+fn the_exact_soil_stick_makes_a_first_pass_step_independent() {
+    let first_pass = |substeps: usize, exact: bool| {
+        let mut setup = Setup::thesis(ControllerKind::P, 1);
+        setup.machine.substeps = substeps;
+        setup.machine.exact_soil_stick = exact;
+        let mut sim = Lockstep::new(setup).expect("setup");
+        sim.run_pass().expect("pass").metrics.dxy_rms_m
+    };
+    let (coarse, fine) = (first_pass(10, true), first_pass(40, true));
+    eprintln!("exact stick: {coarse:.3} m at 1 ms, {fine:.3} m at 0.25 ms");
+    assert!((coarse / fine - 1.0).abs() < 0.05);
+    let (coarse, fine) = (first_pass(10, false), first_pass(40, false));
+    eprintln!("default: {coarse:.3} m at 1 ms, {fine:.3} m at 0.25 ms");
+    assert!((coarse / fine - 1.0).abs() > 0.1);
+}

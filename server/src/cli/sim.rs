@@ -45,6 +45,11 @@ pub struct SoilArgs {
     /// (default 10, a 1 ms step); for the step-size study of docs/simulation.md.
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1000))]
     substeps: Option<u16>,
+    /// The soil stops a sticking bucket outright (the exact 2D Coulomb impulse) instead
+    /// of only along its heading: step-independent, not what the soils were calibrated
+    /// with (docs/simulation.md, "Step dependence").
+    #[arg(long)]
+    exact_soil_stick: bool,
     #[command(flatten)]
     machine: MachineArg,
 }
@@ -108,6 +113,7 @@ impl SoilArgs {
         if let Some(n) = self.substeps {
             setup.machine.substeps = usize::from(n);
         }
+        setup.machine.exact_soil_stick = self.exact_soil_stick;
         // Refuse infeasible cuts before starting (unreachable, too fast, too short).
         Lockstep::new(setup.clone()).context("the cut cannot be dug with this machine")?;
         Ok(setup)
