@@ -210,7 +210,11 @@ describe("operator view", { concurrency: false }, () => {
     // This page's heartbeat makes an operator present again, which alone resumes nothing;
     // Resume does, and the same cut digs on.
     await p.getByText(/^Operator present/).waitFor({ timeout: 20_000 });
-    assert.equal(await p.locator(".banner-label").textContent(), "PAUSED", "presence alone must not resume");
+    // Asked of the API: at 20× simulated speed the page's stream can be dropped as too
+    // slow for a moment (it reconnects by itself), which blanks the banner meanwhile.
+    const now = await fetch(`${origin}/api/v1/status`, { headers: { authorization: `Bearer ${service.operatorToken}` } });
+    assert.equal((await now.json()).state, "paused", "presence alone must not resume");
+    await waitState(p, "PAUSED", 10_000);
     await shot(p, "operator-paused-1280x800");
     await button(p, "Resume").click();
     await waitState(p, "digging", 10_000);

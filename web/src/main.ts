@@ -193,7 +193,10 @@ export class App {
   async refreshStatus(): Promise<void> {
     if (!this.token) return;
     try {
-      this.status = newerStatus(this.status, await api<Status>(this.token, "GET", "/status"));
+      // Await first: `this.status` must be read after the answer arrives, or a state the
+      // stream delivered meanwhile would be overwritten by this older answer.
+      const answer = await api<Status>(this.token, "GET", "/status");
+      this.status = newerStatus(this.status, answer);
       this.render();
     } catch {
       /* the stream reports the connection */

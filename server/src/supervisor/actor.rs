@@ -468,11 +468,12 @@ impl Actor {
         if changed {
             status.version = current + 1;
             tracing::debug!(state = %status.state, active = ?status.active.as_ref().map(|a| (a.kind.clone(), a.id, a.pass_index)), "status");
-            let _ = self.stream.send(stream_json(
-                "state",
-                serde_json::to_value(&status).unwrap_or_default(),
-            ));
+            // The snapshot first, then the broadcast: a stream client subscribes before it
+            // reads the snapshot, so it either receives this message or a snapshot that
+            // already holds it — never neither.
+            let message = stream_json("state", serde_json::to_value(&status).unwrap_or_default());
             self.status.send_replace(status);
+            let _ = self.stream.send(message);
         }
     }
 
