@@ -248,10 +248,17 @@ fn compare_oracle_and_floor_json_contract() {
             .unwrap()
             <= p_ilc
     );
+    // A controller that tracks exactly meets the machine's limits in a first pass of
+    // marulan: pressure-limited and stalled for much of it.
     let capacity = &oracle["capacity_by_pass"][0];
+    assert!(
+        capacity["pressure_limited"].as_f64().unwrap() > 0.5,
+        "{capacity}"
+    );
+    assert!(capacity["stalled"].as_f64().unwrap() > 0.2, "{capacity}");
     for key in ["valve_saturated", "pressure_limited", "stalled"] {
-        let f = capacity[key].as_f64().unwrap();
-        assert!((0.0..=1.0).contains(&f), "{key} {f}");
+        let p = &plain["controllers"]["p"]["capacity_by_pass"][0][key];
+        assert!(p.as_f64().is_some(), "p.capacity_by_pass[0].{key}");
     }
     // The floor decomposes the last pass of every controller, as dug and as compare
     // reports it.

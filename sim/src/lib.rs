@@ -640,11 +640,15 @@ impl Excavator {
                 } else {
                     [f64::INFINITY; 2]
                 };
-                let impulse = if stop[0].hypot(stop[1]) <= limit_n * h {
+                let needed = stop[0].hypot(stop[1]);
+                let impulse = if needed <= limit_n * h {
                     stop
                 } else {
-                    // Slipping: the full resistance against the motion.
-                    [-limit_n * h * heading[0], -limit_n * h * heading[1]]
+                    // Slipping: the stopping impulse scaled to the soil's limit, which
+                    // slows the tip to (1 − α) v and so never reverses it (an impulse of
+                    // that size along −ĥ would, where K is anisotropic).
+                    let alpha = limit_n * h / needed;
+                    [alpha * stop[0], alpha * stop[1]]
                 };
                 for j in 0..3 {
                     qd[j] += impulse[0] * wx[j] + impulse[1] * wy[j];

@@ -250,6 +250,8 @@ impl Lockstep {
     pub fn set_counterfactual(&mut self, counterfactual: Counterfactual, ideal_sensors: bool) {
         self.machine.set_counterfactual(counterfactual);
         self.ideal_sensors = ideal_sensors;
+        // The next move is planned from what the controller now reads.
+        self.previous_measured = self.sensed();
     }
 
     /// Where the last pass met the machine's limits.
@@ -433,7 +435,8 @@ impl Lockstep {
             let tip = geometry.forward(&machine.joint_rad());
             let target = &self.reference.tip[(k + i + 1).min(last)];
             // What the pass is judged on: the tip's position (eq 3.2), and its
-            // orientation (eq 3.4) weighted as a position error at the bucket's length.
+            // orientation (eq 3.4) weighted by ORACLE_THETA_WEIGHT_M (a position error
+            // at 10 cm from the tip per radian).
             [
                 tip.x_m - target.x_m,
                 tip.y_m - target.y_m,
@@ -486,7 +489,8 @@ impl Lockstep {
             }
         }
         // Levenberg-Marquardt damping in the command's units: a change of 1 mA must
-        // buy at least ORACLE_MM_PER_MA of tip error over the horizon, so a stalled
+        // buy at least ORACLE_M_PER_MA of tip error at each tick of the horizon (as an
+        // RMS over it), so a stalled
         // joint (no response) is not driven to a huge command, and a valve that cannot
         // help does not draw the shared supply down for nothing.
         let lambda = ORACLE_HORIZON_TICKS as f64 * ORACLE_M_PER_MA * ORACLE_M_PER_MA;

@@ -646,7 +646,10 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
                 .iter()
                 .min_by(|a, b| a.worst_ratio().total_cmp(&b.worst_ratio()))
         })
-        .map_or(cutoff_hz, |c| c.cutoff_hz);
+        .map(|c| c.cutoff_hz)
+        .ok_or(ExperimentError::Empty(
+            "no Q-filter cut-off above the record-length bound satisfies eq (2.35): the ILC cannot be tuned on this machine",
+        ))?;
     for (f, c) in figures.iter_mut().zip(worst(cutoff_hz)) {
         f.ilc_convergence_max = c;
     }

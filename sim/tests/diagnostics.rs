@@ -38,9 +38,15 @@ fn the_floor_decomposition_attributes_the_last_pass() {
     assert!(p.no_soil_force_dxy_rms_m < 0.5 * p.dxy_rms_m);
     assert!(p.free_motion_dxy_rms_m < 0.02);
     assert!((p.ideal_encoders_dxy_rms_m - p.dxy_rms_m).abs() < 0.02);
-    let shares: f64 = p.error_share_by_phase.iter().sum();
-    assert!((shares - 1.0).abs() < 1e-9, "phase shares sum to {shares}");
-    assert!((0.0..=1.0).contains(&p.error_share_saturated));
+    // The error of a third pass in marulan is in the drag and the lift, where the bucket
+    // meets the soil, and mostly while a valve saturates.
+    let [penetration, drag, lift] = p.error_share_by_phase;
+    assert!(
+        drag + lift > 0.8 && penetration < 0.2,
+        "{:?}",
+        p.error_share_by_phase
+    );
+    assert!(p.error_share_saturated > 0.5);
     assert!(p.capacity.stalled > 0.0 && p.capacity.stalled < 1.0);
     assert!(p.soil_removed_m3 > 0.0);
     // The worst joint explains most of the tip error.

@@ -126,8 +126,7 @@ fn q_filter_satisfies_eq_2_35_and_the_profile_is_valid() {
         .iter()
         .find(|c| c.cutoff_hz == t.q_filter_hz)
         .expect("the chosen Q-filter was checked");
-    assert!(chosen.converges, "{chosen:?}");
-    assert!(chosen.worst_ratio() <= 1.0);
+    assert!(chosen.worst_ratio() <= 1.0, "{chosen:?}");
     for curve in [
         &chosen.p_ilc_free_motion_dxy_m,
         &chosen.p_dob_ilc_free_motion_dxy_m,
