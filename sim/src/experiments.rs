@@ -136,11 +136,15 @@ fn mean_by_pass<R>(runs: &[Vec<R>], passes: usize, f: impl Fn(&R) -> f64) -> Vec
         .collect()
 }
 
-/// Mean capacity figures over runs, pass by pass.
-fn capacity_by_pass(runs: &[Vec<(f64, PassCapacity)>], passes: usize) -> Vec<PassCapacity> {
-    let valve = mean_by_pass(runs, passes, |r| r.1.valve_saturated);
-    let pressure = mean_by_pass(runs, passes, |r| r.1.pressure_limited);
-    let stalled = mean_by_pass(runs, passes, |r| r.1.stalled);
+/// Mean capacity figures over runs, pass by pass (`capacity` picks them out of a pass).
+fn capacity_by_pass<R>(
+    runs: &[Vec<R>],
+    passes: usize,
+    capacity: impl Fn(&R) -> PassCapacity,
+) -> Vec<PassCapacity> {
+    let valve = mean_by_pass(runs, passes, |r| capacity(r).valve_saturated);
+    let pressure = mean_by_pass(runs, passes, |r| capacity(r).pressure_limited);
+    let stalled = mean_by_pass(runs, passes, |r| capacity(r).stalled);
     (0..passes)
         .map(|p| PassCapacity {
             valve_saturated: valve[p],
@@ -184,8 +188,32 @@ pub fn oracle(base: &Setup, seeds: &[u64], passes: usize) -> Result<OracleJson, 
         mean_dxy_rms_m_by_pass: mean_by_pass(plant, passes, |r| r.0),
         attempts: ORACLE_ATTEMPTS,
         learned_mean_dxy_rms_m_by_pass: mean_by_pass(learned, passes, |r| r.0),
-        capacity_by_pass: capacity_by_pass(plant, passes),
+        capacity_by_pass: capacity_by_pass(plant, passes, |r| r.1),
     })
+}
+
+/// `run` for every controller on every seed, in parallel: each controller's results in
+/// seed order, the controllers in [`ControllerKind::ALL`]'s order; the first error wins.
+pub(crate) fn per_controller<R: Send>(
+    seeds: &[u64],
+    run: impl Fn(ControllerKind, u64) -> Result<R, ParamError> + Sync,
+) -> Result<Vec<(ControllerKind, Vec<R>)>, ParamError> {
+    let jobs: Vec<(ControllerKind, u64)> = ControllerKind::ALL
+        .iter()
+        .flat_map(|&k| seeds.iter().map(move |&s| (k, s)))
+        .collect();
+    // Jobs are controller-major: each controller's results are the next `seeds.len()`.
+    let mut results = parallel_map(&jobs, |&(kind, seed)| run(kind, seed)).into_iter();
+    ControllerKind::ALL
+        .iter()
+        .map(|&kind| {
+            let runs = results
+                .by_ref()
+                .take(seeds.len())
+                .collect::<Result<Vec<R>, ParamError>>()?;
+            Ok((kind, runs))
+        })
+        .collect()
 }
 
 /// The five controllers on every seed of `base` (its soil, cut and filter), `passes`
@@ -196,36 +224,15 @@ pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson
             "compare needs at least one seed and one pass",
         ));
     }
-    let jobs: Vec<(ControllerKind, u64)> = ControllerKind::ALL
-        .iter()
-        .flat_map(|&k| seeds.iter().map(move |&s| (k, s)))
-        .collect();
-    let results = parallel_map(
-        &jobs,
-        |&(kind, seed)| -> Result<Vec<(PassOutcome, PassCapacity)>, ParamError> {
-            let mut sim = Lockstep::new(base.with_controller(kind, seed))?;
-            (0..passes)
-                .map(|_| Ok((sim.run_pass()?, sim.last_capacity())))
-                .collect()
-        },
-    );
+    let runs = per_controller(seeds, |kind, seed| {
+        let mut sim = Lockstep::new(base.with_controller(kind, seed))?;
+        (0..passes)
+            .map(|_| Ok((sim.run_pass()?, sim.last_capacity())))
+            .collect::<Result<Vec<_>, ParamError>>()
+    })?;
     let mut controllers = BTreeMap::new();
-    for kind in ControllerKind::ALL {
-        let runs: Vec<&Vec<(PassOutcome, PassCapacity)>> = jobs
-            .iter()
-            .zip(&results)
-            .filter(|((k, _), _)| *k == kind)
-            .map(|(_, r)| r.as_ref().map_err(Clone::clone))
-            .collect::<Result<_, ParamError>>()?;
-        let mean = |f: &dyn Fn(&PassOutcome) -> f64| -> Vec<f64> {
-            (0..passes)
-                .map(|p| runs.iter().map(|r| f(&r[p].0)).sum::<f64>() / runs.len() as f64)
-                .collect()
-        };
-        let capacity: Vec<Vec<(f64, PassCapacity)>> = runs
-            .iter()
-            .map(|r| r.iter().map(|(o, c)| (o.metrics.dxy_rms_m, *c)).collect())
-            .collect();
+    for (kind, runs) in runs {
+        let mean = |f: &dyn Fn(&PassOutcome) -> f64| mean_by_pass(&runs, passes, |r| f(&r.0));
         controllers.insert(
             kind.to_string(),
             ControllerCurves {
@@ -233,7 +240,7 @@ pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson
                 mean_theta_rms_rad_by_pass: mean(&|o| o.metrics.theta_rms_rad),
                 mean_overshoot_m_by_pass: mean(&|o| o.metrics.overshoot_m),
                 mean_boom_saturation_by_pass: mean(&|o| o.metrics.saturation[0]),
-                capacity_by_pass: capacity_by_pass(&capacity, passes),
+                capacity_by_pass: capacity_by_pass(&runs, passes, |r| r.1),
             },
         );
     }

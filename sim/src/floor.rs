@@ -7,13 +7,12 @@
 
 use std::collections::BTreeMap;
 
-use control_core::controller::ControllerKind;
 use control_core::metrics::measured_tip;
 use control_core::{ParamError, VALVE_LIMIT_MA};
 use serde::Serialize;
 
 use crate::Counterfactual;
-use crate::experiments::{ExperimentError, parallel_map};
+use crate::experiments::{ExperimentError, per_controller};
 use crate::lockstep::{Lockstep, PassCapacity, Setup};
 
 /// One controller's last pass, decomposed (means over the seeds).
@@ -63,23 +62,13 @@ pub fn floor(base: &Setup, seeds: &[u64], passes: usize) -> Result<FloorJson, Ex
             "the floor decomposition needs at least one seed and one pass",
         ));
     }
-    let jobs: Vec<(ControllerKind, u64)> = ControllerKind::ALL
-        .iter()
-        .flat_map(|&k| seeds.iter().map(move |&s| (k, s)))
-        .collect();
-    let results = parallel_map(&jobs, |&(kind, seed)| {
+    let runs = per_controller(seeds, |kind, seed| {
         decompose(&base.with_controller(kind, seed), passes)
-    });
-    let mut controllers = BTreeMap::new();
-    for kind in ControllerKind::ALL {
-        let runs: Vec<ControllerFloor> = jobs
-            .iter()
-            .zip(&results)
-            .filter(|((k, _), _)| *k == kind)
-            .map(|(_, r)| r.clone())
-            .collect::<Result<_, ParamError>>()?;
-        controllers.insert(kind.to_string(), mean(&runs));
-    }
+    })?;
+    let controllers = runs
+        .into_iter()
+        .map(|(kind, runs)| (kind.to_string(), mean(&runs)))
+        .collect();
     Ok(FloorJson {
         pass: passes,
         controllers,

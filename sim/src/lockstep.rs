@@ -313,12 +313,17 @@ impl Lockstep {
         Ok(())
     }
 
-    /// Run one pass of the cut: approach, the recorded pass, the ILC update.
-    pub fn run_pass(&mut self) -> Result<PassOutcome, ParamError> {
+    /// Approach p1 from above (joint-space moves under the P controller).
+    fn approach(&mut self) -> Result<(), ParamError> {
         let start = self.reference.joints.angles(0);
         let above = sequence::above_p1(&self.reference, &self.setup.machine.geometry)?;
         self.move_to(above, sequence::APPROACH_ABOVE_MIN_S)?;
-        self.move_to(start, sequence::APPROACH_P1_MIN_S)?;
+        self.move_to(start, sequence::APPROACH_P1_MIN_S)
+    }
+
+    /// Run one pass of the cut: approach, the recorded pass, the ILC update.
+    pub fn run_pass(&mut self) -> Result<PassOutcome, ParamError> {
+        self.approach()?;
 
         let n = self.reference.len();
         let prediction = self.ilc.prediction(n);
@@ -381,10 +386,7 @@ impl Lockstep {
     /// range and flow, supply and relief pressure, the spool lag, the soil's strength)
     /// keep it off the reference. No ILC: it has nothing to learn.
     pub fn run_plant_oracle_pass(&mut self) -> Result<PassOutcome, ParamError> {
-        let start = self.reference.joints.angles(0);
-        let above = sequence::above_p1(&self.reference, &self.setup.machine.geometry)?;
-        self.move_to(above, sequence::APPROACH_ABOVE_MIN_S)?;
-        self.move_to(start, sequence::APPROACH_P1_MIN_S)?;
+        self.approach()?;
         let n = self.reference.len();
         let mut record = PassRecord::with_capacity(CONTROL_PERIOD_S, n);
         let mut truth = Vec::with_capacity(n);
