@@ -6,6 +6,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::{RwLock, RwLockReadGuard};
 
 use control_core::controller::ControllerKind;
 use excavator::can::candump::read_log;
@@ -13,12 +14,24 @@ use excavator::can::{Message, MessageKind};
 use excavator::clock::Clock;
 use excavator::clock::{RealClock, SimClock};
 use excavator::plc::{VirtualRig, virtual_setup};
-use excavator::rt::record::{RunMeta, meta_path};
+use excavator::rt::record::{MetaEvent, RunMeta, meta_path};
 use excavator::rt::replay::{replay, replay_file};
+use excavator::rt::runner::RunError;
 use excavator::rt::sched::RtPolicy;
-use excavator::rt::{LoopEvent, Waypoint};
+use excavator::rt::watchdog::DeadlinePolicy;
+use excavator::rt::{LoopEvent, LoopFault, Waypoint};
 use excavator_sim::lockstep::Setup;
 use test_support::oracle;
+
+/// The real-clock test holds this for writing, the simulated-clock ones for reading:
+/// they run in parallel with each other, and never beside the real-clock one, whose
+/// loop would otherwise share two cores with three lockstep rigs at full speed.
+static CPU: RwLock<()> = RwLock::new(());
+
+fn cpu_shared() -> RwLockReadGuard<'static, ()> {
+    CPU.read()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
 
 fn temp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("excavator-rt-replay-{}", std::process::id()));
@@ -85,13 +98,14 @@ fn record_lockstep(path: &Path, seed: u64) -> u64 {
 
 #[test]
 fn a_lockstep_recording_replays_with_no_command_differing() {
+    let _shared = cpu_shared();
     let path = temp("lockstep.log");
     let ticks = record_lockstep(&path, 3);
     let meta = RunMeta::read(&meta_path(&path)).unwrap();
     assert!(
         meta.events
             .iter()
-            .any(|e| matches!(e, excavator::rt::record::MetaEvent::EStop { set: true, .. }))
+            .any(|e| matches!(e, MetaEvent::EStop { set: true, .. }))
     );
     let report = replay_file(&path).unwrap();
     assert_eq!(report.ticks, ticks);
@@ -102,19 +116,73 @@ fn a_lockstep_recording_replays_with_no_command_differing() {
 
 #[test]
 fn a_real_time_recording_replays_with_no_command_differing() {
+    let _alone = CPU
+        .write()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let path = temp("realtime.log");
     let mut rig = start(ControllerKind::PDob, 2, &path, RealClock::new().unwrap());
     let runner = rig.runner();
     runner.reset().unwrap();
-    runner.transit(Waypoint::AboveP1, 0.5).unwrap();
+    // On a loaded machine without realtime scheduling the loop may miss enough
+    // deadlines to latch (the watchdog doing its job); the missed deadlines are in
+    // the recording, so the latch must replay too.
+    let latched_on_deadlines = match runner.transit(Waypoint::AboveP1, 0.5) {
+        Ok(()) => false,
+        Err(RunError::Latched {
+            fault: LoopFault::DeadlinesMissed { .. },
+            ..
+        }) => true,
+        Err(e) => panic!("the transit failed: {e}"),
+    };
     rig.finish().unwrap();
     let report = replay_file(&path).unwrap();
-    assert!(report.ticks > 50);
+    assert!(report.ticks > 50 || latched_on_deadlines, "{report:?}");
     assert_eq!(report.commands_differing, 0, "{report:?}");
 }
 
 #[test]
+fn a_replay_runs_the_watchdog_the_recorded_loop_ran() {
+    let _shared = cpu_shared();
+    // Recorded with a watchdog that faults on the first missed deadline.
+    let path = temp("strict-watchdog.log");
+    let (mut config, mut machine) = virtual_setup(&Setup::thesis(ControllerKind::P, 5));
+    config.candump = Some(path.clone());
+    config.loop_policy = RtPolicy::NONE;
+    machine.plc_policy = RtPolicy::NONE;
+    config.loop_config.deadlines = DeadlinePolicy {
+        max_consecutive: 0,
+        max_in_window: 0,
+        window_ticks: 100,
+    };
+    let mut rig = VirtualRig::start(config, machine, SimClock::new(0.0).unwrap()).unwrap();
+    rig.runner().reset().unwrap();
+    rig.runner().transit(Waypoint::AboveP1, 1.0).unwrap();
+    rig.finish().unwrap();
+    let mut meta = RunMeta::read(&meta_path(&path)).unwrap();
+    let records = read_log(
+        std::fs::File::open(&path)
+            .map(std::io::BufReader::new)
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(replay(&records, &meta).unwrap().commands_differing, 0);
+    // One missed deadline in the middle of the move: the recorded watchdog latches
+    // there (the log did not), the default one would have tolerated it.
+    let at_tick = 40;
+    meta.events.push(MetaEvent::MissedDeadlines {
+        tick: at_tick,
+        count: 1,
+    });
+    let strict = replay(&records, &meta).unwrap();
+    assert_eq!(strict.first_differing_tick, Some(at_tick), "{strict:?}");
+    meta.loop_config = None;
+    let default = replay(&records, &meta).unwrap();
+    assert_eq!(default.commands_differing, 0, "{default:?}");
+}
+
+#[test]
 fn a_tampered_recording_does_not_replay() {
+    let _shared = cpu_shared();
     let path = temp("tampered-source.log");
     let mut rig = start(ControllerKind::P, 4, &path, SimClock::new(0.0).unwrap());
     rig.runner().reset().unwrap();
@@ -149,6 +217,7 @@ fn a_tampered_recording_does_not_replay() {
 
 #[test]
 fn the_same_seed_records_the_same_bytes() {
+    let _shared = cpu_shared();
     let a = temp("same-a.log");
     let b = temp("same-b.log");
     for path in [&a, &b] {
@@ -173,6 +242,7 @@ fn the_same_seed_records_the_same_bytes() {
 
 #[test]
 fn log2long_reads_the_recording() {
+    let _shared = cpu_shared();
     if !oracle::require_program(
         "log2long",
         "apt-get install -y can-utils; deploy/test.sh installs it",

@@ -34,7 +34,7 @@ use control_core::controller::{
     TickStatus,
 };
 use control_core::sensors::EncoderCalibration;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::plan::{LoopPlan, PlanKind};
@@ -69,8 +69,9 @@ pub const RX_KINDS: [MessageKind; 4] = [
     MessageKind::PressuresBucketSwing,
 ];
 
-/// Timing and watchdog parameters of the loop.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+/// Timing and watchdog parameters of the loop (recorded with a candump recording:
+/// a replay runs the watchdog the recorded loop ran).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LoopConfig {
     /// Tick period, ns (10 ms: 100 Hz, thesis Table A.2).
     pub period_ns: u64,

@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use socketcan::CanFrame;
 use thiserror::Error;
 
+use super::control_loop::LoopConfig;
 use super::plan::PlanSpec;
 use super::spsc::{self, Consumer, Producer};
 use crate::can::candump::CandumpWriter;
@@ -248,6 +249,10 @@ pub struct RunMeta {
     pub soil: String,
     /// Loop period, µs.
     pub period_us: u64,
+    /// The loop's timing and watchdog parameters (older recordings: none, the
+    /// defaults with `period_us`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loop_config: Option<LoopConfig>,
     /// The encoder calibration the loop read the machine with (older recordings: the
     /// default calibration).
     #[serde(default = "default_encoder_offsets")]

@@ -205,10 +205,10 @@ pub fn replay(records: &[LogRecord], meta: &RunMeta) -> Result<ReplayReport, Rep
     let mut context = PlanContext::new(setup)?;
     let (loop_ends, mut ends) = channels();
     let control = std::sync::Arc::clone(&loop_ends.control);
-    let config = LoopConfig {
+    let config = meta.loop_config.unwrap_or(LoopConfig {
         period_ns: meta.period_us.saturating_mul(NS_PER_US),
         ..LoopConfig::default()
-    };
+    });
     let mut control_loop = ControlLoop::new(
         ScriptBus::default(),
         config,

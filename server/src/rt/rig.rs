@@ -194,6 +194,7 @@ impl<C: Clock + 'static> Rig<C> {
                 soil: config.origin.soil.clone(),
                 encoder_offset_rad: config.encoders.offset_rad,
                 period_us: config.loop_config.period_us(),
+                loop_config: Some(config.loop_config),
                 clock: if clock.is_simulated() { "sim" } else { "real" }.to_owned(),
                 sim_speed: None,
                 candump_dropped: 0,

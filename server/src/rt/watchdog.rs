@@ -9,13 +9,13 @@
 //! (default 10 of 100, i.e. 10 % over one second). A single late tick is tolerated:
 //! the PLC holds the previous command for 100 ms.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Largest window the watchdog can track (bits of its history word).
 pub const MAX_WINDOW_TICKS: u32 = 128;
 
 /// When repeated misses become a fault.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct DeadlinePolicy {
     /// Fault when more than this many deadlines in a row are missed.
     pub max_consecutive: u32,
