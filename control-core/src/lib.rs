@@ -11,6 +11,7 @@ pub mod analysis;
 pub mod controller;
 pub mod dob;
 pub mod error;
+pub mod experiment;
 pub mod filter;
 pub mod ilc;
 pub mod joint;

@@ -113,6 +113,7 @@ fn tick_p_dob_ilc(bencher: Bencher) {
         .try_push(LoopPlan {
             tracks_ma: [0.0; 2],
             controller: None,
+            experiment: None,
             id: 1,
             kind: PlanKind::Pass,
             settle_ticks: 0,

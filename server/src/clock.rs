@@ -153,19 +153,49 @@ impl Clock for RealClock {
     }
 }
 
+/// One participant's place in the clock: its deadline while it sleeps and the
+/// condition variable it sleeps on. Each participant has its own, so that advancing
+/// time wakes only those whose deadline it reached (one `notify_all` on a shared
+/// condition woke every sleeper at every advance, and most went back to sleep: with
+/// the loop, the PLC and the supervisor, two futex wake-ups in three were wasted).
+#[derive(Debug)]
+struct Slot {
+    deadline_ns: Option<u64>,
+    wake: Arc<Condvar>,
+}
+
 #[derive(Debug)]
 struct SimState {
     now_ns: u64,
     participants: usize,
     asleep: usize,
-    /// Deadline of each participant while it sleeps, by participant slot.
-    deadlines: Vec<Option<u64>>,
+    /// By participant slot (slots of participants that left stay, with no deadline).
+    slots: Vec<Slot>,
+}
+
+impl SimState {
+    fn new_slot(&mut self) -> (usize, Arc<Condvar>) {
+        let wake = Arc::new(Condvar::new());
+        self.slots.push(Slot {
+            deadline_ns: None,
+            wake: Arc::clone(&wake),
+        });
+        (self.slots.len() - 1, wake)
+    }
+
+    /// The earliest deadline of a sleeping participant, and its slot.
+    fn earliest(&self) -> Option<(u64, usize)> {
+        self.slots
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.deadline_ns.map(|d| (d, i)))
+            .min()
+    }
 }
 
 #[derive(Debug)]
 struct SimShared {
     state: Mutex<SimState>,
-    wake: Condvar,
     /// Simulated seconds per real second; 0: as fast as possible.
     speed: f64,
     real_start: Instant,
@@ -183,6 +213,7 @@ impl SimShared {
 pub struct SimClock {
     shared: Arc<SimShared>,
     slot: usize,
+    wake: Arc<Condvar>,
 }
 
 impl fmt::Debug for SimClock {
@@ -207,18 +238,19 @@ impl SimClock {
         if !(speed.is_finite() && speed >= 0.0) {
             return Err(BadSpeed(speed));
         }
+        let mut state = SimState {
+            now_ns: 0,
+            participants: 1,
+            asleep: 0,
+            slots: Vec::with_capacity(4),
+        };
+        let (slot, wake) = state.new_slot();
         let shared = Arc::new(SimShared {
-            state: Mutex::new(SimState {
-                now_ns: 0,
-                participants: 1,
-                asleep: 0,
-                deadlines: vec![None],
-            }),
-            wake: Condvar::new(),
+            state: Mutex::new(state),
             speed,
             real_start: Instant::now(),
         });
-        Ok(Self { shared, slot: 0 })
+        Ok(Self { shared, slot, wake })
     }
 
     /// The speed factor (0: as fast as possible).
@@ -242,37 +274,32 @@ impl Clock for SimClock {
         self.shared.lock().now_ns
     }
 
+    /// The last participant to fall asleep advances time to the earliest deadline and
+    /// wakes exactly the participants due then; the others sleep on. One that finds
+    /// someone due but not yet running waits: that one advances time when it sleeps
+    /// again.
     fn sleep_until(&mut self, deadline_ns: u64) -> u64 {
         let shared = Arc::clone(&self.shared);
+        let wake = Arc::clone(&self.wake);
         let mut st = shared.lock();
         if deadline_ns <= st.now_ns {
             return st.now_ns;
         }
-        st.deadlines[self.slot] = Some(deadline_ns);
+        st.slots[self.slot].deadline_ns = Some(deadline_ns);
         st.asleep += 1;
         while st.now_ns < deadline_ns {
-            if st.asleep < st.participants {
-                st = shared.wake.wait(st).unwrap_or_else(PoisonError::into_inner);
-                continue;
-            }
-            // Everyone sleeps: advance to the earliest deadline.
-            let next = st
-                .deadlines
-                .iter()
-                .flatten()
-                .copied()
-                .min()
-                .unwrap_or(deadline_ns);
-            if next <= st.now_ns {
-                // Someone is due and has not woken up yet.
-                st = shared.wake.wait(st).unwrap_or_else(PoisonError::into_inner);
-                continue;
-            }
+            let next = match st.earliest() {
+                Some((next, _)) if st.asleep >= st.participants && next > st.now_ns => next,
+                // Someone is awake, or due and not yet running.
+                _ => {
+                    st = wake.wait(st).unwrap_or_else(PoisonError::into_inner);
+                    continue;
+                }
+            };
             if let Some(at) = self.paced_until(next) {
                 let real_now = Instant::now();
                 if real_now < at {
-                    st = shared
-                        .wake
+                    st = wake
                         .wait_timeout(st, at - real_now)
                         .unwrap_or_else(PoisonError::into_inner)
                         .0;
@@ -280,9 +307,13 @@ impl Clock for SimClock {
                 }
             }
             st.now_ns = next;
-            shared.wake.notify_all();
+            for (i, slot) in st.slots.iter().enumerate() {
+                if i != self.slot && slot.deadline_ns.is_some_and(|d| d <= next) {
+                    slot.wake.notify_one();
+                }
+            }
         }
-        st.deadlines[self.slot] = None;
+        st.slots[self.slot].deadline_ns = None;
         st.asleep -= 1;
         st.now_ns
     }
@@ -290,12 +321,12 @@ impl Clock for SimClock {
     fn participant(&self) -> Self {
         let mut st = self.shared.lock();
         st.participants += 1;
-        st.deadlines.push(None);
-        let slot = st.deadlines.len() - 1;
+        let (slot, wake) = st.new_slot();
         drop(st);
         Self {
             shared: Arc::clone(&self.shared),
             slot,
+            wake,
         }
     }
 
@@ -312,10 +343,13 @@ impl Drop for SimClock {
     fn drop(&mut self) {
         let mut st = self.shared.lock();
         st.participants = st.participants.saturating_sub(1);
-        st.deadlines[self.slot] = None;
-        drop(st);
-        // The others may all be asleep now: let one of them advance time.
-        self.shared.wake.notify_all();
+        st.slots[self.slot].deadline_ns = None;
+        // The others may all be asleep now: the earliest of them advances time.
+        if st.asleep >= st.participants
+            && let Some((_, first)) = st.earliest()
+        {
+            st.slots[first].wake.notify_one();
+        }
     }
 }
 
@@ -371,6 +405,39 @@ mod tests {
             };
             assert_eq!((*t, *name), expected);
         }
+    }
+
+    /// The loop, the PLC and the supervisor, at their phases; the supervisor leaves
+    /// half-way (a runner dropped) while the others sleep, and time goes on for them.
+    #[test]
+    fn three_participants_interleave_and_one_can_leave() {
+        let a = SimClock::new(0.0).unwrap();
+        let b = a.participant();
+        let c = a.participant();
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let run = |mut clock: SimClock, phase: u64, ticks: u64, name: &'static str| {
+            let log = Arc::clone(&log);
+            std::thread::spawn(move || {
+                for k in 0..ticks {
+                    let t = clock.sleep_until(phase + 10 * k);
+                    log.lock().unwrap().push((t, name));
+                }
+            })
+        };
+        let ta = run(a, 2, 1000, "loop");
+        let tb = run(b, 5, 1000, "plc");
+        let tc = run(c, 8, 500, "supervisor");
+        for t in [ta, tb, tc] {
+            t.join().unwrap();
+        }
+        let log = log.lock().unwrap();
+        assert_eq!(log.len(), 2500);
+        let mut expected: Vec<(u64, &str)> = (0..1000)
+            .flat_map(|k| [(2 + 10 * k, "loop"), (5 + 10 * k, "plc")])
+            .chain((0..500).map(|k| (8 + 10 * k, "supervisor")))
+            .collect();
+        expected.sort_unstable();
+        assert_eq!(*log, expected);
     }
 
     #[test]

@@ -187,6 +187,58 @@ fn tune_json_contract_and_its_profile_runs() {
     assert!(stderr(&out).contains("unknown soil"));
 }
 
+/// `tune --sim-speed 0` runs the same procedure through the realtime loop, the virtual
+/// PLC and the bus — the path of `tune --can` on a real machine — and finds the machine
+/// the in-process run finds (the experiments start above p1 instead of at p1, and the
+/// commands cross the bus, so not to the bit).
+#[test]
+fn tune_through_the_loop_finds_the_machine_the_in_process_run_finds() {
+    let dir = std::env::temp_dir().join(format!("excavator-tune-loop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("tuned-over-the-loop.toml");
+    let over = json(&[
+        "tune",
+        "--sim-speed",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    let direct = json(&["tune", "--json"]);
+    assert_eq!(over["transport"], "virtual PLC");
+    assert_eq!(direct["transport"], "in process");
+    for joint in ["boom", "stick", "bucket"] {
+        for (key, tolerance) in [
+            ("kv_deg_per_s_per_ma", 0.15),
+            ("step_kv_deg_per_s_per_ma", 0.25),
+            ("kp_ma_per_rad", 0.35),
+        ] {
+            let (a, b) = (
+                over["joints"][joint][key].as_f64().unwrap(),
+                direct["joints"][joint][key].as_f64().unwrap(),
+            );
+            assert!(
+                (a / b - 1.0).abs() < tolerance,
+                "{joint}.{key}: {a} through the loop, {b} in process"
+            );
+        }
+    }
+    let checks = over["q_filter_checks"].as_array().unwrap();
+    assert!(!checks.is_empty());
+    let profile = excavator::profile::load_machine(out.to_str().unwrap()).unwrap();
+    assert!(
+        profile.machine.contains("virtual PLC"),
+        "{}",
+        profile.machine
+    );
+    // Refused before anything moves: an interface that is not there, both machines at
+    // once.
+    let e = stderr(&excavator(&["tune", "--can", "no-such-can9"]));
+    assert!(e.contains("--can no-such-can9"), "{e}");
+    let e = stderr(&excavator(&["tune", "--can", "can0", "--sim-speed", "0"]));
+    assert!(e.contains("--sim-speed") && e.contains("--can"), "{e}");
+}
+
 /// The shipped profile of the simulated PC05-7 is valid.
 #[test]
 fn shipped_profile_loads() {

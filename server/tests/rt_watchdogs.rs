@@ -318,6 +318,7 @@ fn the_loop_thread_counts_late_wakeups_as_missed_deadlines() {
     let plan = LoopPlan {
         tracks_ma: [0.0; 2],
         controller: None,
+        experiment: None,
         id: 1,
         kind: PlanKind::Transit,
         settle_ticks: 0,

@@ -25,6 +25,10 @@ pub enum ExperimentError {
     /// A pass recorded no samples.
     #[error("the pass recorded nothing")]
     NothingRecorded,
+    /// The machine behind the loop could not do it (a latch, a refused reset, a lost
+    /// bus).
+    #[error("on the machine: {0}")]
+    Machine(#[source] Box<dyn std::error::Error + Send + Sync>),
 }
 
 /// Runs `f` over `items` on all cores (bounded: one worker per core), in order.
@@ -305,6 +309,15 @@ pub fn identify_joints(
     } else {
         free.clone()
     };
+    identify_joints_from(&free, &record)
+}
+
+/// Eq (3.1) per joint from the recorded pass `record`, and the error on it of the model
+/// identified from the free-motion pass `free` (the same pass when they are one).
+pub fn identify_joints_from(
+    free: &PassRecord,
+    record: &PassRecord,
+) -> Result<BTreeMap<&'static str, JointId>, ExperimentError> {
     let mut out = BTreeMap::new();
     // Velocity from the 12-bit encoders by central differences; command and velocity
     // both low-passed by the same zero-phase filter (5 Hz, well above the joints'
@@ -315,8 +328,8 @@ pub fn identify_joints(
     for joint in Joint::ALL {
         let j = joint.index();
         let velocity = |r: &PassRecord| smooth(&derivative(&r.measured_rad[j], CONTROL_PERIOD_S));
-        let (free_u, free_w) = (smooth(&free.valve_ma[j])?, velocity(&free)?);
-        let (u, measured) = (smooth(&record.valve_ma[j])?, velocity(&record)?);
+        let (free_u, free_w) = (smooth(&free.valve_ma[j])?, velocity(free)?);
+        let (u, measured) = (smooth(&record.valve_ma[j])?, velocity(record)?);
         let free_id = identify(&free_u, &free_w, CONTROL_PERIOD_S)?;
         let id = identify(&u, &measured, CONTROL_PERIOD_S)?;
         // The free-motion model predicting this pass.

@@ -250,6 +250,9 @@ pub struct Excavator {
     soil_force_n: [f64; 2],
     noise: Noise,
     counterfactual: Counterfactual,
+    /// Height of the boom foot above where the machine started, m (it stood on a
+    /// mound or at the edge of a pit: [`Excavator::set_stand_height_m`]).
+    base_y_m: f64,
 }
 
 impl Excavator {
@@ -305,6 +308,7 @@ impl Excavator {
                 normal,
             },
             counterfactual: Counterfactual::default(),
+            base_y_m: 0.0,
         };
         machine.balance_pressures();
         Ok(machine)
@@ -370,7 +374,7 @@ impl Excavator {
             joint_rad: self.q,
             joint_rate_rad_per_s: self.qd,
             base_x_m: self.base_x_m,
-            tip_world_m: [self.base_x_m + tip.x_m, tip.y_m],
+            tip_world_m: [self.base_x_m + tip.x_m, self.base_y_m + tip.y_m],
             soil_force_n: self.soil_force_n,
             bucket_fill_m3: self.fill_m3,
             dumped_m3: self.dumped_bank_m3,
@@ -415,6 +419,21 @@ impl Excavator {
         self.time_s += duration_s;
         self.qd = [0.0; 3];
         duration_s
+    }
+
+    /// Stands the machine `height_m` above where it started (driven onto a mound, or to
+    /// the edge of a pit), the arm held and the terrain where it is in the world: from
+    /// there the cut's path can be in the air, as a tuner's free-motion passes need
+    /// (section 3.1.4). A non-finite height is ignored.
+    pub fn set_stand_height_m(&mut self, height_m: f64) {
+        if height_m.is_finite() {
+            self.base_y_m = height_m;
+        }
+    }
+
+    /// Height of the boom foot above where the machine started, m.
+    pub fn stand_height_m(&self) -> f64 {
+        self.base_y_m
     }
 
     /// Travel by `dx_m` during the current period (the tracks driven by the PLC); the
@@ -531,7 +550,7 @@ impl Excavator {
         // Soil at the bucket tip.
         let geometry = &spec.geometry;
         let (tip, jac) = geometry.forward_and_jacobian(&self.q);
-        let tip_world = [self.base_x_m + tip.x_m, tip.y_m];
+        let tip_world = [self.base_x_m + tip.x_m, self.base_y_m + tip.y_m];
         // Arm dynamics without the soil: M q̈ = τ_cyl − (c + g), semi-implicit Euler with
         // the friction and line-loss damping D taken implicitly, (M + h D) Δq̇ = h τ:
         // that damping is stiff on the light bucket and an explicit step would change
@@ -672,7 +691,7 @@ impl Excavator {
 
         // Carving and filling.
         let new_tip = geometry.forward(&self.q);
-        let new_world = [self.base_x_m + new_tip.x_m, new_tip.y_m];
+        let new_world = [self.base_x_m + new_tip.x_m, self.base_y_m + new_tip.y_m];
         let area = self.ground.carve(tip_world, new_world);
         // The layer the edge is removing: carved area per unit of path (a horizontal drag
         // at depth d removes d per metre; shaving a wall removes a thin slice), at least

@@ -32,11 +32,13 @@ use std::f64::consts::PI;
 
 use control_core::analysis::observer::dob_report;
 use control_core::analysis::psd::welch;
-use control_core::controller::{ControllerKind, JointGains};
+use control_core::controller::{ControllerConfig, ControllerKind, JointGains};
 use control_core::dob::{LinearDobGains, RobustDobGains};
+use control_core::experiment::{Experiment, ExperimentKind, ExperimentRecord, ExperimentSpec};
 use control_core::filter::Butterworth;
 use control_core::ilc::{QFilter, disturbance_estimate};
 use control_core::joint::{Joint, JointModel, derivative, identify};
+use control_core::metrics::{PassMetrics, PassRecord};
 use control_core::profile::{JointMode, MachineProfile, QFilterProfile};
 use control_core::{CONTROL_PERIOD_S, ParamError, VALVE_LIMIT_MA};
 use serde::Serialize;
@@ -254,39 +256,152 @@ fn free_machine(setup: &Setup) -> Result<(Excavator, [f64; 3]), ParamError> {
     Ok((machine, hold))
 }
 
-/// Holds the other joints at `hold` with the P gains of `kp` while `f` drives `joint`.
-fn hold_others(measured: [f64; 3], hold: [f64; 3], kp: [f64; 3], joint: usize) -> [f64; 3] {
-    let mut u = [0.0; 3];
-    for i in 0..3 {
-        if i != joint {
-            u[i] = (kp[i] * (hold[i] - measured[i])).clamp(-VALVE_LIMIT_MA, VALVE_LIMIT_MA);
-        }
-    }
-    u
+/// Where a cut of the tuning procedure is dug.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ground {
+    /// In the soil of the site.
+    Soil,
+    /// Clear of the ground (free motion: the disturbance repeats exactly).
+    Clear,
 }
 
-/// Eq (3.1) from ±3 mA steps through the encoders, and the dead time of the first step.
-fn step_model(
-    setup: &Setup,
-    joint: usize,
-    hold_kp: [f64; 3],
-) -> Result<(JointModel, f64), ExperimentError> {
-    let (mut machine, hold) = free_machine(setup)?;
-    let n = 200;
-    let mut command = Vec::with_capacity(n);
-    let mut position = Vec::with_capacity(n);
-    for k in 0..n {
-        let y = machine.measured_rad();
-        let mut u = hold_others(y, hold, hold_kp, joint);
-        u[joint] = match k {
-            0..50 => STEP_MA,
-            50..100 => -STEP_MA,
-            100..150 => STEP_MA,
-            _ => -STEP_MA,
+/// One pass of a tuning cut.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TunePass {
+    pub record: PassRecord,
+    pub metrics: PassMetrics,
+}
+
+/// The machine the procedure runs on. Every measurement the procedure takes goes
+/// through this, so that the same procedure tunes the simulated machine in process
+/// ([`SimulatedRig`]) and a machine behind the realtime loop over CAN (the service's
+/// `excavator tune --can`).
+pub trait TuningRig {
+    /// Runs `spec` from rest at the start of the cut, clear of the ground.
+    fn experiment(&mut self, spec: &ExperimentSpec) -> Result<ExperimentRecord, ExperimentError>;
+    /// A fresh cut of `passes` passes under `controller` (its ILC filtered by
+    /// `q_filter`, learning from pass to pass), in soil or clear of the ground.
+    fn cut(
+        &mut self,
+        controller: ControllerConfig,
+        q_filter: QFilter,
+        passes: usize,
+        ground: Ground,
+    ) -> Result<Vec<TunePass>, ExperimentError>;
+}
+
+/// The simulated machine of a [`Setup`] (its soil and seed), stepped in process.
+#[derive(Debug, Clone)]
+pub struct SimulatedRig {
+    pub setup: Setup,
+}
+
+impl TuningRig for SimulatedRig {
+    fn experiment(&mut self, spec: &ExperimentSpec) -> Result<ExperimentRecord, ExperimentError> {
+        simulated_experiment(&self.setup, spec)
+    }
+
+    fn cut(
+        &mut self,
+        controller: ControllerConfig,
+        q_filter: QFilter,
+        passes: usize,
+        ground: Ground,
+    ) -> Result<Vec<TunePass>, ExperimentError> {
+        let setup = Setup {
+            controller,
+            q_filter,
+            ..self.setup.clone()
         };
-        command.push(u[joint]);
-        position.push(y[joint]);
+        let mut sim = match ground {
+            Ground::Soil => Lockstep::new(setup)?,
+            Ground::Clear => Lockstep::free_motion(setup)?,
+        };
+        let mut out = Vec::with_capacity(passes);
+        for _ in 0..passes {
+            let metrics = sim.run_pass()?.metrics;
+            let record = sim
+                .last_record()
+                .cloned()
+                .ok_or(ExperimentError::NothingRecorded)?;
+            out.push(TunePass { record, metrics });
+        }
+        Ok(out)
+    }
+}
+
+/// Runs `spec` on the simulated machine of `setup`, at rest in free motion at the start
+/// of the cut, through its encoders.
+pub fn simulated_experiment(
+    setup: &Setup,
+    spec: &ExperimentSpec,
+) -> Result<ExperimentRecord, ExperimentError> {
+    let (mut machine, hold) = free_machine(setup)?;
+    let mut experiment = Experiment::new(*spec, hold)?;
+    let n = spec.ticks as usize;
+    let mut record = ExperimentRecord {
+        measured_rad: Vec::with_capacity(n),
+        command_ma: Vec::with_capacity(n),
+    };
+    while !experiment.is_done() {
+        let y = machine.measured_rad();
+        let u = experiment.step(y);
+        record.measured_rad.push(y);
+        record.command_ma.push(u);
         machine.step(u, CONTROL_PERIOD_S);
+    }
+    Ok(record)
+}
+
+/// The ±3 mA square wave of step 1.
+pub fn step_experiment(joint: Joint, hold_kp: [f64; 3]) -> ExperimentSpec {
+    ExperimentSpec {
+        joint,
+        kind: ExperimentKind::Steps {
+            amplitude_ma: STEP_MA,
+            half_period_ticks: 50,
+        },
+        ticks: 200,
+        hold_kp_ma_per_rad: hold_kp,
+    }
+}
+
+/// The relay of step 1 (6 s: the last 4 s are a settled cycle).
+pub fn relay_experiment(joint: Joint, hold_kp: [f64; 3], hysteresis_rad: f64) -> ExperimentSpec {
+    ExperimentSpec {
+        joint,
+        kind: ExperimentKind::Relay {
+            amplitude_ma: RELAY_MA,
+            hysteresis_rad,
+        },
+        ticks: 600,
+        hold_kp_ma_per_rad: hold_kp,
+    }
+}
+
+/// The closed-loop check step of step 2 at `kp`.
+pub fn check_step_experiment(joint: Joint, kp: f64, hold_kp: [f64; 3]) -> ExperimentSpec {
+    ExperimentSpec {
+        joint,
+        kind: ExperimentKind::ClosedLoopStep {
+            kp_ma_per_rad: kp,
+            step_rad: CHECK_STEP_RAD,
+        },
+        ticks: 300,
+        hold_kp_ma_per_rad: hold_kp,
+    }
+}
+
+/// Eq (3.1) from the ±3 mA steps through the encoders, and the dead time of the first
+/// step.
+fn step_model(
+    record: &ExperimentRecord,
+    joint: usize,
+) -> Result<(JointModel, f64), ExperimentError> {
+    let command = record.commands(joint);
+    let position = record.angles(joint);
+    if position.is_empty() {
+        return Err(ExperimentError::NothingRecorded);
     }
     let lowpass = Butterworth::lowpass(2, 5.0, 1.0 / CONTROL_PERIOD_S)?;
     let velocity = lowpass.filtfilt(&derivative(&position, CONTROL_PERIOD_S))?;
@@ -305,31 +420,10 @@ fn step_model(
 }
 
 /// The relay's limit cycle: (amplitude rad, frequency rad/s).
-fn relay(
-    setup: &Setup,
-    joint: usize,
-    hold_kp: [f64; 3],
-    hysteresis_rad: f64,
-) -> Result<(f64, f64), ExperimentError> {
-    let (mut machine, hold) = free_machine(setup)?;
-    let n = 600;
-    let mut position = Vec::with_capacity(n);
-    let mut sign = 1.0;
-    for _ in 0..n {
-        let y = machine.measured_rad();
-        let mut u = hold_others(y, hold, hold_kp, joint);
-        let e = hold[joint] - y[joint];
-        if e > hysteresis_rad {
-            sign = 1.0;
-        } else if e < -hysteresis_rad {
-            sign = -1.0;
-        }
-        u[joint] = sign * RELAY_MA;
-        position.push(y[joint]);
-        machine.step(u, CONTROL_PERIOD_S);
-    }
+fn relay(record: &ExperimentRecord, joint: usize) -> Result<(f64, f64), ExperimentError> {
+    let position = record.angles(joint);
     // The last 4 s: the cycle has settled. Period from upward mean crossings.
-    let tail = &position[n - 400..];
+    let tail = &position[position.len().saturating_sub(400)..];
     let mean = tail.iter().sum::<f64>() / tail.len() as f64;
     let crossings: Vec<usize> = (1..tail.len())
         .filter(|&k| tail[k - 1] < mean && tail[k] >= mean)
@@ -396,33 +490,18 @@ impl RelayPoint {
     }
 }
 
-/// A closed-loop step of `kp` on the machine: (overshoot fraction, residual RMS rad).
-fn check_step(
-    setup: &Setup,
-    joint: usize,
-    kp: f64,
-    hold_kp: [f64; 3],
-) -> Result<(f64, f64), ExperimentError> {
-    let (mut machine, hold) = free_machine(setup)?;
-    let target = hold[joint] + CHECK_STEP_RAD;
-    let n = 300;
-    let mut peak: f64 = 0.0;
-    let mut tail = 0.0;
-    for k in 0..n {
-        let y = machine.measured_rad();
-        let mut u = hold_others(y, hold, hold_kp, joint);
-        let e = target - y[joint];
-        u[joint] = (kp * e).clamp(-VALVE_LIMIT_MA, VALVE_LIMIT_MA);
-        peak = peak.max(y[joint] - hold[joint]);
-        if k >= n - 100 {
-            tail += e * e;
-        }
-        machine.step(u, CONTROL_PERIOD_S);
-    }
-    Ok((
-        (peak / CHECK_STEP_RAD - 1.0).max(0.0),
-        (tail / 100.0).sqrt(),
-    ))
+/// A closed-loop step on the machine: (overshoot fraction, residual RMS over its last
+/// second, rad).
+fn check_step(record: &ExperimentRecord, joint: usize) -> Result<(f64, f64), ExperimentError> {
+    let position = record.angles(joint);
+    let (&hold, _) = position
+        .split_first()
+        .ok_or(ExperimentError::NothingRecorded)?;
+    let target = hold + CHECK_STEP_RAD;
+    let peak = position.iter().fold(0.0_f64, |p, y| p.max(y - hold));
+    let tail = &position[position.len().saturating_sub(100)..];
+    let residual = tail.iter().map(|y| (target - y).powi(2)).sum::<f64>() / tail.len() as f64;
+    Ok(((peak / CHECK_STEP_RAD - 1.0).max(0.0), residual.sqrt()))
 }
 
 /// Eq (4.9)'s error poles all at −p on `model`: `τ (s + p)³`. L1 is positive only for
@@ -464,12 +543,13 @@ fn ilc_convergence(
 /// passes in soil, the disturbance estimate `d̂_j = P̂⁻¹ y_j − v_j` of passes 2 and 3,
 /// and the lowest frequency where PSD(d̂_3 − d̂_2) reaches PSD(d̂_2), Hz (the lowest
 /// over the joints).
-fn spectrum_cutoff_hz(setup: &Setup, models: &[JointModel; 3]) -> Result<f64, ExperimentError> {
-    let mut sim = Lockstep::new(setup.with_controller(ControllerKind::P, setup.seed))?;
+fn spectrum_cutoff_hz(
+    passes: &[TunePass],
+    models: &[JointModel; 3],
+) -> Result<f64, ExperimentError> {
     let mut estimates = Vec::new();
-    for _ in 0..3 {
-        sim.run_pass()?;
-        let r = sim.last_record().ok_or(ExperimentError::NothingRecorded)?;
+    for pass in passes {
+        let r = &pass.record;
         let d: Vec<Vec<f64>> = (0..3)
             .map(|j| {
                 disturbance_estimate(
@@ -506,14 +586,33 @@ fn spectrum_cutoff_hz(setup: &Setup, models: &[JointModel; 3]) -> Result<f64, Ex
 /// Runs the procedure on the simulated machine of `setup` (its soil and seed for the
 /// digging passes) and returns the figures and the profile, dated `date`.
 pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, ExperimentError> {
+    let mut rig = SimulatedRig {
+        setup: setup.clone(),
+    };
+    tune_on(&mut rig, setup, machine_name, date)
+}
+
+/// Runs the procedure on `rig`, for the cut and the controllers' defaults of `setup`
+/// (its machine and soil are the rig's business), and returns the figures and the
+/// profile of `machine_name`, dated `date`.
+pub fn tune_on(
+    rig: &mut impl TuningRig,
+    setup: &Setup,
+    machine_name: &str,
+    date: &str,
+) -> Result<Tuning, ExperimentError> {
     let thesis = MachineProfile::thesis();
     let hold_kp = Joint::ALL.map(|j| thesis.joints.get(j).gains.kp_ma_per_rad);
     // Steps 1 and 2 per joint: eq (3.1) from steps, the mode from the relay, K_p.
     let mut measured = Vec::with_capacity(3);
     for joint in Joint::ALL {
         let j = joint.index();
-        let (step, dead_time_s) = step_model(setup, j, hold_kp)?;
-        let (amplitude, omega_u) = relay(setup, j, hold_kp, RELAY_HYSTERESIS_RAD)?;
+        let (step, dead_time_s) =
+            step_model(&rig.experiment(&step_experiment(joint, hold_kp))?, j)?;
+        let (amplitude, omega_u) = relay(
+            &rig.experiment(&relay_experiment(joint, hold_kp, RELAY_HYSTERESIS_RAD))?,
+            j,
+        )?;
         let point = RelayPoint {
             hysteresis_rad: RELAY_HYSTERESIS_RAD,
             amplitude_rad: amplitude,
@@ -528,15 +627,33 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
         let kp = largest_kp(&plant);
         measured.push((step, dead_time_s, amplitude, omega_u, mode, plant, kp));
     }
+    // The passes of step 4's spectrum, dug first: all the cuts in soil come before
+    // those in the air, so that a real machine is moved clear of the ground once.
+    let spectrum_passes = rig.cut(
+        ControllerConfig {
+            kind: ControllerKind::P,
+            ..setup.controller
+        },
+        setup.q_filter,
+        3,
+        Ground::Soil,
+    )?;
     // Eq (3.1) at digging speed (section 3.1.4): a pass of the cut in free motion under
     // P at the K_p just placed — the gains the model will run with. (At Table 4.1's
     // gains the bucket's limit cycle and the boom's near-instability bias the fit: K_v
     // comes out 19–25 % low, docs/simulation.md.)
-    let mut id_setup = setup.with_controller(ControllerKind::P, setup.seed);
-    for (g, m) in id_setup.controller.gains.iter_mut().zip(&measured) {
+    let mut id_controller = ControllerConfig {
+        kind: ControllerKind::P,
+        ..setup.controller
+    };
+    for (g, m) in id_controller.gains.iter_mut().zip(&measured) {
         g.kp_ma_per_rad = m.6;
     }
-    let pass = crate::experiments::identify_joints(id_setup, false)?;
+    let free = rig
+        .cut(id_controller, setup.q_filter, 1, Ground::Clear)?
+        .pop()
+        .ok_or(ExperimentError::NothingRecorded)?;
+    let pass = crate::experiments::identify_joints_from(&free.record, &free.record)?;
     let mut profile = MachineProfile {
         machine: machine_name.to_owned(),
         date: date.to_owned(),
@@ -551,7 +668,10 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
     {
         let j = joint.index();
         let (gm, pm, crossover) = margins(&plant, kp);
-        let (overshoot, residual) = check_step(setup, j, kp, hold_kp)?;
+        let (overshoot, residual) = check_step(
+            &rig.experiment(&check_step_experiment(joint, kp, hold_kp))?,
+            j,
+        )?;
         let id = &pass[joint.name()];
         let model = JointModel::new(id.kv_deg_per_s_per_ma.to_radians(), id.tau_s)?;
         let dob_pole = mode.map_or(omega_u, |m| m.mode_rad_per_s) / DOB_MODE_FACTOR;
@@ -604,7 +724,7 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
         profile.joints.stick.model,
         profile.joints.bucket.model,
     ];
-    let spectrum_hz = spectrum_cutoff_hz(setup, &models)?;
+    let spectrum_hz = spectrum_cutoff_hz(&spectrum_passes, &models)?;
     // Lower the cut-off (in 5 % steps) until eq (2.35) holds on every joint.
     let order = 2;
     let kps: Vec<f64> = figures.iter().map(|f| f.kp_ma_per_rad).collect();
@@ -629,7 +749,7 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
     let mut checks = Vec::new();
     let mut candidate = cutoff_hz.max(record_hz);
     while candidate <= MAX_Q_FILTER_HZ && holds(candidate) {
-        let check = free_motion_check(setup, &profile, order, candidate)?;
+        let check = free_motion_check(rig, &profile, order, candidate)?;
         let converges = check.converges;
         checks.push(check);
         if converges {
@@ -681,24 +801,25 @@ pub fn tune(setup: &Setup, machine_name: &str, date: &str) -> Result<Tuning, Exp
 
 /// The ILC controllers' passes in free motion with the profile at Q-filter `cutoff_hz`.
 fn free_motion_check(
-    setup: &Setup,
+    rig: &mut impl TuningRig,
     profile: &MachineProfile,
     order: usize,
     cutoff_hz: f64,
 ) -> Result<QFilterCheck, ExperimentError> {
-    let mut curves = [ControllerKind::PIlc, ControllerKind::PDobIlc].map(|kind| {
-        let mut s = setup.with_controller(kind, setup.seed);
-        s.controller = profile.controller_config(kind);
-        s.q_filter = QFilter::Butterworth { order, cutoff_hz };
-        (s, Vec::with_capacity(FREE_MOTION_CHECK_PASSES))
-    });
-    for (s, curve) in &mut curves {
-        let mut sim = Lockstep::free_motion(s.clone())?;
-        for _ in 0..FREE_MOTION_CHECK_PASSES {
-            curve.push(sim.run_pass()?.metrics.dxy_rms_m);
-        }
-    }
-    let [(_, p_ilc), (_, p_dob_ilc)] = curves;
+    let mut curve = |kind| -> Result<Vec<f64>, ExperimentError> {
+        Ok(rig
+            .cut(
+                profile.controller_config(kind),
+                QFilter::Butterworth { order, cutoff_hz },
+                FREE_MOTION_CHECK_PASSES,
+                Ground::Clear,
+            )?
+            .iter()
+            .map(|p| p.metrics.dxy_rms_m)
+            .collect())
+    };
+    let p_ilc = curve(ControllerKind::PIlc)?;
+    let p_dob_ilc = curve(ControllerKind::PDobIlc)?;
     let check = QFilterCheck {
         cutoff_hz,
         p_ilc_free_motion_dxy_m: p_ilc,

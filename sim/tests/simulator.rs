@@ -187,6 +187,38 @@ fn tramming_keeps_the_terrain_in_place() {
     );
 }
 
+/// A machine stood on a mound (`set_stand_height_m`, the tuner's free-motion passes)
+/// swings its bucket through the air where the same machine on the ground digs: no
+/// soil force, the terrain untouched; the arm's own dynamics are the same.
+#[test]
+fn a_machine_stood_on_a_mound_moves_in_the_air() {
+    let mut touched = false;
+    for command_ma in [[-6.0, 6.0, 0.0], [6.0, -6.0, 0.0], [-6.0, -6.0, 4.0]] {
+        let mut ground = machine(4);
+        let mut mound = machine(4);
+        mound.set_stand_height_m(1.5);
+        let terrain: Vec<(f64, f64)> = mound.ground().profile().collect();
+        let mut in_air_alike = true;
+        for _ in 0..300 {
+            ground.step(command_ma, T);
+            mound.step(command_ma, T);
+            let (g, m) = (ground.truth(), mound.truth());
+            let force = |t: &excavator_sim::TruthState| t.soil_force_n[0].hypot(t.soil_force_n[1]);
+            assert_eq!(force(&m), 0.0, "the mound's bucket met soil");
+            if force(&g) > 0.0 {
+                touched = true;
+                in_air_alike = false;
+            }
+            if in_air_alike {
+                assert_eq!(g.joint_rad, m.joint_rad, "same arm, same air");
+            }
+        }
+        let after: Vec<(f64, f64)> = mound.ground().profile().collect();
+        assert_eq!(terrain, after, "the mound's bucket dug");
+    }
+    assert!(touched, "no command reached the soil from the ground");
+}
+
 /// Chapter 6's qualitative behaviour that the simulator reproduces (docs/validation.md
 /// lists what it does not): without a prediction the ILC controllers are their base
 /// controllers (pass 1, Fig 6.4), the P controller's first pass saturates the boom and

@@ -244,23 +244,29 @@ async fn kill_9_mid_pass_leaves_a_sound_database_and_a_latched_machine() {
         })
         .await;
     // What the API acknowledges as finished (the writer commits a moment after the
-    // live state moves on).
+    // live state moves on), and the pass running when the kill lands: the kill waits
+    // until the API shows both, so that it falls mid-pass (not between two passes).
     let mut finished: Vec<i64> = Vec::new();
-    for _ in 0..500 {
+    let mut running = None;
+    for _ in 0..2000 {
         let (_, before) = server.get(&token, &format!("/api/v1/cuts/{cut_id}")).await;
-        finished = before["passes"]
-            .as_array()
-            .unwrap()
+        let passes = before["passes"].as_array().unwrap();
+        finished = passes
             .iter()
             .filter(|p| p["outcome"] == "completed")
             .map(|p| p["id"].as_i64().unwrap())
             .collect();
-        if !finished.is_empty() {
+        running = passes
+            .iter()
+            .find(|p| p["outcome"].is_null())
+            .and_then(|p| p["id"].as_i64());
+        if !finished.is_empty() && running.is_some() {
             break;
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     assert!(!finished.is_empty(), "no pass acknowledged before the kill");
+    let running = running.expect("no pass running before the kill");
     server.kill9().await;
 
     let mut server = Server::start(&db, &[]).await.unwrap();
@@ -278,7 +284,7 @@ async fn kill_9_mid_pass_leaves_a_sound_database_and_a_latched_machine() {
             "an acknowledged pass is kept: {p}"
         );
     }
-    let interrupted = passes.last().unwrap();
+    let interrupted = passes.iter().find(|p| p["id"] == running).unwrap();
     assert_eq!(interrupted["outcome"], "aborted");
     assert_eq!(interrupted["abort_reason"], "restart");
     let (_, events) = server.get(&token, "/api/v1/events?kind=restart").await;

@@ -36,7 +36,7 @@ fn parse_controller(s: &str) -> Result<ControllerKind, UnknownController> {
     s.parse()
 }
 
-fn parse_speed(s: &str) -> Result<f64, String> {
+pub(super) fn parse_speed(s: &str) -> Result<f64, String> {
     let x: f64 = s
         .parse()
         .map_err(|_| format!("--sim-speed expects a number, got {s:?}"))?;

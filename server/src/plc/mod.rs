@@ -93,6 +93,8 @@ pub struct PlcControl {
     commands: FrameFaults,
     feedback: FrameFaults,
     readout: PlcReadout,
+    /// Where the simulated machine stands, m above its start (f64 bits).
+    stand_height_m_bits: AtomicU64,
 }
 
 impl Default for PlcControl {
@@ -106,6 +108,7 @@ impl Default for PlcControl {
             commands: FrameFaults::new(Direction::ControllerToPlc),
             feedback: FrameFaults::new(Direction::PlcToController),
             readout: PlcReadout::default(),
+            stand_height_m_bits: AtomicU64::new(0.0_f64.to_bits()),
         }
     }
 }
@@ -232,6 +235,21 @@ impl PlcControl {
     /// What the PLC did in its last cycle and what it received.
     pub fn readout(&self) -> PlcReading {
         self.readout.read()
+    }
+
+    /// Stands the simulated machine `height_m` above where it started from the next
+    /// cycle (the operator drove it onto a mound or to the edge of a pit; see
+    /// `Excavator::set_stand_height_m`): how `tune --sim-speed` digs its free-motion
+    /// passes in the air. Set it only while the bucket is clear of the ground.
+    pub fn set_stand_height_m(&self, height_m: f64) {
+        if height_m.is_finite() {
+            self.stand_height_m_bits
+                .store(height_m.to_bits(), Ordering::Release);
+        }
+    }
+
+    fn stand_height_m(&self) -> f64 {
+        f64::from_bits(self.stand_height_m_bits.load(Ordering::Acquire))
     }
 
     /// Presses the radio e-stop (stays pressed until released).
@@ -597,6 +615,10 @@ impl<B: CanBus> VirtualPlc<B> {
             self.timeout_cycles += 1;
         }
         let period_s = self.config.period_ns as f64 / 1e9;
+        let stand_height_m = self.control.stand_height_m();
+        if stand_height_m != self.machine.stand_height_m() {
+            self.machine.set_stand_height_m(stand_height_m);
+        }
         // The tracks: travel speed proportional to the mean track command (the
         // simulator has no track hydraulics; Table A.2's 1.8 km/h at full command).
         let track_ma = 0.5 * (self.applied.track_left_ma + self.applied.track_right_ma);

@@ -28,12 +28,13 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use control_core::ParamError;
 use control_core::controller::{
     ArmCommand, ArmController, ControllerConfig, ControllerKind, Fault, JointSample, PassPlan,
     TickStatus,
 };
+use control_core::experiment::Experiment;
 use control_core::sensors::EncoderCalibration;
+use control_core::{ParamError, VALVE_LIMIT_MA};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -531,6 +532,8 @@ pub struct ControlLoop<B: CanBus> {
     tx: TxCounters,
     pass: ArmController,
     transit: ArmController,
+    /// The identification experiment of an experiment plan, while one runs.
+    experiment: Option<Experiment>,
     state: LoopState,
     active: Option<Active>,
     encoders: Option<EncoderFeedback>,
@@ -578,6 +581,7 @@ impl<B: CanBus> ControlLoop<B> {
             tx: TxCounters::new(),
             pass,
             transit,
+            experiment: None,
             state: LoopState::Latched { fault: None },
             active: None,
             encoders: None,
@@ -689,6 +693,10 @@ impl<B: CanBus> ControlLoop<B> {
             let plan = match active.kind {
                 PlanKind::Transit => self.transit.unload(),
                 PlanKind::Pass => self.pass.unload(),
+                PlanKind::Experiment => {
+                    self.experiment = None;
+                    None
+                }
             };
             if discarded {
                 events.push(LoopEvent::PlanDiscarded { plan_id: active.id });
@@ -816,6 +824,36 @@ impl<B: CanBus> ControlLoop<B> {
         }
     }
 
+    /// One tick of an experiment plan: its command while it runs, then neutral
+    /// (`Finished`) through the plan's settle ticks; and whether it still runs.
+    fn experiment_tick(
+        experiment: &mut Option<Experiment>,
+        measured_rad: [f64; 3],
+    ) -> (ArmCommand, bool) {
+        match experiment {
+            Some(e) if !e.is_done() => {
+                let sample = e.ticks_run() as usize;
+                let reference = e.reference_rad();
+                let valve_ma = e.step(measured_rad);
+                let joints = std::array::from_fn(|i| JointSample {
+                    reference_rad: reference[i],
+                    measured_rad: measured_rad[i],
+                    demand_ma: valve_ma[i],
+                    valve_ma: valve_ma[i],
+                    saturated: valve_ma[i].abs() >= VALVE_LIMIT_MA,
+                    ..JointSample::default()
+                });
+                let command = ArmCommand {
+                    valve_ma,
+                    status: TickStatus::Running { sample },
+                    joints,
+                };
+                (command, true)
+            }
+            _ => (Self::neutral(TickStatus::Finished, measured_rad), false),
+        }
+    }
+
     fn neutral(status: TickStatus, measured_rad: [f64; 3]) -> ArmCommand {
         ArmCommand {
             valve_ma: [0.0; 3],
@@ -922,6 +960,11 @@ impl<B: CanBus> ControlLoop<B> {
                 let old = match plan.kind {
                     PlanKind::Transit => self.transit.load(plan.plan, measured),
                     PlanKind::Pass => self.pass.load(plan.plan, measured),
+                    // The experiment is the plan; its hold reference goes straight back.
+                    PlanKind::Experiment => {
+                        self.experiment = plan.experiment;
+                        Some(plan.plan)
+                    }
                 };
                 self.retire(plan.id, old);
                 self.active = Some(Active {
@@ -940,12 +983,19 @@ impl<B: CanBus> ControlLoop<B> {
             match self.active {
                 Some(mut active) => {
                     plan_id = Some(active.id);
-                    let controller = match active.kind {
-                        PlanKind::Transit => &mut self.transit,
-                        PlanKind::Pass => &mut self.pass,
+                    let (command, still_running) = match active.kind {
+                        PlanKind::Transit => {
+                            let command = self.transit.step(measured, period_s);
+                            (command, self.transit.is_running())
+                        }
+                        PlanKind::Pass => {
+                            let command = self.pass.step(measured, period_s);
+                            (command, self.pass.is_running())
+                        }
+                        PlanKind::Experiment => {
+                            Self::experiment_tick(&mut self.experiment, measured)
+                        }
                     };
-                    let command = controller.step(measured, period_s);
-                    let still_running = controller.is_running();
                     match command.status {
                         TickStatus::Faulted(fault) => {
                             self.latch(LoopFault::Controller { fault }, &mut events);

@@ -9,6 +9,7 @@
 //! it, and how many neutral ticks follow it before the next plan may start.
 
 use control_core::controller::{ControllerConfig, ControllerKind, PassPlan};
+use control_core::experiment::{Experiment, ExperimentSpec};
 use control_core::ilc::Ilc;
 use control_core::kinematics::JointAngles;
 use control_core::metrics::{PassMetrics, PassRecord, pass_metrics};
@@ -31,6 +32,9 @@ pub enum PlanKind {
     Transit,
     /// A recorded pass under the chosen controller, with its ILC prediction.
     Pass,
+    /// An identification experiment of the tuner (`control_core::experiment`): one
+    /// joint driven, the others held.
+    Experiment,
 }
 
 /// A posture of the approach.
@@ -73,6 +77,14 @@ pub enum PlanSpec {
         /// The loop tick whose measurement is the posture held.
         from_tick: u64,
     },
+    /// An identification experiment (`excavator tune --can`) about the posture
+    /// measured at `from_tick`.
+    Experiment {
+        /// What it does.
+        experiment: ExperimentSpec,
+        /// The loop tick whose measurement is the posture held.
+        from_tick: u64,
+    },
 }
 
 impl PlanSpec {
@@ -81,6 +93,7 @@ impl PlanSpec {
         match self {
             PlanSpec::Transit { .. } | PlanSpec::Tram { .. } => PlanKind::Transit,
             PlanSpec::Pass { .. } => PlanKind::Pass,
+            PlanSpec::Experiment { .. } => PlanKind::Experiment,
         }
     }
 
@@ -91,14 +104,16 @@ impl PlanSpec {
                 let (_, command_ma) = control_core::sequence::tram_ticks(dx_m);
                 [command_ma; 2]
             }
-            PlanSpec::Transit { .. } | PlanSpec::Pass { .. } => [0.0; 2],
+            PlanSpec::Transit { .. } | PlanSpec::Pass { .. } | PlanSpec::Experiment { .. } => {
+                [0.0; 2]
+            }
         }
     }
 
     /// Neutral ticks after it.
     pub const fn settle_ticks(&self) -> u32 {
         match self {
-            PlanSpec::Transit { .. } => TRANSIT_SETTLE_TICKS,
+            PlanSpec::Transit { .. } | PlanSpec::Experiment { .. } => TRANSIT_SETTLE_TICKS,
             PlanSpec::Pass { .. } => PASS_SETTLE_TICKS,
             PlanSpec::Tram { .. } => control_core::sequence::TRAM_SETTLE_TICKS,
         }
@@ -121,6 +136,9 @@ pub struct LoopPlan {
     /// The controller to run a pass with, when it differs from the loop's (the
     /// operator chose another one); validated when the plan was built.
     pub controller: Option<ControllerConfig>,
+    /// The experiment an [`PlanKind::Experiment`] plan runs (its `plan` then holds the
+    /// posture and only carries memory back).
+    pub experiment: Option<Experiment>,
 }
 
 /// A plan could not be built.
@@ -218,6 +236,32 @@ impl PlanContext {
                     self.ilc.prediction(n),
                 )?)
             }
+            PlanSpec::Experiment { experiment, .. } => {
+                let models = self.setup.controller.models;
+                let duration_s = f64::from(experiment.ticks.max(2) - 1) * CONTROL_PERIOD_S;
+                let reference = JointReference::transit(
+                    from_rad,
+                    from_rad,
+                    duration_s,
+                    &models,
+                    CONTROL_PERIOD_S,
+                )?;
+                Ok(PassPlan::without_prediction(reference))
+            }
+        }
+    }
+
+    /// The experiment of an experiment plan, about `from_rad` (the measurement of its
+    /// `from_tick`); `None` for the other plans.
+    pub fn experiment(
+        spec: &PlanSpec,
+        from_rad: JointAngles,
+    ) -> Result<Option<Experiment>, PlanError> {
+        match *spec {
+            PlanSpec::Experiment { experiment, .. } => {
+                Ok(Some(Experiment::new(experiment, from_rad)?))
+            }
+            _ => Ok(None),
         }
     }
 

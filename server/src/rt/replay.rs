@@ -237,18 +237,19 @@ pub fn replay(records: &[LogRecord], meta: &RunMeta) -> Result<ReplayReport, Rep
             match *event {
                 MetaEvent::Plan { plan_id, plan, .. } => {
                     let from = match plan {
-                        PlanSpec::Transit { from_tick, .. } | PlanSpec::Tram { from_tick, .. } => {
-                            *measured
-                                .get(usize::try_from(from_tick).unwrap_or(usize::MAX))
-                                .ok_or(ReplayError::BadFromTick {
-                                    plan_id,
-                                    from_tick,
-                                    tick,
-                                })?
-                        }
+                        PlanSpec::Transit { from_tick, .. }
+                        | PlanSpec::Tram { from_tick, .. }
+                        | PlanSpec::Experiment { from_tick, .. } => *measured
+                            .get(usize::try_from(from_tick).unwrap_or(usize::MAX))
+                            .ok_or(ReplayError::BadFromTick {
+                                plan_id,
+                                from_tick,
+                                tick,
+                            })?,
                         PlanSpec::Pass { .. } => [0.0; 3],
                     };
                     let built = context.build(&plan, from)?;
+                    let experiment = PlanContext::experiment(&plan, from)?;
                     if matches!(plan, PlanSpec::Pass { .. }) {
                         pass = Some((
                             plan_id,
@@ -263,6 +264,7 @@ pub fn replay(records: &[LogRecord], meta: &RunMeta) -> Result<ReplayReport, Rep
                             tracks_ma: plan.tracks_ma(),
                             controller: matches!(plan, PlanSpec::Pass { .. })
                                 .then(|| context.controller()),
+                            experiment,
                             plan: built,
                         })
                         .map_err(|_| ReplayError::QueueFull(tick))?;

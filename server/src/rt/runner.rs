@@ -24,8 +24,9 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use control_core::CONTROL_PERIOD_S;
+use control_core::experiment::ExperimentRecord;
 use control_core::metrics::PassRecord;
-use control_core::sequence::PassOutcome;
+use control_core::sequence::{PassOutcome, PassSetup};
 use serde::Serialize;
 use thiserror::Error;
 
@@ -472,6 +473,7 @@ impl<C: Clock> PassRunner<C> {
             return Err(RunError::QueueFull);
         }
         let plan = self.context.build(&spec, from_rad)?;
+        let experiment = PlanContext::experiment(&spec, from_rad)?;
         let len = plan.len();
         let id = self.next_plan_id;
         self.next_plan_id += 1;
@@ -482,6 +484,7 @@ impl<C: Clock> PassRunner<C> {
             plan,
             tracks_ma: spec.tracks_ma(),
             controller: matches!(spec, PlanSpec::Pass { .. }).then(|| self.context.controller()),
+            experiment,
         };
         self.ends
             .plans
@@ -688,6 +691,65 @@ impl<C: Clock> PassRunner<C> {
     /// The record of the last pass run (complete or up to its fault).
     pub fn last_record(&self) -> Option<&PassRecord> {
         self.last_record.as_ref()
+    }
+
+    /// Runs the identification experiment `spec` about the posture the machine stands
+    /// in (`excavator tune` through the loop): the angles measured and the commands
+    /// sent at each of its ticks. A latch or an abort ends it with an error; `observer`
+    /// sees every telemetry sample.
+    pub fn run_experiment(
+        &mut self,
+        spec: &control_core::experiment::ExperimentSpec,
+        mut observer: Option<Observer<'_>>,
+    ) -> Result<ExperimentRecord, RunError> {
+        let latest = match self.latest {
+            Some(t) if t.state == LoopState::Idle => t,
+            Some(t) => return Err(RunError::NotReady(t.state)),
+            None => return Err(RunError::NotReady(LoopState::Latched { fault: None })),
+        };
+        let (id, len) = self.push(
+            PlanSpec::Experiment {
+                experiment: *spec,
+                from_tick: latest.tick,
+            },
+            Self::measured(&latest),
+        )?;
+        let dropped_before = self.ends.telemetry.dropped();
+        let mut record = ExperimentRecord {
+            measured_rad: Vec::with_capacity(len),
+            command_ma: Vec::with_capacity(len),
+        };
+        self.wait_done(id, len, "the experiment", &mut observer, |t| {
+            if t.plan_id == Some(id)
+                && matches!(
+                    t.command.status,
+                    control_core::controller::TickStatus::Running { .. }
+                )
+            {
+                record.measured_rad.push(Self::measured(t));
+                record.command_ma.push(t.command.valve_ma);
+            }
+        })?
+        .map_err(|fault| RunError::Latched {
+            during: "experiment",
+            fault,
+        })?;
+        let lost = self.ends.telemetry.dropped() - dropped_before;
+        if lost > 0 || record.measured_rad.len() != spec.ticks as usize {
+            return Err(RunError::TelemetryLost(lost.max(
+                u64::from(spec.ticks).abs_diff(record.measured_rad.len() as u64),
+            )));
+        }
+        Ok(record)
+    }
+
+    /// Digs the next passes with `setup` in full (controller, Q-filter, cut), nothing
+    /// learned: the tuner's cuts, in soil and raised clear of it. A recording of a run
+    /// with more than one setup does not replay (its metadata holds one controller).
+    pub fn set_setup(&mut self, setup: PassSetup) -> Result<(), RunError> {
+        setup.controller.validate().map_err(PlanError::from)?;
+        self.context = PlanContext::new(setup)?;
+        Ok(())
     }
 
     /// Moves to `target` (a transit plan), for benchmarks and tests.

@@ -111,7 +111,7 @@ pub struct LiveFrame {
     pub time_s: f64,
     /// `latched`, `idle` or `running`.
     pub loop_state: &'static str,
-    /// The plan running: `transit`, `pass` or none.
+    /// The plan running: `transit`, `pass`, `experiment` (`excavator tune`) or none.
     pub plan: Option<&'static str>,
     /// Sample index of the pass running.
     pub sample: Option<usize>,
@@ -450,6 +450,7 @@ impl Worker {
                 LoopState::Running { kind, .. } => Some(match kind {
                     crate::rt::PlanKind::Transit => "transit",
                     crate::rt::PlanKind::Pass => "pass",
+                    crate::rt::PlanKind::Experiment => "experiment",
                 }),
                 _ => None,
             },

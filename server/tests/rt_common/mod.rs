@@ -209,6 +209,7 @@ impl Manual {
             .try_push(LoopPlan {
                 tracks_ma: [0.0; 2],
                 controller: None,
+                experiment: None,
                 id,
                 kind: spec.kind(),
                 settle_ticks: spec.settle_ticks(),
