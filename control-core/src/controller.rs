@@ -341,6 +341,42 @@ pub enum TickStatus {
     Faulted(Fault),
 }
 
+/// What every tick that commands the valves checks first (a controller's, an
+/// identification experiment's): a finite period, finite angles within
+/// `config.position_limits_rad`, and no jump of more than `config.max_step_rad` from
+/// the previous tick's `last_rad`. Allocation-free.
+pub fn check_measurement(
+    config: &ControllerConfig,
+    last_rad: Option<&[f64; 3]>,
+    measured_rad: &[f64; 3],
+    period_s: f64,
+) -> Option<Fault> {
+    if !(period_s.is_finite() && period_s > 0.0) {
+        return Some(Fault::BadPeriod { period_s });
+    }
+    for joint in Joint::ALL {
+        let j = joint.index();
+        let q = measured_rad[j];
+        if !q.is_finite() {
+            return Some(Fault::NonFiniteMeasurement { joint });
+        }
+        let [lo, hi] = config.position_limits_rad[j];
+        if q < lo || q > hi {
+            return Some(Fault::MeasurementOutOfRange {
+                joint,
+                value_rad: q,
+            });
+        }
+        if let Some(last) = last_rad {
+            let step_rad = (q - last[j]).abs();
+            if step_rad > config.max_step_rad {
+                return Some(Fault::MeasurementJump { joint, step_rad });
+            }
+        }
+    }
+    None
+}
+
 /// The output of one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmCommand {
@@ -629,30 +665,12 @@ impl ArmController {
     }
 
     fn check(&self, measured_rad: &[f64; 3], period_s: f64) -> Option<Fault> {
-        if !(period_s.is_finite() && period_s > 0.0) {
-            return Some(Fault::BadPeriod { period_s });
-        }
-        for joint in Joint::ALL {
-            let j = joint.index();
-            let q = measured_rad[j];
-            if !q.is_finite() {
-                return Some(Fault::NonFiniteMeasurement { joint });
-            }
-            let [lo, hi] = self.config.position_limits_rad[j];
-            if q < lo || q > hi {
-                return Some(Fault::MeasurementOutOfRange {
-                    joint,
-                    value_rad: q,
-                });
-            }
-            if let Some(last) = self.last_measured_rad {
-                let step_rad = (q - last[j]).abs();
-                if step_rad > self.config.max_step_rad {
-                    return Some(Fault::MeasurementJump { joint, step_rad });
-                }
-            }
-        }
-        None
+        check_measurement(
+            &self.config,
+            self.last_measured_rad.as_ref(),
+            measured_rad,
+            period_s,
+        )
     }
 
     /// The control tick: measured joint angles (rad) and the measured period since the

@@ -211,7 +211,7 @@ fn tune_through_the_loop_finds_the_machine_the_in_process_run_finds() {
         for (key, tolerance) in [
             ("kv_deg_per_s_per_ma", 0.15),
             ("step_kv_deg_per_s_per_ma", 0.25),
-            ("kp_ma_per_rad", 0.35),
+            ("kp_ma_per_rad", 0.2),
         ] {
             let (a, b) = (
                 over["joints"][joint][key].as_f64().unwrap(),
@@ -237,6 +237,35 @@ fn tune_through_the_loop_finds_the_machine_the_in_process_run_finds() {
     assert!(e.contains("--can no-such-can9"), "{e}");
     let e = stderr(&excavator(&["tune", "--can", "can0", "--sim-speed", "0"]));
     assert!(e.contains("--sim-speed") && e.contains("--can"), "{e}");
+}
+
+/// Ctrl-C while the tuner drives the machine e-stops it through the loop and ends the
+/// tuning with that reason (the valves neutral), instead of killing the process
+/// mid-move.
+#[test]
+fn ctrl_c_during_tuning_estops_the_machine() {
+    use nix::sys::signal::{Signal, kill};
+    use nix::unistd::Pid;
+    // At 2× real time the first pass in soil is still running 1.5 s in.
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_excavator"))
+        .args(["tune", "--sim-speed", "2"])
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let pid = Pid::from_raw(i32::try_from(child.id()).unwrap());
+    kill(pid, Signal::SIGINT).unwrap();
+    let started = std::time::Instant::now();
+    let out = child.wait_with_output().unwrap();
+    let e = stderr(&out);
+    assert!(!out.status.success(), "{e}");
+    // It ended on its own, with the e-stop as the reason (a killed process has no
+    // exit code and says nothing).
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(e.contains("Ctrl-C: e-stopped"), "{e}");
+    assert!(e.contains("latched") && e.contains("e-stop"), "{e}");
+    assert!(started.elapsed() < std::time::Duration::from_secs(10));
 }
 
 /// The shipped profile of the simulated PC05-7 is valid.

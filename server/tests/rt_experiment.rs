@@ -157,3 +157,134 @@ fn a_recording_of_experiments_replays_with_no_command_differing() {
     assert_eq!(report.commands_differing, 0, "{report:?}");
     assert!(report.ticks > 500);
 }
+
+/// The PLC's four frames with the encoders at `counts`.
+fn feedback(counts: [u16; 3]) -> excavator::can::PlcFeedback {
+    use excavator::can::{
+        BoomStickPressures, BucketSwingPressures, EncoderFeedback, PlcFeedback, PlcStatus,
+    };
+    PlcFeedback {
+        status: PlcStatus {
+            valves_enabled: true,
+            supply_pressure_pa: 15.0e6,
+            ..PlcStatus::default()
+        },
+        encoders: EncoderFeedback {
+            boom_count: counts[0],
+            stick_count: counts[1],
+            bucket_count: counts[2],
+            counter: 0,
+        },
+        boom_stick: BoomStickPressures {
+            boom_a_pa: 8.0e6,
+            boom_b_pa: 2.0e6,
+            stick_a_pa: 5.0e6,
+            stick_b_pa: 3.0e6,
+            counter: 0,
+        },
+        bucket_swing: BucketSwingPressures {
+            bucket_a_pa: 4.0e6,
+            bucket_b_pa: 2.5e6,
+            swing_a_pa: 0.0,
+            swing_b_pa: 0.0,
+            counter: 0,
+        },
+    }
+}
+
+/// An experiment's tick checks the encoders as a controller's does: an angle that
+/// jumps (a glitch, a slipped encoder) latches the loop in neutral instead of being
+/// answered by the relay or the holding gains.
+#[test]
+fn an_encoder_jump_during_an_experiment_latches_the_loop() {
+    use control_core::controller::Fault;
+    use excavator::can::{CanBus, MemoryBus, TxCounters, ValveCommands};
+    use excavator::rt::control_loop::LoopConfig;
+    use excavator::rt::{ControlLoop, LoopPlan, LoopState, PlanContext, PlanSpec, TickInput};
+
+    let setup = Setup::thesis(ControllerKind::P, 1);
+    let ctx = PlanContext::new(setup.pass()).unwrap();
+    let (loop_bus, mut plc_bus) = MemoryBus::pair();
+    let (ends, mut sup) = excavator::rt::channels();
+    let control = std::sync::Arc::clone(&ends.control);
+    let encoders = setup.machine.encoders();
+    let mut lp = ControlLoop::new(
+        loop_bus,
+        LoopConfig::default(),
+        setup.controller,
+        encoders,
+        ends,
+    )
+    .unwrap();
+    let hold = ctx.waypoint(Waypoint::AboveP1);
+    let counts: [u16; 3] = std::array::from_fn(|j| encoders.counts(j, hold[j]));
+    let mut tx = TxCounters::new();
+    let mut now_us = 0;
+    let mut tick = |lp: &mut ControlLoop<MemoryBus>, counts: [u16; 3]| {
+        for f in tx.plc_frames(&feedback(counts)) {
+            plc_bus.send(&f).unwrap();
+        }
+        lp.tick(TickInput {
+            now_us,
+            ..TickInput::default()
+        });
+        now_us += 10_000;
+        while plc_bus.try_recv().unwrap().is_some() {}
+        let mut last = None;
+        while let Some(t) = sup.telemetry.pop() {
+            last = Some(t);
+        }
+        last.unwrap()
+    };
+    tick(&mut lp, counts);
+    control.reset();
+    assert_eq!(tick(&mut lp, counts).state, LoopState::Idle);
+    let spec = PlanSpec::Experiment {
+        experiment: ExperimentSpec {
+            ticks: 300,
+            ..steps(Joint::Boom)
+        },
+        from_tick: 1,
+    };
+    let measured = std::array::from_fn(|j| encoders.angle_rad(j, counts[j]));
+    sup.plans
+        .try_push(LoopPlan {
+            id: 1,
+            kind: spec.kind(),
+            settle_ticks: spec.settle_ticks(),
+            plan: ctx.build(&spec, measured).unwrap(),
+            tracks_ma: [0.0; 2],
+            controller: None,
+            experiment: PlanContext::experiment(&spec, measured).unwrap(),
+        })
+        .map_err(|_| ())
+        .unwrap();
+    for _ in 0..5 {
+        let t = tick(&mut lp, counts);
+        assert!(
+            matches!(t.state, LoopState::Running { .. }),
+            "{:?}",
+            t.state
+        );
+        assert_eq!(t.valves.boom_ma, 3.0);
+    }
+    // 200 counts (0.31 rad) in one tick: more than max_step_rad.
+    let jumped = [counts[0] + 200, counts[1], counts[2]];
+    let t = tick(&mut lp, jumped);
+    assert!(
+        matches!(
+            t.state,
+            LoopState::Latched {
+                fault: Some(LoopFault::Controller {
+                    fault: Fault::MeasurementJump {
+                        joint: Joint::Boom,
+                        ..
+                    }
+                })
+            }
+        ),
+        "{:?}",
+        t.state
+    );
+    assert_eq!(t.valves, ValveCommands::NEUTRAL);
+}

@@ -27,7 +27,7 @@ pub enum ExperimentError {
     NothingRecorded,
     /// The machine behind the loop could not do it (a latch, a refused reset, a lost
     /// bus).
-    #[error("on the machine: {0}")]
+    #[error("on the machine")]
     Machine(#[source] Box<dyn std::error::Error + Send + Sync>),
 }
 

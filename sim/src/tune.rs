@@ -277,7 +277,7 @@ pub struct TunePass {
 /// ([`SimulatedRig`]) and a machine behind the realtime loop over CAN (the service's
 /// `excavator tune --can`).
 pub trait TuningRig {
-    /// Runs `spec` from rest at the start of the cut, clear of the ground.
+    /// Runs `spec` from rest at the start of the cut, in the air (clear of the ground).
     fn experiment(&mut self, spec: &ExperimentSpec) -> Result<ExperimentRecord, ExperimentError>;
     /// A fresh cut of `passes` passes under `controller` (its ILC filtered by
     /// `q_filter`, learning from pass to pass), in soil or clear of the ground.
@@ -603,6 +603,18 @@ pub fn tune_on(
 ) -> Result<Tuning, ExperimentError> {
     let thesis = MachineProfile::thesis();
     let hold_kp = Joint::ALL.map(|j| thesis.joints.get(j).gains.kp_ma_per_rad);
+    // The passes of step 4's spectrum (P at the setup's gains), dug first: every cut in
+    // soil comes before everything done in the air, so that a real machine is moved
+    // clear of the ground once.
+    let spectrum_passes = rig.cut(
+        ControllerConfig {
+            kind: ControllerKind::P,
+            ..setup.controller
+        },
+        setup.q_filter,
+        3,
+        Ground::Soil,
+    )?;
     // Steps 1 and 2 per joint: eq (3.1) from steps, the mode from the relay, K_p.
     let mut measured = Vec::with_capacity(3);
     for joint in Joint::ALL {
@@ -627,17 +639,6 @@ pub fn tune_on(
         let kp = largest_kp(&plant);
         measured.push((step, dead_time_s, amplitude, omega_u, mode, plant, kp));
     }
-    // The passes of step 4's spectrum, dug first: all the cuts in soil come before
-    // those in the air, so that a real machine is moved clear of the ground once.
-    let spectrum_passes = rig.cut(
-        ControllerConfig {
-            kind: ControllerKind::P,
-            ..setup.controller
-        },
-        setup.q_filter,
-        3,
-        Ground::Soil,
-    )?;
     // Eq (3.1) at digging speed (section 3.1.4): a pass of the cut in free motion under
     // P at the K_p just placed — the gains the model will run with. (At Table 4.1's
     // gains the bucket's limit cycle and the boom's near-instability bias the fit: K_v

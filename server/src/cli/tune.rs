@@ -4,6 +4,8 @@
 //! (`--can IFACE`); printed, and the machine profile it makes written to `--out`.
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -16,7 +18,7 @@ use excavator::clock::{Clock, RealClock, SimClock};
 use excavator::plc::{VirtualRig, virtual_setup};
 use excavator::profile::save_machine;
 use excavator::rt::plan::APPROACH_ABOVE_MIN_S;
-use excavator::rt::{PassRunner, Rig, RunError, Waypoint};
+use excavator::rt::{LoopControl, PassRunner, Rig, RunError, Waypoint};
 use excavator_sim::experiments::ExperimentError;
 use excavator_sim::lockstep::Setup;
 use excavator_sim::tune::{
@@ -70,26 +72,56 @@ struct TuneJson<'a> {
 /// path (0.8 m deep) is then in the air.
 const FREE_MOTION_STAND_M: f64 = 1.5;
 
-/// Moves the machine between the soil and a place where the cut is in the air.
-type MoveTo<'a> = Box<dyn FnMut(Ground) -> anyhow::Result<()> + 'a>;
+/// Takes the machine, its bucket raised above p1, from the site of the cut to a place
+/// where the cut's path is in the air.
+type MoveClear<'a> = Box<dyn FnMut() -> anyhow::Result<()> + 'a>;
 
 /// The tuner's machine behind the realtime loop (a real one over SocketCAN, or the
-/// simulated one behind its virtual PLC). Each experiment starts at rest above p1, in
-/// the air; before a cut on other ground than the last, the bucket is raised above p1
-/// and `move_to` takes the machine there.
+/// simulated one behind its virtual PLC). It starts at the site of the cut; the first
+/// experiment or cut in the air raises the bucket above p1 and `move_clear` takes the
+/// machine where the cut is in the air, for good (the procedure digs every pass in
+/// soil first). Each experiment starts at rest above p1.
 struct LoopRig<'a, C: Clock> {
     runner: &'a mut PassRunner<C>,
     site: PassSetup,
     ground: Ground,
-    move_to: MoveTo<'a>,
+    move_clear: MoveClear<'a>,
 }
 
 fn on_machine(err: RunError) -> ExperimentError {
     ExperimentError::Machine(Box::new(err))
 }
 
+impl<C: Clock> LoopRig<'_, C> {
+    /// Stands the machine on `ground` for what comes next.
+    fn stand_on(&mut self, ground: Ground) -> Result<(), ExperimentError> {
+        match (self.ground, ground) {
+            (now, next) if now == next => return Ok(()),
+            (Ground::Clear, Ground::Soil) => {
+                return Err(ExperimentError::Empty(
+                    "the tuner digs every pass in soil before it works in the air; it does not move the machine back",
+                ));
+            }
+            _ => {}
+        }
+        self.runner
+            .transit(Waypoint::AboveP1, APPROACH_ABOVE_MIN_S)
+            .map_err(on_machine)?;
+        (self.move_clear)().map_err(|e| ExperimentError::Machine(e.into()))?;
+        self.ground = ground;
+        // The loop ran on while the machine was moved (on a real one, minutes): plan
+        // from fresh telemetry, and reset a loop the operator latched to move it.
+        self.runner.idle(10).map_err(on_machine)?;
+        if self.runner.latest().is_none_or(|t| t.state.is_latched()) {
+            self.runner.reset().map_err(on_machine)?;
+        }
+        Ok(())
+    }
+}
+
 impl<C: Clock> TuningRig for LoopRig<'_, C> {
     fn experiment(&mut self, spec: &ExperimentSpec) -> Result<ExperimentRecord, ExperimentError> {
+        self.stand_on(Ground::Clear)?;
         self.runner
             .transit(Waypoint::AboveP1, APPROACH_ABOVE_MIN_S)
             .map_err(on_machine)?;
@@ -103,13 +135,7 @@ impl<C: Clock> TuningRig for LoopRig<'_, C> {
         passes: usize,
         ground: Ground,
     ) -> Result<Vec<TunePass>, ExperimentError> {
-        if ground != self.ground {
-            self.runner
-                .transit(Waypoint::AboveP1, APPROACH_ABOVE_MIN_S)
-                .map_err(on_machine)?;
-            (self.move_to)(ground).map_err(|e| ExperimentError::Machine(e.into()))?;
-            self.ground = ground;
-        }
+        self.stand_on(ground)?;
         let setup = PassSetup {
             controller,
             q_filter,
@@ -144,7 +170,7 @@ fn tune_over_loop<C: Clock>(
     runner: &mut PassRunner<C>,
     setup: &Setup,
     site: PassSetup,
-    move_to: MoveTo<'_>,
+    move_clear: MoveClear<'_>,
     machine_name: &str,
     date: &str,
 ) -> anyhow::Result<Tuning> {
@@ -153,7 +179,7 @@ fn tune_over_loop<C: Clock>(
         runner,
         site,
         ground: Ground::Soil,
-        move_to,
+        move_clear,
     };
     let tuning = tune_on(&mut rig, setup, machine_name, date);
     // Whatever the outcome, the machine ends with the bucket raised, clear of the cut.
@@ -163,25 +189,78 @@ fn tune_over_loop<C: Clock>(
     Ok(tuning)
 }
 
-/// Asks the operator at the terminal to move a real machine, and waits for Enter.
-fn ask_operator(ground: Ground) -> anyhow::Result<()> {
-    let what = match ground {
-        Ground::Clear => {
-            "the free-motion passes: move the machine where the cut's path is in the air (onto a mound or to the edge of a pit, a metre of air below the bucket's path)"
-        }
-        Ground::Soil => "the passes in soil: move the machine back to the site of the cut",
-    };
-    eprintln!("tune: {what}, then press Enter (Ctrl-C stops; the bucket is raised above p1)");
+/// Asks the operator at the terminal to move a real machine where the cut is in the
+/// air, and waits for Enter.
+fn ask_operator() -> anyhow::Result<()> {
+    eprintln!(
+        "tune: the passes in soil are done. Move the machine where the cut's path is in the air (onto a mound or to the edge of a pit, a metre of air below the bucket's path), then press Enter. The loop holds the valves neutral meanwhile; Ctrl-C e-stops and ends the tuning."
+    );
     let mut line = String::new();
     let read = std::io::stdin()
         .read_line(&mut line)
         .context("reading the operator's answer")?;
     if read == 0 {
         bail!(
-            "the operator must move the machine for {what}; stdin is closed, so run `excavator tune --can` at a terminal"
+            "the machine must be moved clear of the ground for the free-motion passes, and stdin is closed: run `excavator tune --can` at a terminal"
         );
     }
     Ok(())
+}
+
+/// While it lives, Ctrl-C e-stops the loop (neutral at its next tick, and the tuning
+/// ends with the latch) instead of killing the process with the valves wherever the
+/// last command left them; a second Ctrl-C ends the process at once.
+struct EStopOnCtrlC {
+    done: Arc<AtomicBool>,
+    watcher: Option<std::thread::JoinHandle<()>>,
+    ids: [signal_hook::SigId; 2],
+}
+
+impl EStopOnCtrlC {
+    fn new(control: Arc<LoopControl>) -> anyhow::Result<Self> {
+        use signal_hook::consts::SIGINT;
+        let pressed = Arc::new(AtomicBool::new(false));
+        // Registered first, so that the first Ctrl-C finds the flag clear and only sets it.
+        let second =
+            signal_hook::flag::register_conditional_shutdown(SIGINT, 130, Arc::clone(&pressed))
+                .context("installing the Ctrl-C handler")?;
+        let first = signal_hook::flag::register(SIGINT, Arc::clone(&pressed))
+            .context("installing the Ctrl-C handler")?;
+        let done = Arc::new(AtomicBool::new(false));
+        let finished = Arc::clone(&done);
+        let watcher = std::thread::Builder::new()
+            .name("tune-ctrl-c".to_owned())
+            .spawn(move || {
+                while !finished.load(Ordering::Acquire) {
+                    if pressed.load(Ordering::Acquire) {
+                        control.estop();
+                        eprintln!(
+                            "tune: Ctrl-C: e-stopped (valves neutral); Ctrl-C again ends at once"
+                        );
+                        return;
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
+            })
+            .context("starting the Ctrl-C watcher")?;
+        Ok(Self {
+            done,
+            watcher: Some(watcher),
+            ids: [first, second],
+        })
+    }
+}
+
+impl Drop for EStopOnCtrlC {
+    fn drop(&mut self) {
+        self.done.store(true, Ordering::Release);
+        if let Some(w) = self.watcher.take() {
+            let _ = w.join();
+        }
+        for id in self.ids {
+            signal_hook::low_level::unregister(id);
+        }
+    }
 }
 
 pub fn run(args: TuneArgs) -> anyhow::Result<()> {
@@ -206,6 +285,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
             config.iface = iface.clone();
             let name = format!("the excavator on SocketCAN {iface}");
             let mut rig = Rig::start(config, RealClock::new()?, bus, None)?;
+            let ctrl_c = EStopOnCtrlC::new(Arc::clone(rig.control()))?;
             let tuning = tune_over_loop(
                 rig.runner(),
                 &setup,
@@ -214,30 +294,36 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
                 &name,
                 &date,
             );
-            rig.finish()?;
-            (tuning?, iface.clone())
+            drop(ctrl_c);
+            let finished = rig.finish();
+            let tuning = tuning?;
+            finished?;
+            (tuning, iface.clone())
         }
         (None, Some(speed)) => {
             let mut rig = VirtualRig::start(config, machine, SimClock::new(speed)?)?;
             rig.set_sim_speed(Some(speed));
-            let plc = std::sync::Arc::clone(rig.plc_control());
-            let stand = Box::new(move |ground| {
-                plc.set_stand_height_m(match ground {
-                    Ground::Clear => FREE_MOTION_STAND_M,
-                    Ground::Soil => 0.0,
-                });
+            let plc = Arc::clone(rig.plc_control());
+            // The bucket is above p1 (0.25 m over the ground): raising the machine
+            // only takes it further from the soil.
+            let onto_a_mound = Box::new(move || {
+                plc.set_stand_height_m(FREE_MOTION_STAND_M);
                 Ok(())
             });
+            let ctrl_c = EStopOnCtrlC::new(Arc::clone(rig.control()))?;
             let tuning = tune_over_loop(
                 rig.runner(),
                 &setup,
                 site,
-                stand,
+                onto_a_mound,
                 "simulated Komatsu PC05-7 behind the virtual PLC (excavator-sim)",
                 &date,
             );
-            rig.finish()?;
-            (tuning?, "virtual PLC".to_owned())
+            drop(ctrl_c);
+            let finished = rig.finish();
+            let tuning = tuning?;
+            finished?;
+            (tuning, "virtual PLC".to_owned())
         }
         (None, None) => (
             tune(&setup, "simulated Komatsu PC05-7 (excavator-sim)", &date)
@@ -255,14 +341,19 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
             tuning: &tuning,
         });
     }
-    let on = if args.can.is_none() && args.sim_speed.is_none() {
-        "the simulated PC05-7".to_owned()
-    } else {
-        tuning.profile.machine.clone()
+    let on = match (&args.can, args.sim_speed) {
+        (None, None) => format!(
+            "the simulated PC05-7 ({} soil, seed {})",
+            args.soil, args.seed
+        ),
+        (None, Some(_)) => format!(
+            "{} ({} soil, seed {})",
+            tuning.profile.machine, args.soil, args.seed
+        ),
+        (Some(_), _) => tuning.profile.machine.clone(),
     };
     println!(
-        "tuned on {on} ({} soil, seed {}): gain margin {GAIN_MARGIN}, phase margin {PHASE_MARGIN_DEG}°, observer poles at mode/{DOB_MODE_FACTOR}, eq (2.35) max {ILC_CONVERGENCE_MAX}",
-        args.soil, args.seed
+        "tuned on {on}: gain margin {GAIN_MARGIN}, phase margin {PHASE_MARGIN_DEG}°, observer poles at mode/{DOB_MODE_FACTOR}, eq (2.35) max {ILC_CONVERGENCE_MAX}"
     );
     println!("  loop delay {:.3} s", tuning.delay_s);
     println!(

@@ -30,7 +30,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use control_core::controller::{
     ArmCommand, ArmController, ControllerConfig, ControllerKind, Fault, JointSample, PassPlan,
-    TickStatus,
+    TickStatus, check_measurement,
 };
 use control_core::experiment::Experiment;
 use control_core::sensors::EncoderCalibration;
@@ -532,8 +532,10 @@ pub struct ControlLoop<B: CanBus> {
     tx: TxCounters,
     pass: ArmController,
     transit: ArmController,
-    /// The identification experiment of an experiment plan, while one runs.
+    /// The identification experiment of an experiment plan, while one runs, and the
+    /// angles its last tick measured (the jump check).
     experiment: Option<Experiment>,
+    experiment_last_rad: Option<[f64; 3]>,
     state: LoopState,
     active: Option<Active>,
     encoders: Option<EncoderFeedback>,
@@ -582,6 +584,7 @@ impl<B: CanBus> ControlLoop<B> {
             pass,
             transit,
             experiment: None,
+            experiment_last_rad: None,
             state: LoopState::Latched { fault: None },
             active: None,
             encoders: None,
@@ -825,13 +828,28 @@ impl<B: CanBus> ControlLoop<B> {
     }
 
     /// One tick of an experiment plan: its command while it runs, then neutral
-    /// (`Finished`) through the plan's settle ticks; and whether it still runs.
+    /// (`Finished`) through the plan's settle ticks; and whether it still runs. The
+    /// measurement is checked as a controller's tick checks it (`check_measurement`
+    /// with the loop's limits): a bad angle faults the tick, and the loop latches.
     fn experiment_tick(
         experiment: &mut Option<Experiment>,
+        last_rad: &mut Option<[f64; 3]>,
+        limits: &ControllerConfig,
         measured_rad: [f64; 3],
+        period_s: f64,
     ) -> (ArmCommand, bool) {
         match experiment {
             Some(e) if !e.is_done() => {
+                if let Some(fault) =
+                    check_measurement(limits, last_rad.as_ref(), &measured_rad, period_s)
+                {
+                    *experiment = None;
+                    return (
+                        Self::neutral(TickStatus::Faulted(fault), measured_rad),
+                        false,
+                    );
+                }
+                *last_rad = Some(measured_rad);
                 let sample = e.ticks_run() as usize;
                 let reference = e.reference_rad();
                 let valve_ma = e.step(measured_rad);
@@ -963,6 +981,7 @@ impl<B: CanBus> ControlLoop<B> {
                     // The experiment is the plan; its hold reference goes straight back.
                     PlanKind::Experiment => {
                         self.experiment = plan.experiment;
+                        self.experiment_last_rad = None;
                         Some(plan.plan)
                     }
                 };
@@ -992,9 +1011,13 @@ impl<B: CanBus> ControlLoop<B> {
                             let command = self.pass.step(measured, period_s);
                             (command, self.pass.is_running())
                         }
-                        PlanKind::Experiment => {
-                            Self::experiment_tick(&mut self.experiment, measured)
-                        }
+                        PlanKind::Experiment => Self::experiment_tick(
+                            &mut self.experiment,
+                            &mut self.experiment_last_rad,
+                            self.transit.config(),
+                            measured,
+                            period_s,
+                        ),
                     };
                     match command.status {
                         TickStatus::Faulted(fault) => {

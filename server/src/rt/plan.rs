@@ -237,6 +237,8 @@ impl PlanContext {
                 )?)
             }
             PlanSpec::Experiment { experiment, .. } => {
+                // Before its hold reference is made `ticks` long.
+                experiment.validate()?;
                 let models = self.setup.controller.models;
                 let duration_s = f64::from(experiment.ticks.max(2) - 1) * CONTROL_PERIOD_S;
                 let reference = JointReference::transit(
