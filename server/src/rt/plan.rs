@@ -215,19 +215,9 @@ impl PlanContext {
                 Ok(PassPlan::without_prediction(reference))
             }
             PlanSpec::Tram { dx_m, .. } => {
-                let models = self.setup.controller.models;
-                // A reference of n samples runs n ticks: `ticks` of them at full track
-                // command cover the distance exactly.
+                // `ticks` of them at full track command cover the distance exactly.
                 let (ticks, _) = control_core::sequence::tram_ticks(dx_m);
-                let duration_s = f64::from(ticks.max(2) - 1) * CONTROL_PERIOD_S;
-                let reference = JointReference::transit(
-                    from_rad,
-                    from_rad,
-                    duration_s,
-                    &models,
-                    CONTROL_PERIOD_S,
-                )?;
-                Ok(PassPlan::without_prediction(reference))
+                self.hold(from_rad, ticks)
             }
             PlanSpec::Pass { .. } => {
                 let n = self.reference.len();
@@ -239,18 +229,23 @@ impl PlanContext {
             PlanSpec::Experiment { experiment, .. } => {
                 // Before its hold reference is made `ticks` long.
                 experiment.validate()?;
-                let models = self.setup.controller.models;
-                let duration_s = f64::from(experiment.ticks.max(2) - 1) * CONTROL_PERIOD_S;
-                let reference = JointReference::transit(
-                    from_rad,
-                    from_rad,
-                    duration_s,
-                    &models,
-                    CONTROL_PERIOD_S,
-                )?;
-                Ok(PassPlan::without_prediction(reference))
+                self.hold(from_rad, experiment.ticks)
             }
         }
+    }
+
+    /// A plan holding the posture `at_rad` for `ticks` ticks (a reference of n samples
+    /// runs n ticks; at least 2).
+    fn hold(&self, at_rad: JointAngles, ticks: u32) -> Result<PassPlan, PlanError> {
+        let duration_s = f64::from(ticks.max(2) - 1) * CONTROL_PERIOD_S;
+        let reference = JointReference::transit(
+            at_rad,
+            at_rad,
+            duration_s,
+            &self.setup.controller.models,
+            CONTROL_PERIOD_S,
+        )?;
+        Ok(PassPlan::without_prediction(reference))
     }
 
     /// The experiment of an experiment plan, about `from_rad` (the measurement of its
