@@ -17,7 +17,7 @@ use crate::{CONTROL_PERIOD_S, VALVE_LIMIT_MA};
 /// What a pass needs on any machine: the controller (kind, gains, observer laws), the
 /// ILC's Q-filter, the cut, and the arm's geometry the reference is planned with. No
 /// soil: a real machine does not carry a model of the ground it digs.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PassSetup {
     pub controller: ControllerConfig,
     pub q_filter: QFilter,

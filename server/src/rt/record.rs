@@ -21,6 +21,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use control_core::controller::ControllerKind;
+use control_core::sequence::PassSetup;
 use serde::{Deserialize, Serialize};
 use socketcan::CanFrame;
 use thiserror::Error;
@@ -243,6 +244,10 @@ pub struct RunMeta {
     pub format: String,
     /// The controller of the passes.
     pub controller: ControllerKind,
+    /// What the passes ran with: the controller's gains and laws, the Q-filter, the cut
+    /// and the geometry (older recordings: none, the thesis's for `controller`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pass: Option<PassSetup>,
     /// The soil seed.
     pub seed: u64,
     /// The soil preset.

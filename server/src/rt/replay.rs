@@ -201,7 +201,9 @@ pub fn replay(records: &[LogRecord], meta: &RunMeta) -> Result<ReplayReport, Rep
         return Err(ReplayError::Incomplete(meta.candump_dropped));
     }
     // The controller replays on recorded feedback: it needs the pass, never the soil.
-    let setup = PassSetup::thesis(meta.controller);
+    let setup = meta
+        .pass
+        .unwrap_or_else(|| PassSetup::thesis(meta.controller));
     let mut context = PlanContext::new(setup)?;
     let (loop_ends, mut ends) = channels();
     let control = std::sync::Arc::clone(&loop_ends.control);

@@ -190,6 +190,7 @@ impl<C: Clock + 'static> Rig<C> {
             meta = Some(RunMeta {
                 format: META_FORMAT.to_owned(),
                 controller: config.pass.controller.kind,
+                pass: Some(config.pass),
                 seed: config.origin.seed,
                 soil: config.origin.soil.clone(),
                 encoder_offset_rad: config.encoders.offset_rad,
