@@ -9,6 +9,12 @@
 //! contains only disturbance: the reference feedforward `u_ff` stays separate, which is
 //! what lets the online DOB be combined with the ILC (section 5.4.2). Under a perfect
 //! model and a repetitive disturbance this converges in one pass (Theorem 5.1).
+//!
+//! The Q-filter's passband gain is 1 in the thesis. Below 1 (`gain`, issue 12) the
+//! prediction is discounted: `u_{j+1} = g Q d̂_j`, the standard ILC trade of a residual
+//! `(1 − g) d` under a repeating disturbance for robustness to one that does not. A cut's
+//! passes meet less soil each time, so last pass's disturbance over-predicts the next;
+//! `excavator tune` fits `g` to how the disturbance changes from pass to pass.
 
 use serde::{Deserialize, Serialize};
 
@@ -22,8 +28,52 @@ use crate::joint::{JointModel, inverse_history};
 pub enum QFilter {
     /// Q = 1 (Assumption 5.1; for the theorems).
     Identity,
-    /// Zero-phase Butterworth low-pass (filtfilt), order and cut-off.
-    Butterworth { order: usize, cutoff_hz: f64 },
+    /// Zero-phase Butterworth low-pass (filtfilt), order, cut-off and passband gain
+    /// (1 in the thesis; in (0, 1]).
+    Butterworth {
+        order: usize,
+        cutoff_hz: f64,
+        #[serde(default = "unit_gain")]
+        gain: f64,
+    },
+}
+
+fn unit_gain() -> f64 {
+    1.0
+}
+
+impl QFilter {
+    /// The passband gain (1 for the identity).
+    pub fn gain(&self) -> f64 {
+        match *self {
+            QFilter::Identity => 1.0,
+            QFilter::Butterworth { gain, .. } => gain,
+        }
+    }
+
+    /// Refuses a filter the ILC cannot run: a Butterworth the filter design refuses, or
+    /// a passband gain outside (0, 1] (above 1 the prediction grows without bound under
+    /// a repeating disturbance).
+    pub fn validate(&self, period_s: f64) -> Result<(), ParamError> {
+        if let QFilter::Butterworth {
+            order,
+            cutoff_hz,
+            gain,
+        } = *self
+        {
+            Butterworth::lowpass(order, cutoff_hz, 1.0 / period_s)?;
+            positive("q_filter.gain", gain)?;
+            if gain > 1.0 {
+                return Err(ParamError::OutOfRange {
+                    name: "q_filter.gain",
+                    value: gain,
+                    min: 0.0,
+                    max: 1.0,
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for QFilter {
@@ -32,6 +82,7 @@ impl Default for QFilter {
         QFilter::Butterworth {
             order: 2,
             cutoff_hz: 3.0,
+            gain: 1.0,
         }
     }
 }
@@ -66,8 +117,17 @@ pub fn disturbance_estimate(
     }
     match *q_filter {
         QFilter::Identity => Ok(d_hat),
-        QFilter::Butterworth { order, cutoff_hz } => {
-            Butterworth::lowpass(order, cutoff_hz, 1.0 / period_s)?.filtfilt(&d_hat)
+        QFilter::Butterworth {
+            order,
+            cutoff_hz,
+            gain,
+        } => {
+            let mut q_d =
+                Butterworth::lowpass(order, cutoff_hz, 1.0 / period_s)?.filtfilt(&d_hat)?;
+            for v in &mut q_d {
+                *v *= gain;
+            }
+            Ok(q_d)
         }
     }
 }
@@ -91,9 +151,7 @@ impl Ilc {
         for m in &models {
             JointModel::new(m.kv_rad_per_s_per_ma, m.tau_s)?;
         }
-        if let QFilter::Butterworth { order, cutoff_hz } = q_filter {
-            Butterworth::lowpass(order, cutoff_hz, 1.0 / period_s)?;
-        }
+        q_filter.validate(period_s)?;
         Ok(Self {
             models,
             q_filter,

@@ -116,6 +116,14 @@ impl Joints {
 pub struct QFilterProfile {
     pub order: usize,
     pub cutoff_hz: f64,
+    /// Passband gain in (0, 1]: 1 is eq (5.1) as printed (the default when a profile
+    /// leaves it out); below 1 the ILC discounts the prediction learned on the pass before.
+    #[serde(default = "unit_gain")]
+    pub gain: f64,
+}
+
+fn unit_gain() -> f64 {
+    1.0
 }
 
 /// Limits of the output stage and of the plausibility checks.
@@ -157,7 +165,12 @@ impl MachineProfile {
     /// the thesis gives none (K_i, the robust observer's split, the limits).
     pub fn thesis() -> Self {
         let config = ControllerConfig::thesis(ControllerKind::P, DobKind::Robust);
-        let QFilter::Butterworth { order, cutoff_hz } = QFilter::default() else {
+        let QFilter::Butterworth {
+            order,
+            cutoff_hz,
+            gain,
+        } = QFilter::default()
+        else {
             unreachable!("the default Q-filter is a Butterworth")
         };
         let joint = |j: Joint| JointProfile {
@@ -173,7 +186,11 @@ impl MachineProfile {
             source: "thesis Tables 3.1, 4.1, 4.2 and section 5.4.2".to_owned(),
             dob_law: DobKind::Robust,
             delay_s: None,
-            q_filter: QFilterProfile { order, cutoff_hz },
+            q_filter: QFilterProfile {
+                order,
+                cutoff_hz,
+                gain,
+            },
             limits: Limits {
                 valve_limit_ma: config.limit_ma,
                 position_limits_rad: config.position_limits_rad,
@@ -215,6 +232,15 @@ impl MachineProfile {
                 format!(
                     "must be between 0 and the {nyquist_hz} Hz Nyquist frequency, got {}",
                     q.cutoff_hz
+                ),
+            ));
+        }
+        if !(q.gain.is_finite() && q.gain > 0.0 && q.gain <= 1.0) {
+            return Err(ProfileError::new(
+                "q_filter.gain",
+                format!(
+                    "must be in (0, 1] (1 is eq (5.1) as printed), got {}",
+                    q.gain
                 ),
             ));
         }
@@ -273,6 +299,7 @@ impl MachineProfile {
         QFilter::Butterworth {
             order: self.q_filter.order,
             cutoff_hz: self.q_filter.cutoff_hz,
+            gain: self.q_filter.gain,
         }
     }
 }

@@ -15,9 +15,18 @@ fn learn_and_run(
     d1: &dyn Fn(usize, usize) -> f64,
     d2: &dyn Fn(usize, usize) -> f64,
 ) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+    learn_and_run_with(kind, QFilter::Identity, d1, d2)
+}
+
+fn learn_and_run_with(
+    kind: ControllerKind,
+    q_filter: QFilter,
+    d1: &dyn Fn(usize, usize) -> f64,
+    d2: &dyn Fn(usize, usize) -> f64,
+) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
     let cut = cut();
     let mut ctrl = controller(kind, DobKind::Robust);
-    let mut ilc = Ilc::new(models(), QFilter::Identity, T).unwrap();
+    let mut ilc = Ilc::new(models(), q_filter, T).unwrap();
     let first = run_pass(
         &mut ctrl,
         PassPlan::without_prediction(cut.joints.clone()),
@@ -111,4 +120,70 @@ fn eq_2_40_error_follows_the_disturbance_change() {
             "joint {j}: error differs from −TΔd by {diff} (size {size})"
         );
     }
+}
+
+fn butterworth(gain: f64) -> QFilter {
+    QFilter::Butterworth {
+        order: 2,
+        cutoff_hz: 3.0,
+        gain,
+    }
+}
+
+/// The Q-filter's passband gain (issue 12) discounts the prediction by exactly that
+/// factor, and nothing else: the filtered estimate is the same.
+#[test]
+fn the_q_filter_gain_scales_the_prediction() {
+    let cut = cut();
+    let mut ctrl = controller(ControllerKind::PIlc, DobKind::Robust);
+    let first = run_pass(
+        &mut ctrl,
+        PassPlan::without_prediction(cut.joints.clone()),
+        &soil_like,
+    );
+    let predict = |gain: f64| {
+        let mut ilc = Ilc::new(models(), butterworth(gain), T).unwrap();
+        ilc.update(&first.measured_rad, &first.valve_ma).unwrap();
+        ilc.prediction(cut.len())
+    };
+    let (unit, discounted) = (predict(1.0), predict(0.6));
+    for j in 0..3 {
+        assert!(
+            rms(unit[j].iter().copied()) > 0.1,
+            "joint {j} learned nothing"
+        );
+        for (u, d) in unit[j].iter().zip(&discounted[j]) {
+            assert!((0.6 * u - d).abs() <= 1e-12 * u.abs().max(1.0), "{u} {d}");
+        }
+    }
+}
+
+/// A cut whose disturbance shrinks from pass to pass (each pass meets less soil) is dug
+/// better by an ILC whose gain is that shrinkage than by eq (5.1)'s gain of 1, which
+/// feeds forward the whole of the last pass's soil.
+#[test]
+fn a_shrinking_disturbance_is_predicted_better_with_a_matching_gain() {
+    let shrunk = |j: usize, k: usize| 0.5 * soil_like(j, k);
+    for kind in [ControllerKind::PIlc, ControllerKind::PDobIlc] {
+        let (_, unit) = learn_and_run_with(kind, butterworth(1.0), &soil_like, &shrunk);
+        let (_, matched) = learn_and_run_with(kind, butterworth(0.5), &soil_like, &shrunk);
+        for j in 0..3 {
+            let (u, m) = (joint_rms(&unit, j), joint_rms(&matched, j));
+            assert!(
+                m < 0.5 * u,
+                "{kind:?} joint {j}: matched gain {m} rad, gain 1 {u} rad"
+            );
+        }
+    }
+}
+
+/// A gain the ILC cannot run is refused, naming it: above 1 the prediction grows
+/// without bound under a repeating disturbance.
+#[test]
+fn a_q_filter_gain_outside_0_1_is_refused() {
+    for gain in [0.0, -0.5, 1.5, f64::NAN] {
+        let err = Ilc::new(models(), butterworth(gain), T).unwrap_err();
+        assert!(err.to_string().contains("q_filter.gain"), "{gain}: {err}");
+    }
+    Ilc::new(models(), butterworth(1.0), T).unwrap();
 }

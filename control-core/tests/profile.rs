@@ -46,6 +46,7 @@ fn thesis_profile_is_tables_3_1_4_1_4_2() {
     }
     assert_eq!(p.q_filter.order, 2);
     assert_eq!(p.q_filter.cutoff_hz, 3.0, "section 5.4.2's 3 Hz");
+    assert_eq!(p.q_filter.gain, 1.0, "eq (5.1) as printed");
     assert_eq!(p.dob_law, DobKind::Robust);
     assert!(p.delay_s.is_none());
 }
@@ -107,6 +108,12 @@ fn bad_profiles_are_refused_naming_the_field() {
     let mut p = MachineProfile::thesis();
     p.q_filter.cutoff_hz = 60.0;
     assert!(refused(&p).contains("q_filter.cutoff_hz"));
+
+    for gain in [0.0, 1.2, f64::NAN] {
+        let mut p = MachineProfile::thesis();
+        p.q_filter.gain = gain;
+        assert!(refused(&p).contains("q_filter.gain"), "{gain}");
+    }
 
     let mut p = MachineProfile::thesis();
     p.limits.valve_limit_ma = 20.0;

@@ -1,7 +1,8 @@
 //! Machine profiles on disk (issue 12): the TOML files of
 //! `control_core::profile::MachineProfile`, read and written at the edge so that
-//! control-core stays free of IO. `--machine FILE|thesis` on the commands and the service
-//! resolve through [`load_machine`]; [`pass_parameters`] is what a pass runs with.
+//! control-core stays free of IO. `--machine FILE|pc05-sim|thesis` on the commands and
+//! the service resolve through [`load_machine`]; [`pass_parameters`] is what a pass runs
+//! with.
 
 use std::path::{Path, PathBuf};
 
@@ -10,14 +11,32 @@ use control_core::ilc::QFilter;
 use control_core::profile::{MachineProfile, ProfileError, THESIS_PROFILE};
 use thiserror::Error;
 
-/// The profile used when no `--machine` is given.
-pub const DEFAULT_MACHINE: &str = THESIS_PROFILE;
+/// The tuned profile of the simulated PC05-7 that `deploy/machines/` ships (`excavator
+/// tune --out deploy/machines/pc05-sim.toml`), built into the binary under this name.
+pub const SIMULATED_PC05_PROFILE: &str = "pc05-sim";
+const SIMULATED_PC05_TOML: &str = include_str!("../../deploy/machines/pc05-sim.toml");
+
+/// The profile used when no `--machine` is given on the simulated machine: its own
+/// tuned profile.
+pub const DEFAULT_MACHINE: &str = SIMULATED_PC05_PROFILE;
+
+/// The profile used when no `--machine` is given: on the simulated machine its tuned
+/// profile; on a real machine (`--can`) Tables 3.1/4.1/4.2, measured on the thesis's
+/// real PC05-7 — gains tuned on a simulation are not for a real machine, which should be
+/// tuned (`excavator tune --can IFACE --out FILE`) and given its own profile.
+pub fn default_machine(real_machine: bool) -> &'static str {
+    if real_machine {
+        THESIS_PROFILE
+    } else {
+        DEFAULT_MACHINE
+    }
+}
 
 /// A profile file that cannot be used.
 #[derive(Debug, Error)]
 pub enum ProfileFileError {
     #[error(
-        "unknown machine profile {0:?}: expected \"thesis\" or the path of a TOML profile (e.g. deploy/machines/pc05-sim.toml)"
+        "unknown machine profile {0:?}: expected \"pc05-sim\", \"thesis\" or the path of a TOML profile written by excavator tune"
     )]
     NotFound(String),
     #[error("reading machine profile {path}: {source}")]
@@ -41,10 +60,15 @@ pub enum ProfileFileError {
     Serialize(#[from] toml::ser::Error),
 }
 
-/// `thesis` (Tables 3.1, 4.1, 4.2) or a TOML file, validated.
+/// `thesis` (Tables 3.1, 4.1, 4.2), `pc05-sim` (the shipped tuned profile of the
+/// simulated machine) or a TOML file, validated.
 pub fn load_machine(name: &str) -> Result<MachineProfile, ProfileFileError> {
     if name == THESIS_PROFILE {
         return Ok(MachineProfile::thesis());
+    }
+    if name == SIMULATED_PC05_PROFILE {
+        return parse_profile(SIMULATED_PC05_TOML)
+            .map_err(|e| e.in_file(Path::new(SIMULATED_PC05_PROFILE)));
     }
     let path = Path::new(name);
     if !path.is_file() {
@@ -54,16 +78,7 @@ pub fn load_machine(name: &str) -> Result<MachineProfile, ProfileFileError> {
         path: path.to_owned(),
         source,
     })?;
-    parse_profile(&text).map_err(|e| match e {
-        ParseError::Toml(source) => ProfileFileError::Parse {
-            path: path.to_owned(),
-            source,
-        },
-        ParseError::Invalid(source) => ProfileFileError::Invalid {
-            path: path.to_owned(),
-            source,
-        },
-    })
+    parse_profile(&text).map_err(|e| e.in_file(path))
 }
 
 /// Why a profile's text was refused.
@@ -73,6 +88,17 @@ pub enum ParseError {
     Toml(#[from] toml::de::Error),
     #[error(transparent)]
     Invalid(#[from] ProfileError),
+}
+
+impl ParseError {
+    /// The error of the profile read from `path`.
+    fn in_file(self, path: &Path) -> ProfileFileError {
+        let path = path.to_owned();
+        match self {
+            ParseError::Toml(source) => ProfileFileError::Parse { path, source },
+            ParseError::Invalid(source) => ProfileFileError::Invalid { path, source },
+        }
+    }
 }
 
 /// Parses and validates a profile's TOML text.

@@ -54,10 +54,28 @@ fn incomplete_or_unknown_fields_are_refused_naming_them() {
     let negative = text.replacen("kp_ma_per_rad = 631.0", "kp_ma_per_rad = -631.0", 1);
     let err = parse_profile(&negative).unwrap_err().to_string();
     assert!(err.contains("joints.stick.gains.kp_ma_per_rad"), "{err}");
+
+    let amplifying = text.replacen("gain = 1.0", "gain = 1.5", 1);
+    assert_ne!(amplifying, text);
+    let err = parse_profile(&amplifying).unwrap_err().to_string();
+    assert!(err.contains("q_filter.gain"), "{err}");
+
+    // A profile written before the Q-filter had a gain is eq (5.1) as printed.
+    let older = text.replacen("gain = 1.0\n", "", 1);
+    assert_ne!(older, text);
+    assert_eq!(parse_profile(&older).unwrap(), MachineProfile::thesis());
 }
 
+const SHIPPED: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../deploy/machines/pc05-sim.toml"
+);
+
+/// On the simulated machine the default is the shipped tuned profile, built in: the
+/// same bits as `--machine pc05-sim` and as the file in deploy/machines/. The thesis's
+/// tables are one `--machine thesis` away, and written to a file they dig the same bits.
 #[test]
-fn machine_thesis_is_the_default_bit_for_bit() {
+fn the_shipped_profile_is_the_default_bit_for_bit() {
     let base = [
         "sim",
         "--controller",
@@ -67,19 +85,17 @@ fn machine_thesis_is_the_default_bit_for_bit() {
         "--seed",
         "3",
     ];
-    let default = json(&[&base[..], &["--json"]].concat());
-    let thesis = json(&[&base[..], &["--machine", "thesis", "--json"]].concat());
-    assert_eq!(
-        without_wall_time(default),
-        without_wall_time(thesis.clone())
-    );
-    // The thesis profile written to a file and read back digs the same bits.
+    let sim = |more: &[&str]| without_wall_time(json(&[&base[..], more, &["--json"]].concat()));
+    let default = sim(&[]);
+    assert_eq!(default, sim(&["--machine", "pc05-sim"]));
+    assert_eq!(default, sim(&["--machine", SHIPPED]));
+    let thesis = sim(&["--machine", "thesis"]);
+    assert_ne!(default, thesis, "the tuned gains dig differently");
     let path = temp_file(
         "thesis.toml",
         &profile_toml(&MachineProfile::thesis()).unwrap(),
     );
-    let file = json(&[&base[..], &["--machine", path.to_str().unwrap(), "--json"]].concat());
-    assert_eq!(without_wall_time(file), without_wall_time(thesis));
+    assert_eq!(sim(&["--machine", path.to_str().unwrap()]), thesis);
 
     let run = |more: &[&str]| {
         let mut args = vec![
@@ -97,19 +113,25 @@ fn machine_thesis_is_the_default_bit_for_bit() {
         v.as_object_mut().unwrap().remove("machine");
         without_wall_time(v)
     };
-    assert_eq!(run(&[]), run(&["--machine", "thesis"]));
+    assert_eq!(run(&[]), run(&["--machine", "pc05-sim"]));
 }
 
 #[test]
-fn compare_machine_thesis_is_the_default() {
+fn compare_runs_the_shipped_profile_by_default() {
     let base = ["compare", "--seeds", "1-1", "--passes", "2", "--json"];
     let default = json(&base);
-    let thesis = json(&[&base[..], &["--machine", "thesis"]].concat());
-    assert_eq!(without_wall_time(default), without_wall_time(thesis));
+    let shipped = json(&[&base[..], &["--machine", "pc05-sim"]].concat());
+    assert_eq!(without_wall_time(default), without_wall_time(shipped));
 }
 
 #[test]
 fn bad_machine_arguments_are_clear_errors() {
+    for gain in ["0", "1.5", "nan"] {
+        let out = excavator(&["compare", "--seeds", "1-1", "--q-filter-gain", gain]);
+        assert!(!out.status.success(), "{gain}");
+        let err = stderr(&out);
+        assert!(err.contains("--q-filter-gain must be in (0, 1]"), "{err}");
+    }
     let out = excavator(&["sim", "--controller", "p", "--machine", "no-such-machine"]);
     assert!(!out.status.success());
     let err = stderr(&out);
@@ -152,6 +174,9 @@ fn tune_json_contract_and_its_profile_runs() {
     for key in ["q_filter_hz", "delay_s"] {
         assert!(v[key].as_f64().unwrap() > 0.0, "{key}");
     }
+    // Extension: the Q-filter's passband gain, in (0, 1].
+    let gain = v["q_filter_gain"].as_f64().unwrap();
+    assert!(gain > 0.0 && gain <= 1.0, "{gain}");
     for joint in ["boom", "stick", "bucket"] {
         let j = &v["joints"][joint];
         for key in [
@@ -271,50 +296,66 @@ fn ctrl_c_during_tuning_estops_the_machine() {
 /// The shipped profile of the simulated PC05-7 is valid.
 #[test]
 fn shipped_profile_loads() {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../deploy/machines/pc05-sim.toml"
+    let from_file = excavator::profile::load_machine(SHIPPED).unwrap();
+    assert_eq!(
+        excavator::profile::load_machine("pc05-sim").unwrap(),
+        from_file,
+        "the built-in profile is the shipped file"
     );
-    excavator::profile::load_machine(path).unwrap();
+    assert!(from_file.q_filter.gain < 1.0, "{:?}", from_file.q_filter);
 }
 
-/// The parts of chapter 6's ordering that hold with the tuned profile, on seeds 1–3 in
-/// clay (docs/simulation.md; they hold on seeds 1–7 and 8–14 too): the tuned observer
-/// helps (P-DOB beats P; with Table 4.2 it did not), P-DOB-ILC beats P-ILC (thesis
-/// RI 25 %), and every controller ends no worse than with the thesis's gains. The rest of
-/// the ordering (P-DOB-ILC best, P worst, RI(P-ILC, P) ≥ 30 %) does not hold on this
-/// machine, and the oracle bound says why.
+/// The parts of chapter 6's ordering that hold with the shipped profile (the default),
+/// on seeds 1–3 (docs/simulation.md; on seeds 1–7 too). In clay the tuned observer
+/// helps (P-DOB beats P; with Table 4.2 it did not), P-DOB-ILC beats P-ILC (thesis RI
+/// 25 %) and every controller ends no worse than with the thesis's gains. In marulan
+/// both ILC controllers end below every controller without one. And the Q-filter's
+/// fitted passband gain is what makes the ILC controllers end there: at the thesis's
+/// gain of 1 both end worse, and P-ILC overshoots more. The rest of the ordering
+/// (P-DOB-ILC best, P worst) does not hold on this machine, and the oracle bound says
+/// why.
 #[test]
-fn tuned_profile_orderings_that_hold_in_clay() {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../deploy/machines/pc05-sim.toml"
-    );
-    let run = |machine: &str| {
-        json(&[
-            "compare",
-            "--seeds",
-            "1-3",
-            "--passes",
-            "7",
-            "--soil",
-            "clay",
-            "--machine",
-            machine,
-            "--json",
-        ])
+fn shipped_profile_orderings_that_hold() {
+    let run = |soil: &str, more: &[&str]| {
+        json(
+            &[
+                &[
+                    "compare", "--seeds", "1-3", "--passes", "7", "--soil", soil, "--json",
+                ][..],
+                more,
+            ]
+            .concat(),
+        )
     };
-    let (tuned, thesis) = (run(path), run("thesis"));
-    let last = |v: &Value, k: &str| {
-        let xs = v["controllers"][k]["mean_dxy_rms_m_by_pass"]
-            .as_array()
-            .unwrap();
+    let last = |v: &Value, k: &str, series: &str| {
+        let xs = v["controllers"][k][series].as_array().unwrap();
         xs[xs.len() - 1].as_f64().unwrap()
     };
-    assert!(last(&tuned, "p-dob") < last(&tuned, "p"));
-    assert!(last(&thesis, "p-dob") >= last(&thesis, "p"));
-    assert!(tuned["ri"]["p-dob-ilc_vs_p-ilc"].as_f64().unwrap() > 0.0);
+    let dxy = |v: &Value, k: &str| last(v, k, "mean_dxy_rms_m_by_pass");
+
+    let (clay, clay_thesis) = (run("clay", &[]), run("clay", &["--machine", "thesis"]));
+    assert!(dxy(&clay, "p-dob") < dxy(&clay, "p"));
+    assert!(dxy(&clay_thesis, "p-dob") >= dxy(&clay_thesis, "p"));
+    assert!(clay["ri"]["p-dob-ilc_vs_p-ilc"].as_f64().unwrap() > 0.0);
     for k in ["p", "pi", "p-dob", "p-ilc", "p-dob-ilc"] {
-        assert!(last(&tuned, k) <= last(&thesis, k), "{k}");
+        assert!(dxy(&clay, k) <= dxy(&clay_thesis, k), "{k}");
+    }
+
+    let marulan = run("marulan", &[]);
+    for ilc in ["p-ilc", "p-dob-ilc"] {
+        for other in ["p", "pi", "p-dob"] {
+            assert!(dxy(&marulan, ilc) < dxy(&marulan, other), "{ilc} {other}");
+        }
+    }
+    for (soil, fitted) in [("marulan", &marulan), ("clay", &clay)] {
+        let unit = run(soil, &["--q-filter-gain", "1"]);
+        for k in ["p-ilc", "p-dob-ilc"] {
+            assert!(dxy(fitted, k) < dxy(&unit, k), "{soil} {k}");
+        }
+        assert!(
+            last(fitted, "p-ilc", "mean_overshoot_m_by_pass")
+                < last(&unit, "p-ilc", "mean_overshoot_m_by_pass"),
+            "{soil}"
+        );
     }
 }

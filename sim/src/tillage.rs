@@ -340,6 +340,7 @@ impl TillageConfig {
             Some(cutoff_hz) => QFilter::Butterworth {
                 order: 2,
                 cutoff_hz,
+                gain: 1.0,
             },
             None => QFilter::Identity,
         }

@@ -19,7 +19,10 @@
 //!    identified model with margin [`ILC_CONVERGENCE_MAX`]; at least
 //!    [`RECORD_LENGTH_FACTOR`] over the pass's length (eq 2.35 is written for long
 //!    passes), and raised until both ILC controllers, in free motion, never dig a
-//!    learned pass worse than their first (the check on the machine).
+//!    learned pass worse than their first (the check on the machine). Its passband
+//!    gain: the least-squares factor by which each soil pass's disturbance follows from
+//!    the pass before's, filtered (a cut meets less soil every pass, so the thesis's
+//!    gain of 1 over-predicts), within [[`MIN_Q_FILTER_GAIN`], 1].
 //! 5. PI: K_i with its corner a decade below the crossover; the anti-windup threshold of
 //!    eq (4.5) at the valve limit.
 //!
@@ -61,6 +64,10 @@ pub const RECORD_LENGTH_FACTOR: f64 = 10.0;
 pub const FREE_MOTION_CHECK_PASSES: usize = 7;
 /// A candidate Q-filter that fails the check is raised by this factor…
 const Q_FILTER_RAISE: f64 = 1.25;
+/// The least passband gain the tuner gives the Q-filter: below it the ILC would hardly
+/// predict at all, and a machine whose disturbance does not follow from pass to pass is
+/// better served by telling the user (the figure is printed) than by a vanishing gain.
+pub const MIN_Q_FILTER_GAIN: f64 = 0.25;
 /// … up to this cut-off, Hz.
 pub const MAX_Q_FILTER_HZ: f64 = 10.0;
 /// Relay amplitude of the mode experiment, mA, and its hysteresis, rad (two encoder
@@ -133,6 +140,11 @@ pub struct Tuning {
     pub record_length_q_filter_hz: f64,
     /// Extension: the free-motion checks, from the least admissible cut-off up.
     pub q_filter_checks: Vec<QFilterCheck>,
+    /// Extension: the Q-filter's passband gain (1 in the thesis): the least-squares
+    /// factor from each soil pass's filtered disturbance to the next pass's.
+    pub q_filter_gain: f64,
+    /// Extension: that factor before it was limited to [`MIN_Q_FILTER_GAIN`]..1.
+    pub fitted_q_filter_gain: f64,
     #[serde(skip)]
     pub profile: MachineProfile,
 }
@@ -547,22 +559,7 @@ fn spectrum_cutoff_hz(
     passes: &[TunePass],
     models: &[JointModel; 3],
 ) -> Result<f64, ExperimentError> {
-    let mut estimates = Vec::new();
-    for pass in passes {
-        let r = &pass.record;
-        let d: Vec<Vec<f64>> = (0..3)
-            .map(|j| {
-                disturbance_estimate(
-                    &models[j],
-                    &r.measured_rad[j],
-                    &r.valve_ma[j],
-                    CONTROL_PERIOD_S,
-                    &QFilter::Identity,
-                )
-            })
-            .collect::<Result<_, _>>()?;
-        estimates.push(d);
-    }
+    let estimates = estimates(passes, models, &QFilter::Identity)?;
     let fs = 1.0 / CONTROL_PERIOD_S;
     let mut cutoff = f64::INFINITY;
     for j in 0..3 {
@@ -581,6 +578,71 @@ fn spectrum_cutoff_hz(
         cutoff = cutoff.min(f);
     }
     Ok(cutoff)
+}
+
+/// The disturbance estimates `d̂_j = P̂⁻¹ y_j − v_j` of `passes` (rows: passes; columns:
+/// joints), through `q_filter`.
+fn estimates(
+    passes: &[TunePass],
+    models: &[JointModel; 3],
+    q_filter: &QFilter,
+) -> Result<Vec<Vec<Vec<f64>>>, ExperimentError> {
+    passes
+        .iter()
+        .map(|pass| {
+            let r = &pass.record;
+            (0..3)
+                .map(|j| {
+                    Ok(disturbance_estimate(
+                        &models[j],
+                        &r.measured_rad[j],
+                        &r.valve_ma[j],
+                        CONTROL_PERIOD_S,
+                        q_filter,
+                    )?)
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The Q-filter's passband gain from the soil passes: the `g` that best predicts each
+/// pass's disturbance from the last one's through the filter, `min_g Σ ‖d̂_{k+1} −
+/// g Q d̂_k‖²` over consecutive passes and the joints (in mA, the joints' common unit).
+/// Under a disturbance that repeats it is 1, eq (5.1) as printed; where every pass
+/// meets a fraction of the last one's soil, it is that fraction.
+fn prediction_gain(
+    passes: &[TunePass],
+    models: &[JointModel; 3],
+    order: usize,
+    cutoff_hz: f64,
+) -> Result<f64, ExperimentError> {
+    let raw = estimates(passes, models, &QFilter::Identity)?;
+    let filtered = estimates(
+        passes,
+        models,
+        &QFilter::Butterworth {
+            order,
+            cutoff_hz,
+            gain: 1.0,
+        },
+    )?;
+    let (mut cross, mut power) = (0.0, 0.0);
+    for k in 1..passes.len() {
+        for j in 0..3 {
+            for (next, predicted) in raw[k][j].iter().zip(&filtered[k - 1][j]) {
+                cross += next * predicted;
+                power += predicted * predicted;
+            }
+        }
+    }
+    if power > 0.0 && cross.is_finite() {
+        Ok(cross / power)
+    } else {
+        Err(ExperimentError::Empty(
+            "the soil passes show no disturbance to fit the Q-filter's gain to",
+        ))
+    }
 }
 
 /// Runs the procedure on the simulated machine of `setup` (its soil and seed for the
@@ -771,10 +833,17 @@ pub fn tune_on(
         .ok_or(ExperimentError::Empty(
             "no Q-filter cut-off above the record-length bound satisfies eq (2.35): the ILC cannot be tuned on this machine",
         ))?;
+    let fitted_gain = prediction_gain(&spectrum_passes, &models, order, cutoff_hz)?;
+    let gain = fitted_gain.clamp(MIN_Q_FILTER_GAIN, 1.0);
+    // Eq (2.35) with the gain: |g Q (1 − Δ) S| scales with it.
     for (f, c) in figures.iter_mut().zip(worst(cutoff_hz)) {
-        f.ilc_convergence_max = c;
+        f.ilc_convergence_max = gain * c;
     }
-    profile.q_filter = QFilterProfile { order, cutoff_hz };
+    profile.q_filter = QFilterProfile {
+        order,
+        cutoff_hz,
+        gain,
+    };
     profile
         .validate()
         .map_err(|_| ExperimentError::Empty("the tuned profile is invalid"))?;
@@ -796,6 +865,8 @@ pub fn tune_on(
         eq_2_35_q_filter_hz: eq_2_35_hz,
         record_length_q_filter_hz: record_hz,
         q_filter_checks: checks,
+        q_filter_gain: gain,
+        fitted_q_filter_gain: fitted_gain,
         profile,
     })
 }
@@ -811,7 +882,11 @@ fn free_motion_check(
         Ok(rig
             .cut(
                 profile.controller_config(kind),
-                QFilter::Butterworth { order, cutoff_hz },
+                QFilter::Butterworth {
+                    order,
+                    cutoff_hz,
+                    gain: 1.0,
+                },
                 FREE_MOTION_CHECK_PASSES,
                 Ground::Clear,
             )?

@@ -11,7 +11,7 @@ use control_core::sensors::ENCODER_RESOLUTION_RAD;
 use excavator_sim::lockstep::{Setup, step_identification};
 use excavator_sim::tune::{
     DOB_MODE_FACTOR, FREE_MOTION_CHECK_PASSES, GAIN_MARGIN, ILC_CONVERGENCE_MAX, JointTuning,
-    MAX_Q_FILTER_HZ, PHASE_MARGIN_DEG, Tuning, tune,
+    MAX_Q_FILTER_HZ, MIN_Q_FILTER_GAIN, PHASE_MARGIN_DEG, Tuning, tune,
 };
 
 fn tuned() -> (Setup, Tuning) {
@@ -143,6 +143,15 @@ fn q_filter_satisfies_eq_2_35_and_the_profile_is_valid() {
     }
     t.profile.validate().unwrap();
     assert_eq!(t.profile.q_filter.cutoff_hz, t.q_filter_hz);
+    // The gain: each marulan pass meets less soil than the last, so the fit is below 1
+    // (eq 5.1's gain of 1 over-predicts), and it is what the profile carries.
+    assert!(
+        t.fitted_q_filter_gain > MIN_Q_FILTER_GAIN && t.fitted_q_filter_gain < 0.9,
+        "{}",
+        t.fitted_q_filter_gain
+    );
+    assert_eq!(t.q_filter_gain, t.fitted_q_filter_gain);
+    assert_eq!(t.profile.q_filter.gain, t.q_filter_gain);
     assert_eq!(t.profile.delay_s, Some(t.delay_s));
     assert_eq!(
         t.profile.joints.boom.gains.kp_ma_per_rad,

@@ -775,8 +775,23 @@ async fn the_service_runs_the_machine_profile_it_was_given_and_stores_it_with_ev
         .unwrap();
     let tuned = tuned.to_str().unwrap();
 
-    // The default: the thesis's tables.
-    let server = Server::start(&dir.join("thesis.db"), &[]).await.unwrap();
+    // The default on the simulated machine: its tuned profile, built in.
+    let server = Server::start(&dir.join("tuned.db"), &[]).await.unwrap();
+    let built_in = server.status().await["machine"]["profile"].clone();
+    assert_eq!(built_in["name"], "pc05-sim", "{built_in}");
+    assert!(
+        built_in["machine"].as_str().unwrap().contains("PC05-7"),
+        "{built_in}"
+    );
+    let pass = one_stored_pass(&server).await;
+    assert_eq!(pass["machine_profile"], "pc05-sim", "{pass}");
+    drop(server);
+
+    // The thesis's tables: shown, stored, and what the controller ran with (the same
+    // pass on the same soil digs differently).
+    let server = Server::start(&dir.join("thesis.db"), &["--machine", "thesis"])
+        .await
+        .unwrap();
     let profile = server.status().await["machine"]["profile"].clone();
     assert_eq!(profile["name"], "thesis", "{profile}");
     assert!(
@@ -785,21 +800,6 @@ async fn the_service_runs_the_machine_profile_it_was_given_and_stores_it_with_ev
     );
     let thesis = one_stored_pass(&server).await;
     assert_eq!(thesis["machine_profile"], "thesis", "{thesis}");
-    drop(server);
-
-    // The tuned profile: shown, stored, and what the controller ran with (the same
-    // pass on the same soil digs differently).
-    let server = Server::start(&dir.join("tuned.db"), &["--machine", tuned])
-        .await
-        .unwrap();
-    let profile = server.status().await["machine"]["profile"].clone();
-    assert_eq!(profile["name"], tuned, "{profile}");
-    assert!(
-        profile["machine"].as_str().unwrap().contains("PC05-7"),
-        "{profile}"
-    );
-    let pass = one_stored_pass(&server).await;
-    assert_eq!(pass["machine_profile"], tuned, "{pass}");
     let (t, p) = (
         thesis["dxy_rms_m"].as_f64().unwrap(),
         pass["dxy_rms_m"].as_f64().unwrap(),
@@ -808,6 +808,19 @@ async fn the_service_runs_the_machine_profile_it_was_given_and_stores_it_with_ev
         (t - p).abs() > 1e-4,
         "the tuned gains changed nothing: d_xy {t} and {p}"
     );
+    drop(server);
+
+    // The shipped file is the built-in profile.
+    let server = Server::start(&dir.join("file.db"), &["--machine", tuned])
+        .await
+        .unwrap();
+    let profile = server.status().await["machine"]["profile"].clone();
+    assert_eq!(profile["name"], tuned, "{profile}");
+    for field in ["machine", "date", "source"] {
+        assert_eq!(profile[field], built_in[field], "{field}: {profile}");
+    }
+    let from_file = one_stored_pass(&server).await;
+    assert_eq!(from_file["machine_profile"], tuned, "{from_file}");
     drop(server);
 
     // An incomplete profile is refused at start, naming what is missing; so is an

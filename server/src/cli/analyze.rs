@@ -9,6 +9,7 @@ use control_core::Joint;
 use control_core::analysis::{self, NoisyChannelParams};
 
 use super::sim::MachineArg;
+use excavator::profile::DEFAULT_MACHINE;
 
 #[derive(Debug, Args)]
 pub struct AnalyzeArgs {
@@ -58,7 +59,7 @@ pub fn run(args: AnalyzeArgs) -> anyhow::Result<()> {
             machine,
         } => {
             // The profile's linear observer (eq 4.9) on its model; `thesis`: Table 4.2.
-            let profile = machine.load()?;
+            let profile = machine.load(DEFAULT_MACHINE)?;
             let mut reports = BTreeMap::new();
             for joint in Joint::ALL {
                 let p = profile.joints.get(joint);

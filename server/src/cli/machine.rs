@@ -17,6 +17,7 @@ use excavator::clock::{Clock, RealClock, SimClock};
 use excavator::plc::PlcSummary;
 use excavator::plc::bench::{LoopBenchReport, bench_loop};
 use excavator::plc::{VirtualRig, virtual_setup};
+use excavator::profile::default_machine;
 use excavator::recording::tool::ToolRecording;
 use excavator::rt::replay::replay_file;
 use excavator::rt::sched::RtPolicy;
@@ -141,7 +142,8 @@ pub fn run_pass(args: RunPassArgs) -> anyhow::Result<()> {
         super::check_output_path(path)?;
     }
     let mut setup = Setup::thesis(args.controller, args.seed);
-    args.machine.apply(&mut setup)?;
+    args.machine
+        .apply(&mut setup, default_machine(args.can.is_some()))?;
     let mut recording = match &args.rerun_save {
         Some(path) => Some(ToolRecording::create(path, setup.machine.geometry)?),
         None => None,

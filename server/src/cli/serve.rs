@@ -70,10 +70,11 @@ pub struct ServeArgs {
     /// No operator heartbeat for this long stops an auto cut or trench, s (default 3).
     #[arg(long, value_name = "SECONDS")]
     presence_timeout_s: Option<f64>,
-    /// Machine profile the controllers run with: "thesis" (Tables 3.1, 4.1, 4.2, the
-    /// default) or a TOML file written by `excavator tune`; shown in the status and
-    /// stored with every pass.
-    #[arg(long = "machine", value_name = "FILE|thesis")]
+    /// Machine profile the controllers run with: "pc05-sim" (the tuned simulated
+    /// PC05-7, the default on the simulated machine), "thesis" (Tables 3.1, 4.1, 4.2, the
+    /// default with --can) or a TOML file written by `excavator tune`; shown in the
+    /// status and stored with every pass.
+    #[arg(long = "machine", value_name = "FILE|pc05-sim|thesis")]
     machine: Option<String>,
     /// Live-stream clients at most at once (default 256); one more is refused with 503.
     #[arg(long, value_name = "N")]
@@ -110,7 +111,7 @@ struct ConfigFile {
     presence: Option<bool>,
     presence_timeout_s: Option<f64>,
     max_stream_clients: Option<usize>,
-    /// The machine profile: "thesis" or a TOML file.
+    /// The machine profile: "pc05-sim", "thesis" or a TOML file.
     machine: Option<String>,
     #[serde(default)]
     defaults: DefaultsFile,
@@ -259,7 +260,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         .machine
         .clone()
         .or(file.machine.clone())
-        .unwrap_or_else(|| excavator::profile::DEFAULT_MACHINE.to_owned());
+        .unwrap_or_else(|| excavator::profile::default_machine(can.is_some()).to_owned());
     let profile = excavator::profile::load_machine(&profile_name)?;
     let metrics = excavator::telemetry::install().context("installing the metrics recorder")?;
 

@@ -41,6 +41,10 @@ pub struct SoilArgs {
     /// machine profile's.
     #[arg(long)]
     q_filter_hz: Option<f64>,
+    /// Passband gain of the Q-filter in (0, 1] (1: eq (5.1) as printed; below 1 the ILC
+    /// discounts what it learned on the pass before); overrides the machine profile's.
+    #[arg(long)]
+    q_filter_gain: Option<f64>,
     /// Integration sub-steps of the simulated machine per 10 ms control period
     /// (default 10, a 1 ms step); for the step-size study of docs/simulation.md.
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=1000))]
@@ -54,24 +58,34 @@ pub struct SoilArgs {
     machine: MachineArg,
 }
 
-/// `--machine FILE|thesis`: the machine profile the controllers run with (issue 12).
+/// `--machine FILE|pc05-sim|thesis`: the machine profile the controllers run with
+/// (issue 12).
 #[derive(Debug, Clone, Args)]
 pub struct MachineArg {
-    /// Machine profile: "thesis" (Tables 3.1, 4.1, 4.2 as printed) or a TOML file
-    /// written by `excavator tune` (e.g. deploy/machines/pc05-sim.toml).
-    #[arg(long = "machine", default_value = DEFAULT_MACHINE)]
-    pub name: String,
+    /// Machine profile: "pc05-sim" (the tuned profile of the simulated PC05-7,
+    /// deploy/machines/pc05-sim.toml; the default on the simulated machine), "thesis"
+    /// (Tables 3.1, 4.1, 4.2 as printed; the default with --can, and of `validate`,
+    /// which holds the simulator against the thesis's figures) or a TOML file written by
+    /// `excavator tune`.
+    #[arg(long = "machine", value_name = "FILE|pc05-sim|thesis")]
+    pub name: Option<String>,
 }
 
 impl MachineArg {
-    /// The profile, validated; a bad or incomplete one is an error naming the field.
-    pub fn load(&self) -> anyhow::Result<MachineProfile> {
-        Ok(load_machine(&self.name)?)
+    /// The profile's name: the one given, or `default`.
+    pub fn name<'a>(&'a self, default: &'a str) -> &'a str {
+        self.name.as_deref().unwrap_or(default)
+    }
+
+    /// The profile (the one given, or `default`), validated; a bad or incomplete one is
+    /// an error naming the field.
+    pub fn load(&self, default: &str) -> anyhow::Result<MachineProfile> {
+        Ok(load_machine(self.name(default))?)
     }
 
     /// `setup` with this profile's controller parameters and Q-filter.
-    pub fn apply(&self, setup: &mut Setup) -> anyhow::Result<()> {
-        let profile = self.load()?;
+    pub fn apply(&self, setup: &mut Setup, default: &str) -> anyhow::Result<()> {
+        let profile = self.load(default)?;
         setup.controller = profile.controller_config(setup.controller.kind);
         setup.q_filter = profile.q_filter();
         Ok(())
@@ -86,8 +100,18 @@ impl SoilArgs {
 
     /// Builds the setup of `controller` on `seed`; every bad value is a clear error.
     pub fn setup(&self, controller: ControllerKind, seed: u64) -> anyhow::Result<Setup> {
+        self.setup_for(controller, seed, DEFAULT_MACHINE)
+    }
+
+    /// [`SoilArgs::setup`] with `default_profile` when no `--machine` is given.
+    pub fn setup_for(
+        &self,
+        controller: ControllerKind,
+        seed: u64,
+        default_profile: &str,
+    ) -> anyhow::Result<Setup> {
         let mut setup = Setup::thesis(controller, seed);
-        self.machine.apply(&mut setup)?;
+        self.machine.apply(&mut setup, default_profile)?;
         setup.soil = load_soil(&self.soil)?;
         if let Some(d) = self.cut_depth_m {
             if !(d.is_finite() && d > 0.0) {
@@ -108,7 +132,16 @@ impl SoilArgs {
             setup.q_filter = control_core::ilc::QFilter::Butterworth {
                 order: 2,
                 cutoff_hz: fc,
+                gain: setup.q_filter.gain(),
             };
+        }
+        if let Some(g) = self.q_filter_gain {
+            if !(g.is_finite() && g > 0.0 && g <= 1.0) {
+                bail!("--q-filter-gain must be in (0, 1] (1 is eq (5.1) as printed), got {g}");
+            }
+            if let control_core::ilc::QFilter::Butterworth { gain, .. } = &mut setup.q_filter {
+                *gain = g;
+            }
         }
         if let Some(n) = self.substeps {
             setup.machine.substeps = usize::from(n);

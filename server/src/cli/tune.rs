@@ -22,8 +22,8 @@ use excavator::rt::{LoopControl, PassRunner, Rig, RunError, Waypoint};
 use excavator_sim::experiments::ExperimentError;
 use excavator_sim::lockstep::Setup;
 use excavator_sim::tune::{
-    DOB_MODE_FACTOR, GAIN_MARGIN, Ground, ILC_CONVERGENCE_MAX, JointTuning, PHASE_MARGIN_DEG,
-    TunePass, Tuning, TuningRig, tune, tune_on,
+    DOB_MODE_FACTOR, GAIN_MARGIN, Ground, ILC_CONVERGENCE_MAX, JointTuning, MIN_Q_FILTER_GAIN,
+    PHASE_MARGIN_DEG, TunePass, Tuning, TuningRig, tune, tune_on,
 };
 use serde::Serialize;
 
@@ -383,6 +383,10 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
             }
         );
     }
+    println!(
+        "  Q-filter gain {:.2} (each soil pass's disturbance is {:.2} of the last one's, filtered, least squares; limited to [{MIN_Q_FILTER_GAIN}, 1])",
+        tuning.q_filter_gain, tuning.fitted_q_filter_gain
+    );
     let joints: [(&str, &JointTuning); 3] = [
         ("boom", &tuning.joints.boom),
         ("stick", &tuning.joints.stick),
