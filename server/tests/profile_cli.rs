@@ -250,6 +250,14 @@ fn tune_through_the_loop_finds_the_machine_the_in_process_run_finds() {
     }
     let checks = over["q_filter_checks"].as_array().unwrap();
     assert!(!checks.is_empty());
+    // The soil passes are the same passes, so the fitted Q-filter gain is too, nearly.
+    let gain = |v: &Value| v["q_filter_gain"].as_f64().unwrap();
+    assert!(
+        (gain(&over) / gain(&direct) - 1.0).abs() < 0.1,
+        "Q-filter gain {} through the loop, {} in process",
+        gain(&over),
+        gain(&direct)
+    );
     let profile = excavator::profile::load_machine(out.to_str().unwrap()).unwrap();
     assert!(
         profile.machine.contains("virtual PLC"),

@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 
 use control_core::controller::ControllerKind;
 use control_core::filter::Butterworth;
+use control_core::ilc::QFilter;
 use control_core::joint::{Joint, derivative, identify, rad_to_deg};
 use control_core::metrics::{PassRecord, relative_improvement};
 use control_core::{CONTROL_PERIOD_S, JointModel, ParamError};
@@ -160,12 +161,20 @@ fn capacity_by_pass<R>(
 
 /// The oracle bounds over `seeds` of `base` (its soil, cut, filter and gains), `passes`
 /// passes each: the plant oracle, and P-ILC with [`ORACLE_ATTEMPTS`] attempts per pass.
+/// The learned oracle learns at the Q-filter's gain of 1 whatever the profile's: it
+/// digs each pass again from the same state, so the disturbance repeats and eq (5.1)
+/// as printed is the law that learns it (a gain below 1 is for passes that do not).
 pub fn oracle(base: &Setup, seeds: &[u64], passes: usize) -> Result<OracleJson, ExperimentError> {
     if passes == 0 || seeds.is_empty() {
         return Err(ExperimentError::Empty(
             "the oracle needs at least one seed and one pass",
         ));
     }
+    let mut base = base.clone();
+    if let QFilter::Butterworth { gain, .. } = &mut base.q_filter {
+        *gain = 1.0;
+    }
+    let base = &base;
     let jobs: Vec<(bool, u64)> = [true, false]
         .iter()
         .flat_map(|&plant| seeds.iter().map(move |&s| (plant, s)))

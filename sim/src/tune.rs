@@ -145,6 +145,8 @@ pub struct Tuning {
     pub q_filter_gain: f64,
     /// Extension: that factor before it was limited to [`MIN_Q_FILTER_GAIN`]..1.
     pub fitted_q_filter_gain: f64,
+    /// Extension: the free-motion check of the shipped Q-filter (cut-off and gain).
+    pub q_filter_gain_check: QFilterCheck,
     #[serde(skip)]
     pub profile: MachineProfile,
 }
@@ -153,6 +155,8 @@ pub struct Tuning {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct QFilterCheck {
     pub cutoff_hz: f64,
+    /// The passband gain it ran with (1 while the cut-off is chosen).
+    pub gain: f64,
     /// d_xy RMS of each pass of the cut in free motion, m.
     pub p_ilc_free_motion_dxy_m: Vec<f64>,
     pub p_dob_ilc_free_motion_dxy_m: Vec<f64>,
@@ -812,7 +816,7 @@ pub fn tune_on(
     let mut checks = Vec::new();
     let mut candidate = cutoff_hz.max(record_hz);
     while candidate <= MAX_Q_FILTER_HZ && holds(candidate) {
-        let check = free_motion_check(rig, &profile, order, candidate)?;
+        let check = free_motion_check(rig, &profile, order, candidate, 1.0)?;
         let converges = check.converges;
         checks.push(check);
         if converges {
@@ -835,15 +839,19 @@ pub fn tune_on(
         ))?;
     let fitted_gain = prediction_gain(&spectrum_passes, &models, order, cutoff_hz)?;
     let gain = fitted_gain.clamp(MIN_Q_FILTER_GAIN, 1.0);
-    // Eq (2.35) with the gain: |g Q (1 − Δ) S| scales with it.
+    // Eq (2.35) at the filter's shape (gain 1, the stricter case: |g Q (1 − Δ) S|
+    // only shrinks with g).
     for (f, c) in figures.iter_mut().zip(worst(cutoff_hz)) {
-        f.ilc_convergence_max = gain * c;
+        f.ilc_convergence_max = c;
     }
     profile.q_filter = QFilterProfile {
         order,
         cutoff_hz,
         gain,
     };
+    // What ships, checked on the machine as the cut-off was: in free motion, at the
+    // chosen cut-off and the fitted gain.
+    let shipped_check = free_motion_check(rig, &profile, order, cutoff_hz, gain)?;
     profile
         .validate()
         .map_err(|_| ExperimentError::Empty("the tuned profile is invalid"))?;
@@ -867,16 +875,19 @@ pub fn tune_on(
         q_filter_checks: checks,
         q_filter_gain: gain,
         fitted_q_filter_gain: fitted_gain,
+        q_filter_gain_check: shipped_check,
         profile,
     })
 }
 
-/// The ILC controllers' passes in free motion with the profile at Q-filter `cutoff_hz`.
+/// The ILC controllers' passes in free motion with the profile at Q-filter `cutoff_hz`
+/// and passband `gain`.
 fn free_motion_check(
     rig: &mut impl TuningRig,
     profile: &MachineProfile,
     order: usize,
     cutoff_hz: f64,
+    gain: f64,
 ) -> Result<QFilterCheck, ExperimentError> {
     let mut curve = |kind| -> Result<Vec<f64>, ExperimentError> {
         Ok(rig
@@ -885,7 +896,7 @@ fn free_motion_check(
                 QFilter::Butterworth {
                     order,
                     cutoff_hz,
-                    gain: 1.0,
+                    gain,
                 },
                 FREE_MOTION_CHECK_PASSES,
                 Ground::Clear,
@@ -898,6 +909,7 @@ fn free_motion_check(
     let p_dob_ilc = curve(ControllerKind::PDobIlc)?;
     let check = QFilterCheck {
         cutoff_hz,
+        gain,
         p_ilc_free_motion_dxy_m: p_ilc,
         p_dob_ilc_free_motion_dxy_m: p_dob_ilc,
         converges: false,

@@ -152,6 +152,22 @@ fn q_filter_satisfies_eq_2_35_and_the_profile_is_valid() {
     );
     assert_eq!(t.q_filter_gain, t.fitted_q_filter_gain);
     assert_eq!(t.profile.q_filter.gain, t.q_filter_gain);
+    // And what ships is checked on the machine too: in free motion, where the
+    // disturbance repeats, no learned pass at the fitted gain is worse than the first,
+    // and the last is well below it.
+    let shipped = &t.q_filter_gain_check;
+    assert_eq!(
+        (shipped.cutoff_hz, shipped.gain),
+        (t.q_filter_hz, t.q_filter_gain)
+    );
+    assert!(shipped.converges, "{shipped:?}");
+    for curve in [
+        &shipped.p_ilc_free_motion_dxy_m,
+        &shipped.p_dob_ilc_free_motion_dxy_m,
+    ] {
+        assert_eq!(curve.len(), FREE_MOTION_CHECK_PASSES);
+        assert!(curve[curve.len() - 1] < 0.6 * curve[0], "{curve:?}");
+    }
     assert_eq!(t.profile.delay_s, Some(t.delay_s));
     assert_eq!(
         t.profile.joints.boom.gains.kp_ma_per_rad,

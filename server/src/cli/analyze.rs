@@ -9,7 +9,7 @@ use control_core::Joint;
 use control_core::analysis::{self, NoisyChannelParams};
 
 use super::sim::MachineArg;
-use excavator::profile::DEFAULT_MACHINE;
+use control_core::profile::THESIS_PROFILE;
 
 #[derive(Debug, Args)]
 pub struct AnalyzeArgs {
@@ -59,7 +59,7 @@ pub fn run(args: AnalyzeArgs) -> anyhow::Result<()> {
             machine,
         } => {
             // The profile's linear observer (eq 4.9) on its model; `thesis`: Table 4.2.
-            let profile = machine.load(DEFAULT_MACHINE)?;
+            let profile = machine.load(THESIS_PROFILE)?;
             let mut reports = BTreeMap::new();
             for joint in Joint::ALL {
                 let p = profile.joints.get(joint);

@@ -65,7 +65,7 @@ pub struct MachineArg {
     /// Machine profile: "pc05-sim" (the tuned profile of the simulated PC05-7,
     /// deploy/machines/pc05-sim.toml; the default on the simulated machine), "thesis"
     /// (Tables 3.1, 4.1, 4.2 as printed; the default with --can, and of `validate`,
-    /// which holds the simulator against the thesis's figures) or a TOML file written by
+    /// which holds the simulator against the thesis's figures, and `analyze dob`) or a TOML file written by
     /// `excavator tune`.
     #[arg(long = "machine", value_name = "FILE|pc05-sim|thesis")]
     pub name: Option<String>,

@@ -23,7 +23,7 @@ use excavator_sim::experiments::ExperimentError;
 use excavator_sim::lockstep::Setup;
 use excavator_sim::tune::{
     DOB_MODE_FACTOR, GAIN_MARGIN, Ground, ILC_CONVERGENCE_MAX, JointTuning, MIN_Q_FILTER_GAIN,
-    PHASE_MARGIN_DEG, TunePass, Tuning, TuningRig, tune, tune_on,
+    PHASE_MARGIN_DEG, QFilterCheck, TunePass, Tuning, TuningRig, tune, tune_on,
 };
 use serde::Serialize;
 
@@ -363,7 +363,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
         tuning.eq_2_35_q_filter_hz,
         tuning.record_length_q_filter_hz
     );
-    for check in &tuning.q_filter_checks {
+    let print_check = |check: &QFilterCheck| {
         let cm = |curve: &[f64]| {
             curve
                 .iter()
@@ -372,8 +372,13 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
                 .join(" ")
         };
         println!(
-            "    free motion at {:.2} Hz: p-ilc {} cm; p-dob-ilc {} cm ({})",
+            "    free motion at {:.2} Hz{}: p-ilc {} cm; p-dob-ilc {} cm ({})",
             check.cutoff_hz,
+            if check.gain == 1.0 {
+                String::new()
+            } else {
+                format!(", gain {:.2}", check.gain)
+            },
             cm(&check.p_ilc_free_motion_dxy_m),
             cm(&check.p_dob_ilc_free_motion_dxy_m),
             if check.converges {
@@ -382,11 +387,15 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
                 "a learned pass is worse than the first"
             }
         );
+    };
+    for check in &tuning.q_filter_checks {
+        print_check(check);
     }
     println!(
         "  Q-filter gain {:.2} (each soil pass's disturbance is {:.2} of the last one's, filtered, least squares; limited to [{MIN_Q_FILTER_GAIN}, 1])",
         tuning.q_filter_gain, tuning.fitted_q_filter_gain
     );
+    print_check(&tuning.q_filter_gain_check);
     let joints: [(&str, &JointTuning); 3] = [
         ("boom", &tuning.joints.boom),
         ("stick", &tuning.joints.stick),
