@@ -42,6 +42,12 @@ fn unit_gain() -> f64 {
     1.0
 }
 
+/// A passband gain the ILC can run: in (0, 1] (above 1 the prediction grows without
+/// bound under a repeating disturbance).
+pub fn is_valid_gain(gain: f64) -> bool {
+    gain.is_finite() && gain > 0.0 && gain <= 1.0
+}
+
 impl QFilter {
     /// The passband gain (1 for the identity).
     pub fn gain(&self) -> f64 {
@@ -63,7 +69,7 @@ impl QFilter {
         {
             Butterworth::lowpass(order, cutoff_hz, 1.0 / period_s)?;
             positive("q_filter.gain", gain)?;
-            if gain > 1.0 {
+            if !is_valid_gain(gain) {
                 return Err(ParamError::OutOfRange {
                     name: "q_filter.gain",
                     value: gain,

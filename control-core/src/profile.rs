@@ -15,7 +15,7 @@ use thiserror::Error;
 use crate::controller::{ControllerConfig, ControllerKind, DobKind, JointGains};
 use crate::dob::{DobLaw, LinearDobGains, RobustDobGains};
 use crate::error::{ParamError, finite, non_negative, positive};
-use crate::ilc::QFilter;
+use crate::ilc::{QFilter, is_valid_gain};
 use crate::joint::{Joint, JointModel};
 use crate::{CONTROL_PERIOD_S, VALVE_LIMIT_MA};
 
@@ -235,7 +235,7 @@ impl MachineProfile {
                 ),
             ));
         }
-        if !(q.gain.is_finite() && q.gain > 0.0 && q.gain <= 1.0) {
+        if !is_valid_gain(q.gain) {
             return Err(ProfileError::new(
                 "q_filter.gain",
                 format!(

@@ -136,7 +136,7 @@ impl SoilArgs {
             };
         }
         if let Some(g) = self.q_filter_gain {
-            if !(g.is_finite() && g > 0.0 && g <= 1.0) {
+            if !control_core::ilc::is_valid_gain(g) {
                 bail!("--q-filter-gain must be in (0, 1] (1 is eq (5.1) as printed), got {g}");
             }
             if let control_core::ilc::QFilter::Butterworth { gain, .. } = &mut setup.q_filter {
