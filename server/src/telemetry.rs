@@ -31,14 +31,21 @@ pub const DB_WRITES_REFUSED: &str = "excavator_db_writes_refused_total";
 pub const DB_WRITES_LOST: &str = "excavator_db_writes_lost_total";
 pub const ALARM_ACTIVE: &str = "excavator_alarm_active";
 
+/// The upper bounds of the loop-lateness histogram, s: fine below the deadline slack
+/// (2.5 ms), 1 ms apart up to 10 ms, so that a p99 read from the buckets is within a
+/// millisecond where a machine's lateness lives (the load test compares p99s 1 ms
+/// apart), then 2.5 ms apart up to two periods and coarse to five.
+pub const LOOP_LATENESS_BUCKETS_S: [f64; 23] = [
+    25e-6, 50e-6, 100e-6, 200e-6, 500e-6, 1e-3, 1.5e-3, 2e-3, 2.5e-3, 3e-3, 4e-3, 5e-3, 6e-3, 7e-3,
+    8e-3, 9e-3, 10e-3, 12.5e-3, 15e-3, 17.5e-3, 20e-3, 30e-3, 50e-3,
+];
+
 /// Installs the Prometheus recorder (once per process) and describes every series.
 pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildError> {
     let handle = PrometheusBuilder::new()
         .set_buckets_for_metric(
             metrics_exporter_prometheus::Matcher::Full(LOOP_LATENESS.into()),
-            &[
-                25e-6, 50e-6, 100e-6, 200e-6, 500e-6, 1e-3, 2e-3, 5e-3, 10e-3,
-            ],
+            &LOOP_LATENESS_BUCKETS_S,
         )?
         .set_buckets_for_metric(
             metrics_exporter_prometheus::Matcher::Full(LOOP_PERIOD.into()),

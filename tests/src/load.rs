@@ -5,6 +5,12 @@
 //! trials. Measured: the control loop's lateness (from `/metrics`) without and with the
 //! load, the e-stop latency in ticks, what each client received, the REST answers and
 //! latency, and the server's resident memory.
+//!
+//! Beside the loop, in each phase, a [`LatenessProbe`] wakes as the loop does and does
+//! nothing else: what the platform itself gave a realtime thread in that phase. On a
+//! virtual machine the hypervisor's stalls come and go from one minute to the next
+//! (this VM's idle p99 has moved between 0.2 and 5 ms), and they are not the service's
+//! load; the probe tells the two apart.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -15,6 +21,12 @@ use futures_util::StreamExt;
 use prometheus_parse::{Scrape, Value as Prom};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+use excavator::clock::{Clock, RealClock, next_deadline_after};
+use excavator::rt::LoopConfig;
+use excavator::rt::PERIOD_NS;
+use excavator::rt::sched::{self, RtPolicy};
+use excavator::telemetry::LOOP_LATENESS_BUCKETS_S;
 
 use crate::Server;
 
@@ -76,6 +88,94 @@ fn p99_between(before: &[(f64, f64)], after: &[(f64, f64)]) -> (f64, f64) {
     (p99, total)
 }
 
+/// A thread that wakes as the control loop does — the product's clock
+/// (`clock_nanosleep` to absolute deadlines a period apart, skipping the periods it
+/// slept through) at the loop's `SCHED_FIFO` priority — and does nothing else.
+#[derive(Debug)]
+pub struct LatenessProbe {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<(bool, Vec<u64>)>,
+}
+
+impl LatenessProbe {
+    /// Starts waking at once.
+    pub fn start() -> anyhow::Result<Self> {
+        let mut clock = RealClock::new()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let stopped = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("lateness-probe".into())
+            .spawn(move || {
+                // The loop's priority; its memory locking would lock this whole test
+                // process, and the probe's few pages are touched at once anyway.
+                let policy = RtPolicy {
+                    lock_memory: false,
+                    ..RtPolicy::CONTROL
+                };
+                let fifo = sched::apply(&policy, "lateness-probe").sched_fifo;
+                let mut lateness_ns = Vec::with_capacity(1 << 16);
+                let mut deadline = next_deadline_after(clock.now_ns(), PERIOD_NS, 0);
+                while !stopped.load(Ordering::Relaxed) {
+                    let late_ns = clock.sleep_until(deadline).saturating_sub(deadline);
+                    lateness_ns.push(late_ns);
+                    deadline += (late_ns / PERIOD_NS + 1) * PERIOD_NS;
+                }
+                (fifo, lateness_ns)
+            })?;
+        Ok(Self { stop, thread })
+    }
+
+    /// Stops it (within a period) and reports.
+    pub fn finish(self) -> anyhow::Result<ProbeReport> {
+        self.stop.store(true, Ordering::Relaxed);
+        let (fifo, mut lateness_ns) = self
+            .thread
+            .join()
+            .map_err(|_| anyhow::anyhow!("the lateness probe panicked"))?;
+        lateness_ns.sort_unstable();
+        let sorted_s: Vec<f64> = lateness_ns.iter().map(|&ns| ns as f64 * 1e-9).collect();
+        Ok(ProbeReport {
+            sched_fifo: fifo,
+            p99_s: bucket_bound(percentile(&sorted_s, 99.0)),
+            ticks: lateness_ns.len() as f64,
+            missed_deadlines: lateness_ns.iter().map(|&ns| missed_deadlines(ns)).sum(),
+        })
+    }
+}
+
+/// What a [`LatenessProbe`] saw.
+#[derive(Clone, Copy, Debug)]
+pub struct ProbeReport {
+    pub sched_fifo: bool,
+    /// As the loop's histogram would give it: the upper bound of the
+    /// [`LOOP_LATENESS_BUCKETS_S`] bucket, infinite beyond the last.
+    pub p99_s: f64,
+    pub ticks: f64,
+    /// Counted as the loop counts its own (a period slept through entirely, or a wake-up
+    /// later than the loop's slack).
+    pub missed_deadlines: f64,
+}
+
+/// The deadlines a wake-up `late_ns` after one missed, as the loop counts them.
+fn missed_deadlines(late_ns: u64) -> f64 {
+    let slack_ns = LoopConfig::default().deadline_slack_ns;
+    let skipped = late_ns / PERIOD_NS;
+    (skipped + u64::from(late_ns % PERIOD_NS > slack_ns)) as f64
+}
+
+/// The smallest lateness bucket bound at or above `s` (infinite beyond the last; NaN
+/// stays NaN).
+fn bucket_bound(s: f64) -> f64 {
+    if s.is_nan() {
+        return s;
+    }
+    LOOP_LATENESS_BUCKETS_S
+        .iter()
+        .copied()
+        .find(|&le| s <= le)
+        .unwrap_or(f64::INFINITY)
+}
+
 async fn metrics(server: &Server) -> anyhow::Result<String> {
     Ok(server
         .http
@@ -134,9 +234,11 @@ pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
     let phase = Duration::from_secs_f64(o.seconds);
 
     // Unloaded: the trench alone.
+    let probe = LatenessProbe::start()?;
     let m0 = metrics(server).await?;
     tokio::time::sleep(phase).await;
     let m1 = metrics(server).await?;
+    let probe_idle = probe.finish()?;
     let rss_unloaded = rss_kib(pid);
 
     // Loaded.
@@ -232,12 +334,14 @@ pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
     };
     let mut rss_max = rss_unloaded.unwrap_or(0);
     let loaded_until = Instant::now() + phase;
+    let probe = LatenessProbe::start()?;
     let m2 = metrics(server).await?;
     while Instant::now() < loaded_until {
         tokio::time::sleep(Duration::from_millis(500)).await;
         rss_max = rss_max.max(rss_kib(pid).unwrap_or(0));
     }
     let m3 = metrics(server).await?;
+    let probe_loaded = probe.finish()?;
     let state = server.status().await["state"].clone();
     let still_digging = state == "digging" || state == "tramming";
 
@@ -318,7 +422,13 @@ pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
         "rest_per_s": o.rest_per_s,
         "loop_lateness_p99_s": {"unloaded": idle_p99_s, "loaded": loaded_p99_s,
             "ticks_unloaded": idle_ticks, "ticks_loaded": loaded_ticks,
-            "missed_deadlines_loaded": missed, "resolution": "upper bound of the histogram bucket"},
+            "missed_deadlines_loaded": missed,
+            "probe_unloaded": probe_idle.p99_s, "probe_loaded": probe_loaded.p99_s,
+            "probe_ticks_loaded": probe_loaded.ticks,
+            "probe_missed_deadlines_unloaded": probe_idle.missed_deadlines,
+            "probe_missed_deadlines_loaded": probe_loaded.missed_deadlines,
+            "probe_sched_fifo": probe_idle.sched_fifo && probe_loaded.sched_fifo,
+            "resolution": "upper bound of the histogram bucket (the probe's in the same buckets)"},
         "trench_still_digging_after_load": still_digging,
         "estop_ticks": {"trials": o.estop_trials, "recorded": estop_ticks.len(),
             "p50": percentile(&estop_ticks, 50.0), "p99": percentile(&estop_ticks, 99.0),
