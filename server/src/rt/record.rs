@@ -306,3 +306,62 @@ impl RunMeta {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+
+    /// A replay rebuilds the controller from the gains in the metadata and must send
+    /// the recorded commands bit for bit, so every float the metadata holds has to come
+    /// back from its JSON as the same `f64` — serde_json's default parser is only
+    /// best-effort for that (`float_roundtrip` makes it exact).
+    #[test]
+    fn metadata_floats_come_back_bit_for_bit() {
+        // Doubles of the magnitudes gains, filters and offsets have (2^-20 … 2^20, either
+        // sign, every mantissa), from a fixed LCG.
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut differ = Vec::new();
+        for _ in 0..4000 {
+            let mut offsets = [0.0; 3];
+            for x in &mut offsets {
+                state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                let mantissa = state & ((1 << 52) - 1);
+                let exponent = 1023 - 20 + (state >> 58) % 41;
+                let sign = (state >> 57) & 1;
+                *x = f64::from_bits(sign << 63 | exponent << 52 | mantissa);
+            }
+            let meta = RunMeta {
+                format: META_FORMAT.into(),
+                controller: ControllerKind::PDobIlc,
+                pass: None,
+                seed: 1,
+                soil: "marulan".into(),
+                period_us: 10_000,
+                loop_config: None,
+                encoder_offset_rad: offsets,
+                clock: "sim".into(),
+                sim_speed: Some(offsets[0]),
+                candump_dropped: 0,
+                candump_frames: 0,
+                events: Vec::new(),
+            };
+            let text = serde_json::to_string_pretty(&meta).unwrap();
+            let back: RunMeta = serde_json::from_str(&text).unwrap();
+            for (a, b) in meta.encoder_offset_rad.iter().zip(&back.encoder_offset_rad) {
+                if a.to_bits() != b.to_bits() {
+                    differ.push((*a, *b));
+                }
+            }
+        }
+        assert!(
+            differ.is_empty(),
+            "{} floats changed: {:?}",
+            differ.len(),
+            &differ[..differ.len().min(5)]
+        );
+    }
+}
