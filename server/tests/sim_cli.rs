@@ -80,7 +80,7 @@ fn compare_json_contract_and_plot() {
     let v = json(&[
         "compare",
         "--seeds",
-        "1-2",
+        "1-3",
         "--passes",
         "2",
         "--plot",
@@ -105,6 +105,23 @@ fn compare_json_contract_and_plot() {
     }
     for k in ["p-ilc_vs_p", "p-dob-ilc_vs_p-dob", "p-dob-ilc_vs_p-ilc"] {
         assert!(v["ri"][k].as_f64().is_some(), "{k}");
+    }
+    // Every seed's curve, and the mean and median are theirs.
+    let f = |x: &serde_json::Value| x.as_f64().unwrap();
+    for k in ["p", "pi", "p-dob", "p-ilc", "p-dob-ilc"] {
+        let c = &v["controllers"][k];
+        let by_seed = c["dxy_rms_m_by_seed"].as_array().unwrap();
+        assert_eq!(by_seed.len(), 3, "{k}");
+        for pass in 0..2 {
+            let mut x: Vec<f64> = by_seed.iter().map(|s| f(&s[pass])).collect();
+            let mean = x.iter().sum::<f64>() / 3.0;
+            assert!(
+                (mean - f(&c["mean_dxy_rms_m_by_pass"][pass])).abs() < 1e-12,
+                "{k}"
+            );
+            x.sort_by(f64::total_cmp);
+            assert_eq!(x[1], f(&c["median_dxy_rms_m_by_pass"][pass]), "{k}");
+        }
     }
     let svg = std::fs::read_to_string(&plot).unwrap();
     assert!(svg.contains("<svg") && svg.contains("p-dob-ilc"));

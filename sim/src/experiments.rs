@@ -84,6 +84,11 @@ pub struct ControllerCurves {
     pub mean_boom_saturation_by_pass: Vec<f64>,
     /// Extension (issue 12): where the machine met its limits, by pass (means).
     pub capacity_by_pass: Vec<PassCapacity>,
+    /// Extension: the median over the seeds, by pass. A seed's pass-7 d_xy spans 0.6 to
+    /// 31 cm in marulan, and one bad seed moves a mean over 7 by 4 cm.
+    pub median_dxy_rms_m_by_pass: Vec<f64>,
+    /// Extension: every seed's curve, in the order of `seeds`.
+    pub dxy_rms_m_by_seed: Vec<Vec<f64>>,
 }
 
 /// The relative improvements of eq (6.1) the thesis reports.
@@ -138,6 +143,22 @@ pub const ORACLE_ATTEMPTS: usize = 4;
 fn mean_by_pass<R>(runs: &[Vec<R>], passes: usize, f: impl Fn(&R) -> f64) -> Vec<f64> {
     (0..passes)
         .map(|p| runs.iter().map(|r| f(&r[p])).sum::<f64>() / runs.len().max(1) as f64)
+        .collect()
+}
+
+/// The median over runs of `f`, pass by pass (the mean of the middle two for an even
+/// count).
+fn median_by_pass<R>(runs: &[Vec<R>], passes: usize, f: impl Fn(&R) -> f64) -> Vec<f64> {
+    (0..passes)
+        .map(|p| {
+            let mut v: Vec<f64> = runs.iter().map(|r| f(&r[p])).collect();
+            v.sort_by(f64::total_cmp);
+            match v.len() {
+                0 => f64::NAN,
+                n if n % 2 == 1 => v[n / 2],
+                n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+            }
+        })
         .collect()
 }
 
@@ -254,6 +275,11 @@ pub fn compare(base: &Setup, seeds: &[u64], passes: usize) -> Result<CompareJson
                 mean_overshoot_m_by_pass: mean(&|o| o.metrics.overshoot_m),
                 mean_boom_saturation_by_pass: mean(&|o| o.metrics.saturation[0]),
                 capacity_by_pass: capacity_by_pass(&runs, passes, |r| r.1),
+                median_dxy_rms_m_by_pass: median_by_pass(&runs, passes, |r| r.0.metrics.dxy_rms_m),
+                dxy_rms_m_by_seed: runs
+                    .iter()
+                    .map(|run| run.iter().map(|r| r.0.metrics.dxy_rms_m).collect())
+                    .collect(),
             },
         );
     }
