@@ -9,7 +9,7 @@
 //! Beside the loop, in each phase, a [`LatenessProbe`] wakes as the loop does and does
 //! nothing else: what the platform itself gave a realtime thread in that phase. On a
 //! virtual machine the hypervisor's stalls come and go from one minute to the next
-//! (this VM's idle p99 has moved between 0.2 and 5 ms), and they are not the service's
+//! (this VM's p99 has moved between 0.1 and 10 ms), and they are not the service's
 //! load; the probe tells the two apart.
 
 use std::sync::Arc;

@@ -32,7 +32,7 @@ async fn under_load_control_and_estop_keep_their_timing_and_slow_clients_are_dro
     eprintln!("{r:#}");
     let lateness = &r["loop_lateness_p99_s"];
     let (idle, loaded) = (
-        // null: beyond the histogram's last bound (10 ms).
+        // null: beyond the histogram's last bound (50 ms).
         lateness["unloaded"].as_f64().unwrap_or(f64::INFINITY),
         lateness["loaded"].as_f64().unwrap_or(f64::INFINITY),
     );
@@ -48,7 +48,7 @@ async fn under_load_control_and_estop_keep_their_timing_and_slow_clients_are_dro
         idle
     };
     let baseline = idle.max(platform);
-    // 1 ms, or the histogram's resolution there if coarser (2.5 ms above 10 ms).
+    // 1 ms, or the histogram's resolution there if coarser (2.5 ms from 10 to 20 ms).
     let next_bound = LOOP_LATENESS_BUCKETS_S
         .iter()
         .copied()

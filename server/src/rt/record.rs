@@ -316,7 +316,8 @@ mod tests {
     /// A replay rebuilds the controller from the gains in the metadata and must send
     /// the recorded commands bit for bit, so every float the metadata holds has to come
     /// back from its JSON as the same `f64` — serde_json's default parser is only
-    /// best-effort for that (`float_roundtrip` makes it exact).
+    /// best-effort for that (`float_roundtrip` makes it exact). One parser reads every
+    /// float of the file, so the encoder offsets stand for the gains too.
     #[test]
     fn metadata_floats_come_back_bit_for_bit() {
         // Doubles of the magnitudes gains, filters and offsets have (2^-20 … 2^20, either
