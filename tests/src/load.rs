@@ -94,7 +94,14 @@ fn p99_between(before: &[(f64, f64)], after: &[(f64, f64)]) -> (f64, f64) {
 #[derive(Debug)]
 pub struct LatenessProbe {
     stop: Arc<AtomicBool>,
-    thread: std::thread::JoinHandle<(bool, Vec<u64>)>,
+    thread: Option<std::thread::JoinHandle<(bool, Vec<u64>)>>,
+}
+
+impl Drop for LatenessProbe {
+    /// A run that fails between `start` and `finish` stops its realtime thread too.
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
 }
 
 impl LatenessProbe {
@@ -122,14 +129,19 @@ impl LatenessProbe {
                 }
                 (fifo, lateness_ns)
             })?;
-        Ok(Self { stop, thread })
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
     }
 
     /// Stops it (within a period) and reports.
-    pub fn finish(self) -> anyhow::Result<ProbeReport> {
+    pub fn finish(mut self) -> anyhow::Result<ProbeReport> {
         self.stop.store(true, Ordering::Relaxed);
         let (fifo, mut lateness_ns) = self
             .thread
+            .take()
+            .context("the lateness probe was finished twice")?
             .join()
             .map_err(|_| anyhow::anyhow!("the lateness probe panicked"))?;
         lateness_ns.sort_unstable();

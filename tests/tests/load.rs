@@ -48,6 +48,12 @@ async fn under_load_control_and_estop_keep_their_timing_and_slow_clients_are_dro
         idle
     };
     let baseline = idle.max(platform);
+    // Beyond the histogram's last bound there is nothing to compare with: say so rather
+    // than pass.
+    assert!(
+        baseline.is_finite(),
+        "inconclusive: the platform's own lateness p99 was beyond 50 ms: {r:#}"
+    );
     // 1 ms, or the histogram's resolution there if coarser (2.5 ms from 10 to 20 ms).
     let next_bound = LOOP_LATENESS_BUCKETS_S
         .iter()
