@@ -177,7 +177,7 @@ fn missed_deadlines(late_ns: u64) -> f64 {
 
 /// The smallest lateness bucket bound at or above `s` (infinite beyond the last; NaN
 /// stays NaN).
-fn bucket_bound(s: f64) -> f64 {
+pub fn bucket_bound(s: f64) -> f64 {
     if s.is_nan() {
         return s;
     }

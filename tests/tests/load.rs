@@ -10,8 +10,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use excavator::telemetry::LOOP_LATENESS_BUCKETS_S;
-use excavator_e2e::load::{LoadOptions, run};
+use excavator_e2e::load::{LoadOptions, bucket_bound, run};
 use excavator_e2e::{Server, exclusive, scratch};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -55,11 +54,7 @@ async fn under_load_control_and_estop_keep_their_timing_and_slow_clients_are_dro
         "inconclusive: the platform's own lateness p99 was beyond 50 ms: {r:#}"
     );
     // 1 ms, or the histogram's resolution there if coarser (2.5 ms from 10 to 20 ms).
-    let next_bound = LOOP_LATENESS_BUCKETS_S
-        .iter()
-        .copied()
-        .find(|&le| le > baseline + 1e-9)
-        .unwrap_or(f64::INFINITY);
+    let next_bound = bucket_bound(baseline + 1e-9);
     assert!(
         loaded <= (baseline + 1e-3).max(next_bound),
         "loop lateness p99 {loaded} s loaded vs {idle} s unloaded, {platform} s for the probe: {r:#}"
