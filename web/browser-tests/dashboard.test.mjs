@@ -36,11 +36,16 @@ const banner = (p) => p.getByRole("status", { name: "Machine state" });
 const button = (p, name) => p.getByRole("button", { name, exact: true });
 
 async function waitState(p, label, timeout = 60_000) {
-  await p.waitForFunction(
-    (l) => document.querySelector(".banner-label")?.textContent === l,
-    label,
-    { timeout },
-  );
+  try {
+    await p.waitForFunction(
+      (l) => document.querySelector(".banner-label")?.textContent === l,
+      label,
+      { timeout },
+    );
+  } catch (e) {
+    // Say what the operator saw instead, and what the service said meanwhile.
+    throw new Error(`the banner did not say "${label}" in ${timeout} ms: ${e.message}\n${await service.explain(p)}`);
+  }
 }
 
 describe("operator view", { concurrency: false }, () => {

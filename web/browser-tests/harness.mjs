@@ -83,6 +83,22 @@ export class Service {
     return { status: r.status, body: await r.json().catch(() => null) };
   }
 
+  /** What a failed wait prints: the page's banner, the service's status and its log's tail. */
+  async explain(page) {
+    const banner = await page
+      .locator(".banner")
+      .first()
+      .textContent({ timeout: 1000 })
+      .catch((e) => `(no banner: ${e.message})`);
+    const status = await this.api("GET", "/status").catch((e) => ({ status: "unreachable", body: e.message }));
+    return [
+      `banner: ${banner}`,
+      `GET /status: ${status.status} ${JSON.stringify(status.body)}`,
+      `service log (last 6000 characters):`,
+      this.log.slice(-6000),
+    ].join("\n");
+  }
+
   async stop() {
     if (!this.proc || this.proc.exitCode !== null) return;
     const p = this.proc;
