@@ -23,9 +23,9 @@ use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 use excavator::clock::{Clock, RealClock, next_deadline_after};
-use excavator::rt::LoopConfig;
 use excavator::rt::PERIOD_NS;
 use excavator::rt::sched::{self, RtPolicy};
+use excavator::rt::{LoopConfig, Wakeup};
 use excavator::telemetry::LOOP_LATENESS_BUCKETS_S;
 
 use crate::Server;
@@ -125,7 +125,8 @@ impl LatenessProbe {
                 while !stopped.load(Ordering::Relaxed) {
                     let late_ns = clock.sleep_until(deadline).saturating_sub(deadline);
                     lateness_ns.push(late_ns);
-                    deadline += (late_ns / PERIOD_NS + 1) * PERIOD_NS;
+                    deadline =
+                        Wakeup::after(late_ns, PERIOD_NS, 0).next_deadline(deadline, PERIOD_NS);
                 }
                 (fifo, lateness_ns)
             })?;
@@ -145,12 +146,16 @@ impl LatenessProbe {
             .join()
             .map_err(|_| anyhow::anyhow!("the lateness probe panicked"))?;
         lateness_ns.sort_unstable();
+        let slack_ns = LoopConfig::default().deadline_slack_ns;
         let sorted_s: Vec<f64> = lateness_ns.iter().map(|&ns| ns as f64 * 1e-9).collect();
         Ok(ProbeReport {
             sched_fifo: fifo,
             p99_s: bucket_bound(percentile(&sorted_s, 99.0)),
             ticks: lateness_ns.len() as f64,
-            missed_deadlines: lateness_ns.iter().map(|&ns| missed_deadlines(ns)).sum(),
+            missed_deadlines: lateness_ns
+                .iter()
+                .map(|&ns| Wakeup::after(ns, PERIOD_NS, slack_ns).missed_deadlines as f64)
+                .sum(),
         })
     }
 }
@@ -166,13 +171,6 @@ pub struct ProbeReport {
     /// Counted as the loop counts its own (a period slept through entirely, or a wake-up
     /// later than the loop's slack).
     pub missed_deadlines: f64,
-}
-
-/// The deadlines a wake-up `late_ns` after one missed, as the loop counts them.
-fn missed_deadlines(late_ns: u64) -> f64 {
-    let slack_ns = LoopConfig::default().deadline_slack_ns;
-    let skipped = late_ns / PERIOD_NS;
-    (skipped + u64::from(late_ns % PERIOD_NS > slack_ns)) as f64
 }
 
 /// The smallest lateness bucket bound at or above `s` (infinite beyond the last; NaN

@@ -1139,17 +1139,13 @@ impl<B: CanBus> ControlLoop<B> {
                 break;
             }
             let lateness_ns = woke.saturating_sub(deadline);
-            // Periods that passed entirely are skipped (each one a missed deadline);
-            // the tick runs for the latest deadline passed.
-            let skipped = lateness_ns / period;
-            let residual = lateness_ns - skipped * period;
-            let missed = skipped + u64::from(residual > slack);
+            let wake = Wakeup::after(lateness_ns, period, slack);
             self.tick(TickInput {
                 now_us: woke / NS_PER_US,
                 lateness_ns,
-                missed_deadlines: u32::try_from(missed).unwrap_or(u32::MAX),
+                missed_deadlines: u32::try_from(wake.missed_deadlines).unwrap_or(u32::MAX),
             });
-            deadline += (skipped + 1) * period;
+            deadline = wake.next_deadline(deadline, period);
         }
         drop(clock);
         LoopSummary {
@@ -1160,5 +1156,56 @@ impl<B: CanBus> ControlLoop<B> {
             rt,
             recording_dropped: self.tap.as_ref().map_or(0, FrameTap::dropped),
         }
+    }
+}
+
+/// How the loop counts a wake-up `lateness_ns` after its deadline: periods that passed
+/// entirely are skipped (each one a missed deadline) and the tick runs for the latest
+/// deadline passed, which is itself missed when it is more than the slack late. Public so
+/// that a measurement of the platform beside the loop (the load test's probe) counts as
+/// the loop does.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Wakeup {
+    /// Whole periods slept through.
+    pub skipped_periods: u64,
+    pub missed_deadlines: u64,
+}
+
+impl Wakeup {
+    pub fn after(lateness_ns: u64, period_ns: u64, slack_ns: u64) -> Self {
+        let period_ns = period_ns.max(1);
+        let skipped_periods = lateness_ns / period_ns;
+        let residual_ns = lateness_ns - skipped_periods * period_ns;
+        Self {
+            skipped_periods,
+            missed_deadlines: skipped_periods + u64::from(residual_ns > slack_ns),
+        }
+    }
+
+    /// The deadline after this wake-up's tick: the next one not yet passed.
+    pub fn next_deadline(self, deadline_ns: u64, period_ns: u64) -> u64 {
+        deadline_ns + (self.skipped_periods + 1) * period_ns.max(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_wakeup_counts_the_periods_it_slept_through_and_its_own_lateness_beyond_the_slack() {
+        let (period, slack) = (10_000_000, 2_500_000);
+        let on_time = Wakeup::after(2_500_000, period, slack);
+        assert_eq!(on_time.missed_deadlines, 0, "within the slack is on time");
+        assert_eq!(on_time.next_deadline(100, period), 100 + period);
+        assert_eq!(Wakeup::after(2_500_001, period, slack).missed_deadlines, 1);
+        let stalled = Wakeup::after(22_000_000, period, slack);
+        assert_eq!(stalled.skipped_periods, 2);
+        assert_eq!(
+            stalled.missed_deadlines, 2,
+            "2 ms into the third period is on time"
+        );
+        assert_eq!(stalled.next_deadline(0, period), 3 * period);
+        assert_eq!(Wakeup::after(25_000_000, period, slack).missed_deadlines, 3);
     }
 }

@@ -37,7 +37,7 @@ pub mod watchdog;
 
 pub use control_loop::{
     ControlLoop, EStopSource, LoopConfig, LoopControl, LoopEvent, LoopFault, LoopState,
-    ResetRefusal, TickInput, TickTelemetry, channels,
+    ResetRefusal, TickInput, TickTelemetry, Wakeup, channels,
 };
 pub use plan::{LoopPlan, PlanContext, PlanKind, PlanSpec, Waypoint};
 pub use rig::{Peer, Rig, RigConfig, RigReport, RunOrigin};
