@@ -6,20 +6,21 @@
 //! with `cargo bench -p excavator --bench loop`.
 #![allow(clippy::unwrap_used)]
 
+#[path = "../tests/rt_common/mod.rs"]
+mod rt_common;
+
 use control_core::CONTROL_PERIOD_S;
 use control_core::controller::{
     ArmController, ControllerConfig, ControllerKind, DobKind, PassPlan,
 };
 use control_core::trajectory::JointReference;
 use divan::{Bencher, black_box};
-use excavator::can::{
-    BoomStickPressures, BucketSwingPressures, CanBus, EncoderFeedback, MemoryBus, PlcFeedback,
-    PlcStatus, TxCounters,
-};
+use excavator::can::{CanBus, MemoryBus, PlcFeedback, TxCounters};
 use excavator::rt::control_loop::LoopConfig;
 use excavator::rt::{ControlLoop, LoopPlan, PlanContext, PlanKind, TickInput, Waypoint, channels};
 use excavator_sim::lockstep::Setup;
 use excavator_sim::{Excavator, MachineSpec};
+use rt_common::plc_feedback;
 
 fn main() {
     divan::main();
@@ -42,35 +43,10 @@ fn long_plan(setup: &Setup) -> (PassPlan, [u16; 3]) {
     (PassPlan::without_prediction(reference), counts)
 }
 
+/// The PLC's frames with a little motion of the boom, so the controller sees a changing
+/// measurement.
 fn feedback(counts: [u16; 3], k: u64) -> PlcFeedback {
-    PlcFeedback {
-        status: PlcStatus {
-            valves_enabled: true,
-            supply_pressure_pa: 15.0e6,
-            ..PlcStatus::default()
-        },
-        encoders: EncoderFeedback {
-            // A little motion, so the controller sees a changing measurement.
-            boom_count: counts[0] + (k % 3) as u16,
-            stick_count: counts[1],
-            bucket_count: counts[2],
-            counter: 0,
-        },
-        boom_stick: BoomStickPressures {
-            boom_a_pa: 8.0e6,
-            boom_b_pa: 2.0e6,
-            stick_a_pa: 5.0e6,
-            stick_b_pa: 3.0e6,
-            counter: 0,
-        },
-        bucket_swing: BucketSwingPressures {
-            bucket_a_pa: 4.0e6,
-            bucket_b_pa: 2.5e6,
-            swing_a_pa: 0.0,
-            swing_b_pa: 0.0,
-            counter: 0,
-        },
-    }
+    plc_feedback([counts[0] + (k % 3) as u16, counts[1], counts[2]])
 }
 
 /// One period of the loop running P-DOB-ILC: the PLC's four frames encoded and queued

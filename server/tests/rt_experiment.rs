@@ -4,6 +4,8 @@
 //! experiment in neutral like any plan, and a recording of experiments replays.
 #![allow(clippy::unwrap_used)]
 
+mod rt_common;
+
 use control_core::controller::ControllerKind;
 use control_core::experiment::{ExperimentKind, ExperimentSpec};
 use control_core::joint::Joint;
@@ -15,6 +17,7 @@ use excavator::rt::runner::RunError;
 use excavator::rt::sched::RtPolicy;
 use excavator::rt::{EStopSource, LoopFault, Waypoint};
 use excavator_sim::lockstep::Setup;
+use rt_common::plc_feedback;
 
 fn rig(seed: u64, candump: Option<std::path::PathBuf>) -> VirtualRig<SimClock> {
     let (mut config, mut machine) = virtual_setup(&Setup::thesis(ControllerKind::P, seed));
@@ -158,40 +161,6 @@ fn a_recording_of_experiments_replays_with_no_command_differing() {
     assert!(report.ticks > 500);
 }
 
-/// The PLC's four frames with the encoders at `counts`.
-fn feedback(counts: [u16; 3]) -> excavator::can::PlcFeedback {
-    use excavator::can::{
-        BoomStickPressures, BucketSwingPressures, EncoderFeedback, PlcFeedback, PlcStatus,
-    };
-    PlcFeedback {
-        status: PlcStatus {
-            valves_enabled: true,
-            supply_pressure_pa: 15.0e6,
-            ..PlcStatus::default()
-        },
-        encoders: EncoderFeedback {
-            boom_count: counts[0],
-            stick_count: counts[1],
-            bucket_count: counts[2],
-            counter: 0,
-        },
-        boom_stick: BoomStickPressures {
-            boom_a_pa: 8.0e6,
-            boom_b_pa: 2.0e6,
-            stick_a_pa: 5.0e6,
-            stick_b_pa: 3.0e6,
-            counter: 0,
-        },
-        bucket_swing: BucketSwingPressures {
-            bucket_a_pa: 4.0e6,
-            bucket_b_pa: 2.5e6,
-            swing_a_pa: 0.0,
-            swing_b_pa: 0.0,
-            counter: 0,
-        },
-    }
-}
-
 /// An experiment's tick checks the encoders as a controller's does: an angle that
 /// jumps (a glitch, a slipped encoder) latches the loop in neutral instead of being
 /// answered by the relay or the holding gains.
@@ -221,7 +190,7 @@ fn an_encoder_jump_during_an_experiment_latches_the_loop() {
     let mut tx = TxCounters::new();
     let mut now_us = 0;
     let mut tick = |lp: &mut ControlLoop<MemoryBus>, counts: [u16; 3]| {
-        for f in tx.plc_frames(&feedback(counts)) {
+        for f in tx.plc_frames(&plc_feedback(counts)) {
             plc_bus.send(&f).unwrap();
         }
         lp.tick(TickInput {

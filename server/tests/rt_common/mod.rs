@@ -6,7 +6,10 @@
 use std::sync::Arc;
 
 use control_core::controller::ControllerKind;
-use excavator::can::{MemoryBus, ValveCommands};
+use excavator::can::{
+    BoomStickPressures, BucketSwingPressures, EncoderFeedback, MemoryBus, PlcFeedback, PlcStatus,
+    ValveCommands,
+};
 use excavator::plc::{FaultyBus, PlcConfig, PlcControl, VirtualPlc};
 use excavator::rt::control_loop::{LoopConfig, LoopEnds, ResetRefusal, SupervisorEnds};
 use excavator::rt::record::FrameTap;
@@ -18,6 +21,39 @@ use excavator_sim::Excavator;
 use excavator_sim::lockstep::Setup;
 
 pub const PERIOD_US: u64 = 10_000;
+
+/// A healthy PLC's four frames (valves enabled, 15 MPa supply, steady port pressures) with
+/// the encoders at `counts`: the feedback of tests and benchmarks that drive the loop
+/// without a simulated machine behind it.
+pub fn plc_feedback(counts: [u16; 3]) -> PlcFeedback {
+    PlcFeedback {
+        status: PlcStatus {
+            valves_enabled: true,
+            supply_pressure_pa: 15.0e6,
+            ..PlcStatus::default()
+        },
+        encoders: EncoderFeedback {
+            boom_count: counts[0],
+            stick_count: counts[1],
+            bucket_count: counts[2],
+            counter: 0,
+        },
+        boom_stick: BoomStickPressures {
+            boom_a_pa: 8.0e6,
+            boom_b_pa: 2.0e6,
+            stick_a_pa: 5.0e6,
+            stick_b_pa: 3.0e6,
+            counter: 0,
+        },
+        bucket_swing: BucketSwingPressures {
+            bucket_a_pa: 4.0e6,
+            bucket_b_pa: 2.5e6,
+            swing_a_pa: 0.0,
+            swing_b_pa: 0.0,
+            counter: 0,
+        },
+    }
+}
 
 /// The simulated machine of `setup`, on its seed, standing at `at`.
 pub fn machine_at(setup: &Setup, ctx: &PlanContext, at: Waypoint) -> Excavator {
