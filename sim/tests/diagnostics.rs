@@ -72,11 +72,13 @@ fn the_plant_oracle_is_capacity_limited_in_a_first_pass() {
 
 /// The step-size study: with the exact 2D stick of the soil contact a first pass does
 /// not depend on the integration step (within 5 % of a 4× finer one); the calibrated
-/// default, which stops only the motion along the heading, does.
+/// default, which stops only the motion along the heading, does. Seed 2: seed 1's first
+/// pass jams on a rock with the exact stick (docs/simulation.md), and a pass that stands
+/// still at both steps would prove nothing.
 #[test]
 fn the_exact_soil_stick_makes_a_first_pass_step_independent() {
     let first_pass = |substeps: usize, exact: bool| {
-        let mut setup = Setup::thesis(ControllerKind::P, 1);
+        let mut setup = Setup::thesis(ControllerKind::P, 2);
         setup.machine.substeps = substeps;
         setup.machine.exact_soil_stick = exact;
         let mut sim = Lockstep::new(setup).expect("setup");
