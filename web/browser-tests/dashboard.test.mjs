@@ -4,7 +4,7 @@
 
 import assert from "node:assert/strict";
 import { after, before, describe, test } from "node:test";
-import { browser, Service, shot } from "./harness.mjs";
+import { browser, Service, shot, waitBanner } from "./harness.mjs";
 
 const T = 120_000;
 let service;
@@ -35,18 +35,7 @@ async function page(size = { width: 1280, height: 800 }, options = {}) {
 const banner = (p) => p.getByRole("status", { name: "Machine state" });
 const button = (p, name) => p.getByRole("button", { name, exact: true });
 
-async function waitState(p, label, timeout = 60_000) {
-  try {
-    await p.waitForFunction(
-      (l) => document.querySelector(".banner-label")?.textContent === l,
-      label,
-      { timeout },
-    );
-  } catch (e) {
-    // Say what the operator saw instead, and what the service said meanwhile.
-    throw new Error(`the banner did not say "${label}" in ${timeout} ms: ${e.message}\n${await service.explain(p)}`);
-  }
-}
+const waitState = (p, label, timeout) => waitBanner(service, p, label, timeout);
 
 describe("operator view", { concurrency: false }, () => {
   let p;

@@ -74,9 +74,10 @@ export class Service {
     return out.trim().split("\n").pop().trim();
   }
 
-  async api(method, path, body, token = this.operatorToken) {
+  async api(method, path, body, token = this.operatorToken, signal = undefined) {
     const r = await fetch(this.base + "/api/v1" + path, {
       method,
+      signal,
       headers: { Authorization: "Bearer " + token, ...(body ? { "Content-Type": "application/json" } : {}) },
       body: body ? JSON.stringify(body) : undefined,
     });
@@ -90,12 +91,16 @@ export class Service {
       .first()
       .textContent({ timeout: 1000 })
       .catch((e) => `(no banner: ${e.message})`);
-    const status = await this.api("GET", "/status").catch((e) => ({ status: "unreachable", body: e.message }));
+    const status = await this.api("GET", "/status", undefined, this.operatorToken, AbortSignal.timeout(5000)).catch((e) => ({
+      status: "unreachable",
+      body: e.message,
+    }));
     return [
-      `banner: ${banner}`,
+      `banner: ${banner.replace(/\s+/g, " ").trim()}`,
       `GET /status: ${status.status} ${JSON.stringify(status.body)}`,
       `service log (last 6000 characters):`,
-      this.log.slice(-6000),
+      // Without the terminal colours tracing writes.
+      this.log.replace(/\x1b\[[0-9;]*m/g, "").slice(-6000),
     ].join("\n");
   }
 
@@ -136,4 +141,16 @@ export async function browser() {
 
 export async function shot(page, name, fullPage = false) {
   await page.screenshot({ path: join(SHOTS, name + ".png"), fullPage });
+}
+
+/** Waits until the page's banner says `label`; on a timeout the error says what the banner,
+ * the service's status and its log said instead. */
+export async function waitBanner(service, page, label, timeout = 60_000) {
+  try {
+    await page.waitForFunction((l) => document.querySelector(".banner-label")?.textContent === l, label, { timeout });
+  } catch (e) {
+    throw new Error(`the banner did not say "${label}" in ${timeout} ms: ${e.message}\n${await service.explain(page)}`, {
+      cause: e,
+    });
+  }
 }

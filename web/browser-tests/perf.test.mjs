@@ -6,7 +6,7 @@
 
 import assert from "node:assert/strict";
 import { after, before, test } from "node:test";
-import { browser, Service, shot } from "./harness.mjs";
+import { browser, Service, shot, waitBanner } from "./harness.mjs";
 
 const SECONDS = Number(process.env.PERF_SECONDS ?? 60);
 let service;
@@ -28,10 +28,10 @@ test(`keeps up with ${SECONDS} s of 25 Hz telemetry`, { timeout: (SECONDS + 120)
   await cdp.send("Performance.enable");
   await p.goto(service.url);
   await p.getByRole("button", { name: "Reset e-stop", exact: true }).click();
-  await p.waitForFunction(() => document.querySelector(".banner-label")?.textContent === "idle");
+  await waitBanner(service, p, "idle", 30_000);
   await p.getByRole("button", { name: "Auto trench", exact: true }).click();
   await p.getByRole("button", { name: "Start auto trench" }).click();
-  await p.waitForFunction(() => document.querySelector(".banner-label")?.textContent === "digging");
+  await waitBanner(service, p, "digging", 30_000);
   await p.evaluate(() => {
     const w = window;
     w.__frames = 0;
