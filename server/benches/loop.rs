@@ -20,13 +20,12 @@ use excavator::rt::control_loop::LoopConfig;
 use excavator::rt::{ControlLoop, LoopPlan, PlanContext, PlanKind, TickInput, Waypoint, channels};
 use excavator_sim::lockstep::Setup;
 use excavator_sim::{Excavator, MachineSpec};
-use rt_common::plc_feedback;
+use rt_common::{PERIOD_US, plc_feedback};
 
 fn main() {
     divan::main();
 }
 
-const PERIOD_US: u64 = 10_000;
 /// Long enough that no benchmark run reaches its end.
 const PLAN_S: f64 = 1000.0;
 

@@ -125,6 +125,8 @@ impl LatenessProbe {
                 while !stopped.load(Ordering::Relaxed) {
                     let late_ns = clock.sleep_until(deadline).saturating_sub(deadline);
                     lateness_ns.push(late_ns);
+                    // The next deadline does not depend on the slack (the misses are
+                    // counted in `finish`, with the loop's).
                     deadline =
                         Wakeup::after(late_ns, PERIOD_NS, 0).next_deadline(deadline, PERIOD_NS);
                 }

@@ -1168,10 +1168,14 @@ impl<B: CanBus> ControlLoop<B> {
 pub struct Wakeup {
     /// Whole periods slept through.
     pub skipped_periods: u64,
+    /// The skipped periods, and this tick's own deadline when it is more than the slack
+    /// late.
     pub missed_deadlines: u64,
 }
 
 impl Wakeup {
+    /// The wake-up `lateness_ns` after its deadline, for a loop of `period_ns` that
+    /// tolerates `slack_ns` of lateness.
     pub fn after(lateness_ns: u64, period_ns: u64, slack_ns: u64) -> Self {
         let period_ns = period_ns.max(1);
         let skipped_periods = lateness_ns / period_ns;
