@@ -63,6 +63,15 @@ pub fn next_deadline_after(now_ns: u64, period_ns: u64, phase_ns: u64) -> u64 {
     phase_ns + k * period_ns
 }
 
+/// The deadline after a wake-up at `woke_ns` for `deadline_ns`, on the same grid of
+/// `period_ns`: the next one strictly after the wake-up, so that periods slept through
+/// are skipped, never run late one after another. Every periodic thread (the control
+/// loop, the virtual PLC, the load test's probe) advances by this rule.
+pub fn deadline_after_wake(deadline_ns: u64, woke_ns: u64, period_ns: u64) -> u64 {
+    let period_ns = period_ns.max(1);
+    deadline_ns + (woke_ns.saturating_sub(deadline_ns) / period_ns + 1) * period_ns
+}
+
 /// The clock could not be read.
 #[derive(Debug, Error)]
 #[error("cannot read CLOCK_MONOTONIC: {0}")]
@@ -365,6 +374,9 @@ mod tests {
         assert_eq!(next_deadline_after(3, 10, 3), 13);
         assert_eq!(next_deadline_after(12, 10, 3), 13);
         assert_eq!(next_deadline_after(13, 10, 3), 23);
+        // On time, and 2.2 periods late: the next deadline not yet passed.
+        assert_eq!(deadline_after_wake(100, 100, 10), 110);
+        assert_eq!(deadline_after_wake(0, 22, 10), 30);
     }
 
     #[test]

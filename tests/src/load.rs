@@ -22,7 +22,7 @@ use prometheus_parse::{Scrape, Value as Prom};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
-use excavator::clock::{Clock, RealClock, next_deadline_after};
+use excavator::clock::{Clock, RealClock, deadline_after_wake, next_deadline_after};
 use excavator::rt::PERIOD_NS;
 use excavator::rt::sched::{self, RtPolicy};
 use excavator::rt::{LoopConfig, Wakeup};
@@ -123,12 +123,9 @@ impl LatenessProbe {
                 let mut lateness_ns = Vec::with_capacity(1 << 16);
                 let mut deadline = next_deadline_after(clock.now_ns(), PERIOD_NS, 0);
                 while !stopped.load(Ordering::Relaxed) {
-                    let late_ns = clock.sleep_until(deadline).saturating_sub(deadline);
-                    lateness_ns.push(late_ns);
-                    // The next deadline does not depend on the slack (the misses are
-                    // counted in `finish`, with the loop's).
-                    deadline =
-                        Wakeup::after(late_ns, PERIOD_NS, 0).next_deadline(deadline, PERIOD_NS);
+                    let woke = clock.sleep_until(deadline);
+                    lateness_ns.push(woke.saturating_sub(deadline));
+                    deadline = deadline_after_wake(deadline, woke, PERIOD_NS);
                 }
                 (fifo, lateness_ns)
             })?;

@@ -43,7 +43,7 @@ use crate::can::{
     PlcFaults, PlcFeedback, PlcStatus, Receiver, ReceiverStats, RxStats, SafetyLines, TxCounters,
     ValveCommands,
 };
-use crate::clock::{Clock, NS_PER_US, next_deadline_after};
+use crate::clock::{Clock, NS_PER_US, deadline_after_wake, next_deadline_after};
 use crate::rt::sched::{self, RtPolicy, RtStatus};
 use crate::rt::{PERIOD_NS, PLC_PHASE_NS};
 
@@ -682,7 +682,7 @@ impl<B: CanBus> VirtualPlc<B> {
                 self.probe.update_terrain(&self.machine);
             }
             // A cycle woken more than a period late skips the periods it missed.
-            deadline += (woke.saturating_sub(deadline) / period + 1) * period;
+            deadline = deadline_after_wake(deadline, woke, period);
         }
         drop(clock);
         let stats = self.receiver.stats();

@@ -48,7 +48,7 @@ use crate::can::{
     BusError, BusStats, CanBus, ControllerHeartbeat, ControllerState, EncoderFeedback, Message,
     MessageKind, PlcStatus, Receiver, ReceiverStats, RxStats, TxCounters, ValveCommands,
 };
-use crate::clock::{Clock, NS_PER_US, next_deadline_after};
+use crate::clock::{Clock, NS_PER_US, deadline_after_wake, next_deadline_after};
 
 /// Queued plans the loop accepts: an approach, a pass and room to spare.
 pub const PLAN_QUEUE_CAPACITY: usize = 4;
@@ -1145,7 +1145,7 @@ impl<B: CanBus> ControlLoop<B> {
                 lateness_ns,
                 missed_deadlines: u32::try_from(wake.missed_deadlines).unwrap_or(u32::MAX),
             });
-            deadline = wake.next_deadline(deadline, period);
+            deadline = deadline_after_wake(deadline, woke, period);
         }
         drop(clock);
         LoopSummary {
@@ -1163,7 +1163,7 @@ impl<B: CanBus> ControlLoop<B> {
 /// entirely are skipped (each one a missed deadline) and the tick runs for the latest
 /// deadline passed, which is itself missed when it is more than the slack late. Public so
 /// that a measurement of the platform beside the loop (the load test's probe) counts as
-/// the loop does.
+/// the loop does. (The next deadline is [`deadline_after_wake`]'s.)
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Wakeup {
     /// Whole periods slept through.
@@ -1185,11 +1185,6 @@ impl Wakeup {
             missed_deadlines: skipped_periods + u64::from(residual_ns > slack_ns),
         }
     }
-
-    /// The deadline after this wake-up's tick: the next one not yet passed.
-    pub fn next_deadline(self, deadline_ns: u64, period_ns: u64) -> u64 {
-        deadline_ns + (self.skipped_periods + 1) * period_ns.max(1)
-    }
 }
 
 #[cfg(test)]
@@ -1201,7 +1196,6 @@ mod tests {
         let (period, slack) = (10_000_000, 2_500_000);
         let on_time = Wakeup::after(2_500_000, period, slack);
         assert_eq!(on_time.missed_deadlines, 0, "within the slack is on time");
-        assert_eq!(on_time.next_deadline(100, period), 100 + period);
         assert_eq!(Wakeup::after(2_500_001, period, slack).missed_deadlines, 1);
         let stalled = Wakeup::after(22_000_000, period, slack);
         assert_eq!(stalled.skipped_periods, 2);
@@ -1209,7 +1203,6 @@ mod tests {
             stalled.missed_deadlines, 2,
             "2 ms into the third period is on time"
         );
-        assert_eq!(stalled.next_deadline(0, period), 3 * period);
         assert_eq!(Wakeup::after(25_000_000, period, slack).missed_deadlines, 3);
     }
 }
