@@ -23,6 +23,7 @@ export class App {
   status: Status | null = null;
   connection: Connection = "connecting";
   private connectionDetail = "";
+  private connectionTechnical = "";
   private stream: Stream | null = null;
   private view: View | null = null;
   private operator: OperatorView | null = null;
@@ -182,7 +183,7 @@ export class App {
         void this.view?.reload?.();
         if (this.role === null) void this.signIn(token);
       },
-      onConnection: (c, d) => this.setConnection(c, d),
+      onConnection: (c, d, t) => this.setConnection(c, d, t),
       onMessage: (m) => this.onMessage(m),
     });
     this.stream.sendHeartbeat = this.role === "operator" || this.role === "manager";
@@ -216,10 +217,11 @@ export class App {
     if (this.view !== this.operator) this.view?.onMessage?.(m);
   }
 
-  private setConnection(c: Connection, detail: string): void {
+  private setConnection(c: Connection, detail: string, technical?: string): void {
     const was = this.connection;
     this.connection = c;
     this.connectionDetail = detail;
+    this.connectionTechnical = technical ?? "";
     if (c !== "live" && was === "live") this.status = null; // never show stale state as live
     this.render();
   }
@@ -238,6 +240,8 @@ export class App {
     this.conn.className = `conn conn-${this.connection}`;
     const detail = this.connection === "live" || this.connection === "unauthorized" ? "" : this.connectionDetail;
     this.conn.textContent = words[this.connection] + (detail ? ` — ${detail}` : "");
+    // The whole text on hover, in case the narrow bar clamps it, and the close code.
+    this.conn.title = this.conn.textContent + (detail && this.connectionTechnical ? ` (${this.connectionTechnical})` : "");
     this.root.classList.toggle("stale", this.connection !== "live");
     this.view?.update?.();
   }

@@ -7,7 +7,9 @@ import { backoffMs, type Connection } from "./logic";
 
 export interface StreamHandlers {
   onMessage(msg: { type: string; [k: string]: unknown }): void;
-  onConnection(c: Connection, detail: string): void;
+  /** `detail` is what the badge shows (what happens next first, so a narrow badge cuts the
+   *  least useful words); `technical` (a close code) goes only into its tooltip. */
+  onConnection(c: Connection, detail: string, technical?: string): void;
   /** Called on every (re)connect, before any message: reload what the stream does not resend. */
   onOpen(): void;
 }
@@ -88,14 +90,15 @@ export class Stream {
       this.ws = null;
       if (this.closed) return;
       // A refused upgrade (bad token) closes before opening; the REST call will say why.
-      this.retry(opened ? `connection lost (${ev.code})` : "the service does not answer");
+      if (opened) this.retry("connection lost", `WebSocket close code ${ev.code}`);
+      else this.retry("the service does not answer");
     };
   }
 
-  private retry(why: string): void {
+  private retry(why: string, technical?: string): void {
     const wait = backoffMs(this.attempt);
     this.attempt++;
-    this.h.onConnection("offline", `${why}; retrying in ${(wait / 1000).toFixed(1)} s`);
+    this.h.onConnection("offline", `retrying in ${(wait / 1000).toFixed(1)} s: ${why}`, technical);
     window.clearTimeout(this.timer);
     this.timer = window.setTimeout(() => this.connect(), wait);
   }

@@ -29,7 +29,7 @@ class FakeSocket {
 }
 
 describe("stream", () => {
-  let seen: [Connection, string][];
+  let seen: [Connection, string, string?][];
   let opens: number;
   let messages: string[];
   let s: Stream;
@@ -41,7 +41,7 @@ describe("stream", () => {
     opens = 0;
     messages = [];
     s = new Stream("exc_t", {
-      onConnection: (c, d) => seen.push([c, d]),
+      onConnection: (c, d, t) => seen.push(t === undefined ? [c, d] : [c, d, t]),
       onOpen: () => opens++,
       onMessage: (m) => messages.push(m.type),
     });
@@ -66,7 +66,7 @@ describe("stream", () => {
   it("says offline when the socket closes and reconnects by itself with a growing, bounded wait", () => {
     FakeSocket.all[0].open();
     FakeSocket.all[0].close();
-    expect(seen.at(-1)).toEqual(["offline", "connection lost (1006); retrying in 0.5 s"]);
+    expect(seen.at(-1)).toEqual(["offline", "retrying in 0.5 s: connection lost", "WebSocket close code 1006"]);
     vi.advanceTimersByTime(500);
     expect(FakeSocket.all).toHaveLength(2);
     FakeSocket.all[1].close();
