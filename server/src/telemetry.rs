@@ -29,6 +29,7 @@ pub const DB_QUEUE_DEPTH: &str = "excavator_db_write_queue_depth";
 pub const DB_WRITE_ERRORS: &str = "excavator_db_write_errors_total";
 pub const DB_WRITES_REFUSED: &str = "excavator_db_writes_refused_total";
 pub const DB_WRITES_LOST: &str = "excavator_db_writes_lost_total";
+pub const AUDIT_DROPPED: &str = "excavator_audit_records_dropped_total";
 pub const ALARM_ACTIVE: &str = "excavator_alarm_active";
 
 /// The upper bounds of the loop-lateness histogram, s: fine below the deadline slack
@@ -118,7 +119,11 @@ pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildE
     );
     describe_counter!(
         DB_WRITES_LOST,
-        "Writes given up after their last retry (never stored)."
+        "Writes given up after their last retry, or at once when the database refused them (never stored)."
+    );
+    describe_counter!(
+        AUDIT_DROPPED,
+        "Audit records dropped to keep the write queue's reserve for the machine's records."
     );
     describe_gauge!(
         ALARM_ACTIVE,

@@ -76,3 +76,119 @@ async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
     task.await.unwrap();
     assert_eq!(store.integrity_check().await.unwrap(), "ok");
 }
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("excavator-store-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join("w.db")
+}
+
+fn event(k: usize) -> WriteOp {
+    WriteOp::Event {
+        kind: "test".into(),
+        message: format!("event {k}"),
+        details: serde_json::json!({}),
+        trench_id: None,
+        cut_id: None,
+        pass_id: None,
+    }
+}
+
+fn audit() -> WriteOp {
+    WriteOp::Audit {
+        token_id: None,
+        token_name: None,
+        role: None,
+        peer: Some("192.0.2.7:40000".into()),
+        method: "POST".into(),
+        route: "/api/v1/commands/stop".into(),
+        status: 401,
+        message: Some("an access token is required".into()),
+    }
+}
+
+/// A row the database refuses (a pass of a cut that was never stored) is given up at
+/// once, with an alarm; it does not hold up the rows behind it for the ten minutes of
+/// retries a locked file gets.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_row_is_given_up_at_once_and_the_rows_behind_it_are_written() {
+    let store = Store::open(&scratch("refused")).await.unwrap();
+    let alarms = Alarms::default();
+    let (writer, writes) = Writer::new(store.clone(), alarms.clone());
+    let task = tokio::spawn(writer.run());
+
+    writes.push(WriteOp::PassStarted {
+        id: 1,
+        cut_id: Some(4242),
+        trench_id: None,
+        index: 1,
+        controller: "p".into(),
+        ilc_reset: false,
+        machine_profile: "pc05-sim".into(),
+    });
+    writes.push(event(0));
+    tokio::time::timeout(Duration::from_secs(10), writes.flush())
+        .await
+        .expect("the refused row held up the queue");
+    assert_eq!(store.events(Some("test"), 10, None).await.unwrap().len(), 1);
+    let lost = writes
+        .stats()
+        .lost
+        .load(std::sync::atomic::Ordering::Relaxed);
+    assert_eq!(lost, 1);
+    let alarm = alarms
+        .list()
+        .into_iter()
+        .find(|a| a.code == "db_write_refused")
+        .expect("no alarm for the refused row");
+    assert!(alarm.message.contains("FOREIGN KEY"), "{}", alarm.message);
+    drop(writes);
+    task.await.unwrap();
+}
+
+/// A flood of audit rows (refused requests) while the writer is held up fills the
+/// queue only up to its reserve: the machine's records still find room.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_of_audit_rows_leaves_room_for_the_machines_records() {
+    let path = scratch("audit-flood");
+    let store = Store::open(&path).await.unwrap();
+    let alarms = Alarms::default();
+    let (writer, writes) = Writer::new(store.clone(), alarms.clone());
+    let task = tokio::spawn(writer.run());
+    let mut other = sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
+        .await
+        .unwrap();
+    sqlx::query("BEGIN EXCLUSIVE")
+        .execute(&mut other)
+        .await
+        .unwrap();
+
+    for _ in 0..3 * excavator::store::WRITE_QUEUE_CAPACITY {
+        writes.push_audit(audit());
+    }
+    for k in 0..excavator::store::AUDIT_RESERVE {
+        writes.push(event(k));
+    }
+    let stats = writes.stats();
+    assert_eq!(stats.refused.load(std::sync::atomic::Ordering::Relaxed), 0);
+    assert!(
+        stats
+            .audit_dropped
+            .load(std::sync::atomic::Ordering::Relaxed)
+            > 0
+    );
+    assert!(alarms.list().iter().any(|a| a.code == "audit_dropped"));
+
+    sqlx::query("ROLLBACK").execute(&mut other).await.unwrap();
+    tokio::time::timeout(Duration::from_secs(120), writes.flush())
+        .await
+        .unwrap();
+    let events = store
+        .events(Some("test"), excavator::store::AUDIT_RESERVE as i64, None)
+        .await
+        .unwrap();
+    assert_eq!(events.len(), excavator::store::AUDIT_RESERVE);
+    drop(writes);
+    task.await.unwrap();
+}

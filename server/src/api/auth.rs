@@ -73,7 +73,7 @@ pub async fn authenticate(State(app): State<AppState>, mut req: Request, next: N
             .extensions()
             .get::<ErrorNote>()
             .map(|n| n.0.clone());
-        app.writes.push(WriteOp::Audit {
+        app.writes.push_audit(WriteOp::Audit {
             token_id: identity.as_ref().map(|i| i.token_id),
             token_name: identity.as_ref().map(|i| i.name.clone()),
             role: identity.as_ref().map(|i| i.role.as_str().to_owned()),

@@ -296,6 +296,8 @@ async fn metrics_text(
         .absolute(app.writes.stats().refused.load(Relaxed));
     metrics::counter!(crate::telemetry::DB_WRITES_LOST)
         .absolute(app.writes.stats().lost.load(Relaxed));
+    metrics::counter!(crate::telemetry::AUDIT_DROPPED)
+        .absolute(app.writes.stats().audit_dropped.load(Relaxed));
     handle.run_upkeep();
     (
         StatusCode::OK,

@@ -27,7 +27,10 @@ use thiserror::Error;
 pub use read::{AuditView, CutView, EventView, PassView, Saturation, TrenchSummary, TrenchView};
 pub use samples::{SAMPLE_COLUMNS, Samples};
 pub use tokens::{Identity, Role, TokenView};
-pub use write::{Alarm, Alarms, PassRow, WriteOp, WriteQueue, Writer, WriterStats};
+pub use write::{
+    AUDIT_RESERVE, Alarm, Alarms, PassRow, WRITE_QUEUE_CAPACITY, WriteOp, WriteQueue, Writer,
+    WriterStats,
+};
 
 /// A database operation failed.
 #[derive(Debug, Error)]

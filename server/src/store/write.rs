@@ -1,6 +1,10 @@
 //! The one writer: a task that applies [`WriteOp`]s in order from a bounded queue,
 //! retrying a failed one (full disk, locked file) a second apart for a bounded time
-//! while an alarm says so, and acknowledging the ops that asked.
+//! while an alarm says so, and acknowledging the ops that asked. A row the database
+//! refuses outright (a constraint it breaks) is given up at once: a retry cannot mend
+//! it, and it must not hold up the rows queued behind it. Audit rows may not take the
+//! queue's last [`AUDIT_RESERVE`] places, so a flood of requests (even refused,
+//! unauthenticated ones) never crowds out the machine's records.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -16,6 +20,9 @@ use super::{Store, StoreError, now_rfc3339};
 pub const WRITE_QUEUE_CAPACITY: usize = 1024;
 /// Attempts at one op before it is given up (a second apart: ten minutes).
 pub const MAX_ATTEMPTS: u32 = 600;
+/// Places of the queue kept for the machine's records: an audit row finding fewer free
+/// is dropped (counted, alarmed) instead of queued.
+pub const AUDIT_RESERVE: usize = 256;
 
 /// A pass's finished row.
 #[derive(Clone, Debug, PartialEq)]
@@ -179,8 +186,10 @@ pub struct WriterStats {
     pub refused: AtomicU64,
     /// Failed attempts (each retried).
     pub errors: AtomicU64,
-    /// Ops given up after [`MAX_ATTEMPTS`].
+    /// Ops given up: after [`MAX_ATTEMPTS`], or at once when the database refused them.
     pub lost: AtomicU64,
+    /// Audit rows dropped to keep [`AUDIT_RESERVE`] places for the machine's records.
+    pub audit_dropped: AtomicU64,
 }
 
 /// The sending side of the writer's queue (cheap to clone).
@@ -210,6 +219,23 @@ impl WriteQueue {
                 }
             }
         }
+    }
+
+    /// Queues an audit row unless fewer than [`AUDIT_RESERVE`] places are free: then it
+    /// is dropped (counted, alarmed), and the places stay for the machine's records.
+    pub fn push_audit(&self, op: WriteOp) {
+        if self.tx.capacity() > AUDIT_RESERVE {
+            self.push(op);
+            return;
+        }
+        let dropped = self.stats.audit_dropped.fetch_add(1, Ordering::Relaxed) + 1;
+        self.alarms.raise(
+            "audit_dropped",
+            format!(
+                "requests arrive faster than the audit log is written; {dropped} audit \
+                 records were dropped to keep room for the machine's records"
+            ),
+        );
     }
 
     /// Ops waiting.
@@ -317,6 +343,23 @@ impl Writer {
                     }
                     return;
                 }
+                Err(err) if is_permanent(&err) => {
+                    self.stats.errors.fetch_add(1, Ordering::Relaxed);
+                    self.stats.lost.fetch_add(1, Ordering::Relaxed);
+                    tracing::error!(%err, "the database refused a record; not stored");
+                    let lost = self.stats.lost.load(Ordering::Relaxed);
+                    let message = format!(
+                        "the database refused a record, which was not stored ({lost} lost \
+                         so far): {err}"
+                    );
+                    if self.alarms.raise("db_write_refused", message.clone()) {
+                        self.announce_alarm("db_write_refused", true, &message);
+                    }
+                    if let Some(ack) = ack {
+                        let _ = ack.send(Err(err.to_string()));
+                    }
+                    return;
+                }
                 Err(err) => {
                     self.stats.errors.fetch_add(1, Ordering::Relaxed);
                     let message = format!("database writes are failing (retrying): {err}");
@@ -336,6 +379,24 @@ impl Writer {
                 }
             }
         }
+    }
+}
+
+/// An error no retry can mend: the row breaks a constraint of the schema (a parent row
+/// that was never stored, a duplicate id) or holds an invalid value. A busy or locked
+/// file, a full disk or an I/O error are retried.
+fn is_permanent(err: &StoreError) -> bool {
+    use sqlx::error::ErrorKind;
+    match err {
+        StoreError::Sql(sqlx::Error::Database(db)) => matches!(
+            db.kind(),
+            ErrorKind::UniqueViolation
+                | ErrorKind::ForeignKeyViolation
+                | ErrorKind::NotNullViolation
+                | ErrorKind::CheckViolation
+        ),
+        StoreError::Invalid(_) | StoreError::Corrupt(_) => true,
+        StoreError::Sql(_) | StoreError::Migrate(_) => false,
     }
 }
 
