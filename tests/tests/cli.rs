@@ -23,6 +23,9 @@ fn serve_refuses_bad_options_with_the_reason() {
     std::fs::write(&bad_config, "listen = \"127.0.0.1:0\"\nspeed = 3\n").unwrap();
     let bad_defaults = dir.join("defaults.toml");
     std::fs::write(&bad_defaults, "[defaults]\ncontroller = \"pid\"\n").unwrap();
+    // A default no command could be given (the API takes trams of at most 5 m).
+    let far_tram = dir.join("tram.toml");
+    std::fs::write(&far_tram, "[defaults]\ntram_m = 10\n").unwrap();
     let db = dir.join("x.db");
     let db = db.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
@@ -57,6 +60,10 @@ fn serve_refuses_bad_options_with_the_reason() {
                 bad_defaults.to_str().unwrap(),
             ],
             "defaults.controller",
+        ),
+        (
+            vec!["serve", "--db", db, "--config", far_tram.to_str().unwrap()],
+            "config defaults.tram_m must be greater than 0.05 and at most 5 m, got 10",
         ),
         (
             vec!["serve", "--db", db, "--config", "/nonexistent.toml"],
@@ -153,4 +160,27 @@ async fn tokens_are_created_listed_and_revoked_while_the_service_runs() {
     let (ok, _, stderr) = run(&["token", "revoke", "--db", db, "site manager"]);
     assert!(!ok);
     assert!(stderr.contains("no active token"), "{stderr}");
+    // Names are not unique: a name two active tokens share revokes neither.
+    let mut tablet = String::new();
+    for _ in 0..2 {
+        let (ok, stdout, _) = run(&[
+            "token",
+            "create",
+            "--db",
+            db,
+            "--role",
+            "viewer",
+            "--name",
+            "cab tablet",
+        ]);
+        assert!(ok);
+        tablet = stdout.lines().last().unwrap().trim().to_owned();
+    }
+    let (ok, _, stderr) = run(&["token", "revoke", "--db", db, "cab tablet"]);
+    assert!(!ok);
+    assert!(
+        stderr.contains("2 active tokens are named \"cab tablet\": revoke each by its id"),
+        "{stderr}"
+    );
+    assert_eq!(server.get(&tablet, "/api/v1/status").await.0, 200);
 }

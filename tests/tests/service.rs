@@ -7,7 +7,7 @@
 use std::time::Duration;
 
 use excavator_e2e::{Server, cli_json, exclusive, scratch};
-use futures_util::StreamExt;
+use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
@@ -121,6 +121,31 @@ async fn a_trench_through_the_service_digs_like_the_lockstep_simulation() {
     let (_, list) = server.get(server.operator(), "/api/v1/trenches").await;
     assert_eq!(list[0]["id"], id);
     assert_eq!(list[0]["cuts"], 4);
+    // The site manager pages back through every pass, two at a time, newest first.
+    let stored: usize = cuts
+        .iter()
+        .map(|c| c["passes"].as_array().unwrap().len())
+        .sum();
+    let mut paged = Vec::new();
+    let mut before = String::new();
+    loop {
+        let (code, page) = server
+            .get(
+                server.operator(),
+                &format!("/api/v1/passes?limit=2{before}"),
+            )
+            .await;
+        assert_eq!(code, 200, "{page}");
+        let page = page.as_array().unwrap();
+        paged.extend(page.iter().map(|p| p["id"].as_i64().unwrap()));
+        match page.last() {
+            Some(last) if page.len() == 2 => before = format!("&before={}", last["id"]),
+            _ => break,
+        }
+        assert!(paged.len() <= stored, "paging does not end: {paged:?}");
+    }
+    assert_eq!(paged.len(), stored, "{paged:?}");
+    assert!(paged.windows(2).all(|w| w[0] > w[1]), "{paged:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -361,6 +386,13 @@ async fn roles_tokens_and_bad_requests() {
         .unwrap()["id"]
         .as_i64()
         .unwrap();
+    // A stream the doomed token holds open.
+    let mut req = format!("ws://{}/api/v1/stream", server.addr)
+        .into_client_request()
+        .unwrap();
+    req.headers_mut()
+        .insert("authorization", format!("Bearer {doomed}").parse().unwrap());
+    let (mut watching, _) = tokio_tungstenite::connect_async(req).await.unwrap();
     let r = server
         .http
         .delete(format!("{}/api/v1/tokens/{doomed_id}", server.base))
@@ -370,6 +402,21 @@ async fn roles_tokens_and_bad_requests() {
         .unwrap();
     assert_eq!(r.status(), 204);
     assert_eq!(server.get(&doomed, "/api/v1/status").await.0, 401);
+    // Its open stream is closed too, saying why.
+    let close = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            match watching.next().await {
+                Some(Ok(tokio_tungstenite::tungstenite::Message::Close(frame))) => break frame,
+                Some(Ok(_)) => {}
+                other => panic!("the stream ended without a close frame: {other:?}"),
+            }
+        }
+    })
+    .await
+    .expect("the revoked token's stream stayed open");
+    let frame = close.expect("a close frame with a reason");
+    assert_eq!(u16::from(frame.code), 1008);
+    assert_eq!(frame.reason.as_str(), "the access token was revoked");
     // The role matrix.
     for (token, role) in [
         (&viewer, "viewer"),
@@ -735,6 +782,35 @@ async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_cl
         m.value("excavator_ws_refused_clients_total", &[]),
         Some(1.0)
     );
+    // A client sending more than a heartbeat's worth (here 64 KiB) loses its stream
+    // instead of making the service buffer it; the place it held is freed.
+    drop(_third);
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let (mut big, _) = loop {
+        match connect().await {
+            Ok(ws) => break ws,
+            Err(e) => {
+                assert!(tokio::time::Instant::now() < deadline, "no place: {e}");
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        }
+    };
+    big.send(tokio_tungstenite::tungstenite::Message::text(
+        "x".repeat(64 * 1024),
+    ))
+    .await
+    .unwrap();
+    let closed = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            match big.next().await {
+                None | Some(Err(_)) => break,
+                Some(Ok(tokio_tungstenite::tungstenite::Message::Close(_))) => break,
+                Some(Ok(_)) => {}
+            }
+        }
+    })
+    .await;
+    assert!(closed.is_ok(), "a 64 KiB message did not close the stream");
     // A cap out of range is refused at start.
     let out = std::process::Command::new(excavator_e2e::binary())
         .args(["serve", "--max-stream-clients", "0", "--db"])

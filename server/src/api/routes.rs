@@ -58,6 +58,27 @@ fn in_range(name: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<f64, Api
     }
 }
 
+/// The most `rms_target_m` a command may ask for, m.
+const MAX_RMS_TARGET_M: f64 = 1.0;
+/// A trench's tram between cuts, m: more than this, at most that.
+const TRAM_RANGE_M: (f64, f64) = (0.05, 5.0);
+
+/// The configured defaults pass the checks a command's own values pass (a default a
+/// command could not be given would refuse every command that relies on it, naming a
+/// field the client never sent). The error names the field.
+pub fn check_defaults(d: &Defaults, max_trench_length_m: f64) -> Result<(), String> {
+    let checks = [
+        in_range("rms_target_m", d.rms_target_m, 0.0, MAX_RMS_TARGET_M, "m").map(|_| ()),
+        in_range("length_m", d.length_m, 0.0, max_trench_length_m, "m").map(|_| ()),
+        in_range("tram_m", d.tram_m, TRAM_RANGE_M.0, TRAM_RANGE_M.1, "m").map(|_| ()),
+        passes_in_range("max_passes", d.max_passes).map(|_| ()),
+    ];
+    checks
+        .into_iter()
+        .collect::<Result<(), ApiError>>()
+        .map_err(|e| e.message)
+}
+
 fn passes_in_range(name: &str, n: u32) -> Result<u32, ApiError> {
     if (1..=MAX_PASSES_API).contains(&n) {
         Ok(n)
@@ -83,7 +104,7 @@ fn cut_plan(
                 "rms_target_m",
                 rms_target_m.unwrap_or(d.rms_target_m),
                 0.0,
-                1.0,
+                MAX_RMS_TARGET_M,
                 "m",
             )?,
             max_passes: passes_in_range(passes_name, max_passes.unwrap_or(d.max_passes))?,
@@ -314,7 +335,13 @@ pub async fn auto_trench(
             app.max_trench_length_m,
             "m",
         )?,
-        tram_m: in_range("tram_m", body.tram_m.unwrap_or(d.tram_m), 0.05, 5.0, "m")?,
+        tram_m: in_range(
+            "tram_m",
+            body.tram_m.unwrap_or(d.tram_m),
+            TRAM_RANGE_M.0,
+            TRAM_RANGE_M.1,
+            "m",
+        )?,
         rms_target_m: plan.rms_target_m,
         max_passes_per_cut: plan.max_passes as usize,
     };
@@ -642,7 +669,11 @@ pub async fn passes(
     page: Result<Query<Page>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Json<Vec<PassView>>, ApiError> {
     let page = query(page)?;
-    Ok(Json(app.store.recent_passes(limit(page.limit)?).await?))
+    Ok(Json(
+        app.store
+            .recent_passes(limit(page.limit)?, page.before)
+            .await?,
+    ))
 }
 
 /// One pass.

@@ -7,7 +7,8 @@
 //! Clients send `{"type": "heartbeat"}` (the dashboard every second): from an operator
 //! or manager token it is the operator's presence that auto cuts and trenches need
 //! (supervised autonomy); a viewer's does not count. Anything else a client sends is
-//! ignored.
+//! ignored; a message over 4 KiB closes the stream. A token revoked while its stream
+//! is open loses the stream within [`TOKEN_RECHECK`].
 //!
 //! Programs authenticate with `Authorization: Bearer TOKEN`; browsers, which cannot
 //! set that header on a WebSocket, with `?token=TOKEN`. The Origin, when sent, must be
@@ -31,6 +32,15 @@ use crate::store::Role;
 
 /// A message not accepted by a client within this is a slow client: dropped.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// How often an open stream checks that its token is still valid: a revoked token
+/// (through the API or `excavator token revoke`) loses its stream, and an operator's
+/// its presence, within this.
+pub const TOKEN_RECHECK: Duration = Duration::from_secs(2);
+
+/// The largest message a client may send (a heartbeat is 20 bytes): a bigger one
+/// closes its stream, so no client can make the service buffer megabytes.
+pub const MAX_CLIENT_MESSAGE_BYTES: usize = 4096;
 
 /// Stream clients at most at once unless configured (`serve --max-stream-clients`):
 /// each holds a task and up to 128 KiB of kernel send buffer, so the cap bounds the
@@ -122,7 +132,11 @@ pub async fn stream(
         )));
     };
     let counts_as_presence = identity.role >= Role::Operator;
-    Ok(ws.on_upgrade(move |socket| client(app, socket, counts_as_presence, place)))
+    let token_id = identity.token_id;
+    Ok(ws
+        .max_message_size(MAX_CLIENT_MESSAGE_BYTES)
+        .max_frame_size(MAX_CLIENT_MESSAGE_BYTES)
+        .on_upgrade(move |socket| client(app, socket, counts_as_presence, token_id, place)))
 }
 
 /// A client's message is a heartbeat.
@@ -139,8 +153,12 @@ async fn client(
     app: AppState,
     mut socket: WebSocket,
     counts_as_presence: bool,
+    token_id: i64,
     place: OwnedSemaphorePermit,
 ) {
+    let mut recheck = tokio::time::interval(TOKEN_RECHECK);
+    recheck.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    recheck.reset();
     let mut rx = app.stream.subscribe();
     // The state first, so a client never shows an empty screen as live.
     let mut hello = serde_json::to_value(app.supervisor.status()).unwrap_or_default();
@@ -185,6 +203,20 @@ async fn client(
                 }
                 Err(RecvError::Closed) => ok = false,
             },
+            _ = recheck.tick() => {
+                // A database that cannot answer keeps the stream: the token was valid.
+                if let Ok(false) = app.store.token_is_active(token_id).await {
+                    let _ = tokio::time::timeout(
+                        SEND_TIMEOUT,
+                        socket.send(Message::Close(Some(axum::extract::ws::CloseFrame {
+                            code: 1008,
+                            reason: "the access token was revoked".into(),
+                        }))),
+                    )
+                    .await;
+                    ok = false;
+                }
+            }
             incoming = socket.recv() => match incoming {
                 Some(Ok(Message::Close(_))) | None | Some(Err(_)) => ok = false,
                 Some(Ok(Message::Text(text))) => {

@@ -240,6 +240,14 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         .or(file.soil.clone())
         .unwrap_or_else(|| "marulan".to_owned());
     let defaults = defaults(&file.defaults)?;
+    // A real machine's trench may be longer than the simulated ground.
+    let max_trench_length_m = if can.is_some() {
+        MAX_TRENCH_LENGTH_M.max(100.0)
+    } else {
+        MAX_TRENCH_LENGTH_M
+    };
+    api::routes::check_defaults(&defaults, max_trench_length_m)
+        .map_err(|e| anyhow::anyhow!("config defaults.{e}"))?;
     let presence = presence_config(&args, &file)?;
     let max_stream_clients = args
         .max_stream_clients
@@ -413,11 +421,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
             max_stream_clients,
         )),
         defaults,
-        max_trench_length_m: if can.is_some() {
-            MAX_TRENCH_LENGTH_M.max(100.0)
-        } else {
-            MAX_TRENCH_LENGTH_M
-        },
+        max_trench_length_m,
         cut_length_m,
         allowed_origins: Arc::new(allowed_origins),
         scene,

@@ -238,12 +238,19 @@ impl Store {
             .await?)
     }
 
-    /// The newest passes (any trench), newest first.
-    pub async fn recent_passes(&self, limit: i64) -> Result<Vec<PassView>, StoreError> {
-        Ok(sqlx::query_as(select_passes!("ORDER BY id DESC LIMIT ?1"))
-            .bind(limit)
-            .fetch_all(self.pool())
-            .await?)
+    /// The newest passes (any trench) with ids below `before`, newest first.
+    pub async fn recent_passes(
+        &self,
+        limit: i64,
+        before: Option<i64>,
+    ) -> Result<Vec<PassView>, StoreError> {
+        Ok(
+            sqlx::query_as(select_passes!("WHERE id < ?2 ORDER BY id DESC LIMIT ?1"))
+                .bind(limit)
+                .bind(before.unwrap_or(i64::MAX))
+                .fetch_all(self.pool())
+                .await?,
+        )
     }
 
     /// A pass's samples and their column names.

@@ -104,7 +104,7 @@ impl Store {
     /// Creates a token; returns its id and the secret (shown once, stored hashed).
     pub async fn create_token(&self, name: &str, role: Role) -> Result<(i64, String), StoreError> {
         let name = name.trim();
-        if name.is_empty() || name.len() > 100 {
+        if name.is_empty() || name.chars().count() > 100 {
             return Err(StoreError::Invalid(
                 "a token name must have 1 to 100 characters".into(),
             ));
@@ -151,9 +151,26 @@ impl Store {
     }
 
     /// Revokes the token with this id or name; false if there is none (or it already is).
+    /// A name that several active tokens share is refused (names are not unique, and
+    /// revoking them all could lock out holders nobody meant): those go by their ids.
     pub async fn revoke_token(&self, id_or_name: &str) -> Result<bool, StoreError> {
         // A number names the id; anything else the name (a numeric name by its id).
         let id = id_or_name.parse::<i64>().ok();
+        let mut tx = self.pool().begin().await?;
+        if id.is_none() {
+            let (sharing,): (i64,) = sqlx::query_as(
+                "SELECT COUNT(*) FROM tokens WHERE revoked_at IS NULL AND name = ?1",
+            )
+            .bind(id_or_name)
+            .fetch_one(&mut *tx)
+            .await?;
+            if sharing > 1 {
+                return Err(StoreError::Invalid(format!(
+                    "{sharing} active tokens are named {id_or_name:?}: revoke each by its id \
+                     (excavator token list shows them)"
+                )));
+            }
+        }
         let affected = sqlx::query(
             "UPDATE tokens SET revoked_at = ?3
              WHERE revoked_at IS NULL AND (id = ?1 OR (?1 IS NULL AND name = ?2))",
@@ -161,10 +178,21 @@ impl Store {
         .bind(id)
         .bind(id_or_name)
         .bind(now_rfc3339())
-        .execute(self.pool())
+        .execute(&mut *tx)
         .await?
         .rows_affected();
+        tx.commit().await?;
         Ok(affected > 0)
+    }
+
+    /// Whether token `id` exists and is not revoked (an open stream checks it now and
+    /// then: a token revoked while its stream is open must not go on watching).
+    pub async fn token_is_active(&self, id: i64) -> Result<bool, StoreError> {
+        let row = sqlx::query("SELECT 1 FROM tokens WHERE id = ?1 AND revoked_at IS NULL")
+            .bind(id)
+            .fetch_optional(self.pool())
+            .await?;
+        Ok(row.is_some())
     }
 
     /// The identity of a valid, unrevoked token.
