@@ -639,6 +639,10 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         }
         Command::Resume => resume(s, fx),
         Command::Stop => match &mut s.activity {
+            // A tram alone ends no pass: accepting would promise a stop that never comes.
+            Some(a) if a.kind == ActivityKind::Tram => refuse(
+                "a tram has no pass to stop after: abort it to stop the machine now (a controlled stop)",
+            ),
             Some(a) if a.kind != ActivityKind::Pass || s.mode == Mode::Digging => {
                 a.stop_requested = true;
                 fx.push(Effect::Event {
@@ -1430,6 +1434,13 @@ mod tests {
         );
         let r = step(&s, Input::Command(Command::Tram { dx_m: -8.0 }));
         assert_eq!(r.effects, vec![Effect::Tram { dx_m: -8.0 }]);
+        // "Stop after the pass" has no pass to wait for: refused, saying what does stop.
+        let stop = step(&r.state, Input::Command(Command::Stop));
+        match stop.reply {
+            Some(Reply::Refused { reason }) => assert!(reason.contains("abort it"), "{reason}"),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(stop.state, r.state);
         let s = step(
             &r.state,
             Input::TramEnded {
