@@ -100,7 +100,10 @@ impl Samples {
         data: &[u8],
     ) -> Result<Self, StoreError> {
         let n = columns.split(',').count();
-        if n == 0 || data.len() != rows * n * 4 {
+        // Checked: `rows` comes from the database file, and a wrapped product could
+        // match a short blob and then ask for an impossible allocation.
+        let expected = rows.checked_mul(n).and_then(|x| x.checked_mul(4));
+        if n == 0 || expected != Some(data.len()) {
             return Err(StoreError::Corrupt(format!(
                 "pass samples: {} bytes for {rows} rows of {n} columns",
                 data.len()
@@ -153,5 +156,7 @@ mod tests {
         assert_eq!(back, s);
         assert_eq!(s.to_csv("a,b"), "a,b\n0,1.5\n0.01,-2.25\n");
         assert!(Samples::from_blob(0.01, "a,b", 3, &s.to_blob()).is_err());
+        // A row count whose byte size wraps to the blob's is corrupt, not a panic.
+        assert!(Samples::from_blob(0.01, "a,b,c,d", 1 << 62, &[]).is_err());
     }
 }
