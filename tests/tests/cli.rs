@@ -26,6 +26,9 @@ fn serve_refuses_bad_options_with_the_reason() {
     // A default no command could be given (the API takes trams of at most 5 m).
     let far_tram = dir.join("tram.toml");
     std::fs::write(&far_tram, "[defaults]\ntram_m = 10\n").unwrap();
+    // Defaults each in range that make a trench of more cuts than an auto trench takes.
+    let many_cuts = dir.join("cuts.toml");
+    std::fs::write(&many_cuts, "[defaults]\nlength_m = 10\ntram_m = 0.06\n").unwrap();
     let db = dir.join("x.db");
     let db = db.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
@@ -64,6 +67,10 @@ fn serve_refuses_bad_options_with_the_reason() {
         (
             vec!["serve", "--db", db, "--config", far_tram.to_str().unwrap()],
             "config defaults.tram_m must be greater than 0.05 and at most 5 m, got 10",
+        ),
+        (
+            vec!["serve", "--db", db, "--config", many_cuts.to_str().unwrap()],
+            "config defaults.tram_m (too many cuts) = 0.06 is outside [0.1, inf]",
         ),
         (
             vec!["serve", "--db", db, "--config", "/nonexistent.toml"],

@@ -76,7 +76,16 @@ pub fn check_defaults(d: &Defaults, max_trench_length_m: f64) -> Result<(), Stri
     checks
         .into_iter()
         .collect::<Result<(), ApiError>>()
-        .map_err(|e| e.message)
+        .map_err(|e| e.message)?;
+    // The trench the defaults make, checked as an auto trench checks it (the cut count).
+    TrenchSpec {
+        length_m: d.length_m,
+        tram_m: d.tram_m,
+        rms_target_m: d.rms_target_m,
+        max_passes_per_cut: d.max_passes as usize,
+    }
+    .validate(max_trench_length_m)
+    .map_err(|e| e.to_string())
 }
 
 fn passes_in_range(name: &str, n: u32) -> Result<u32, ApiError> {
