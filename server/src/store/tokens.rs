@@ -156,7 +156,10 @@ impl Store {
     pub async fn revoke_token(&self, id_or_name: &str) -> Result<bool, StoreError> {
         // A number names the id; anything else the name (a numeric name by its id).
         let id = id_or_name.parse::<i64>().ok();
-        let mut tx = self.pool().begin().await?;
+        // IMMEDIATE: the count and the update hold the write lock together, and taking it
+        // waits out the busy timeout (a deferred read upgraded to a write would fail at
+        // once while the service's writer holds the file).
+        let mut tx = self.pool().begin_with("BEGIN IMMEDIATE").await?;
         if id.is_none() {
             let (sharing,): (i64,) = sqlx::query_as(
                 "SELECT COUNT(*) FROM tokens WHERE revoked_at IS NULL AND name = ?1",
