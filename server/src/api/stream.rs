@@ -204,8 +204,10 @@ async fn client(
                 Err(RecvError::Closed) => ok = false,
             },
             _ = recheck.tick() => {
-                // A database that cannot answer keeps the stream: the token was valid.
-                if let Ok(false) = app.store.token_is_active(token_id).await {
+                // A database that cannot answer soon keeps the stream (the token was
+                // valid), and the messages flowing: the check gives up after a second.
+                let check = tokio::time::timeout(SEND_TIMEOUT, app.store.token_is_active(token_id));
+                if let Ok(Ok(false)) = check.await {
                     let _ = tokio::time::timeout(
                         SEND_TIMEOUT,
                         socket.send(Message::Close(Some(axum::extract::ws::CloseFrame {
