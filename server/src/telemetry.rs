@@ -111,7 +111,7 @@ pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildE
     );
     describe_counter!(
         DB_WRITE_ERRORS,
-        "Failed database write attempts (each retried)."
+        "Failed database write attempts (retried, unless the database refused the row outright)."
     );
     describe_counter!(
         DB_WRITES_REFUSED,

@@ -189,6 +189,12 @@ async fn a_flood_of_audit_rows_leaves_room_for_the_machines_records() {
         .await
         .unwrap();
     assert_eq!(events.len(), excavator::store::AUDIT_RESERVE);
+    // The queue has room again: the overflow alarm is gone (the count stays).
+    assert!(
+        !alarms.list().iter().any(|a| a.code == "audit_dropped"),
+        "{:?}",
+        alarms.list()
+    );
     drop(writes);
     task.await.unwrap();
 }

@@ -121,7 +121,7 @@ async fn a_trench_through_the_service_digs_like_the_lockstep_simulation() {
     let (_, list) = server.get(server.operator(), "/api/v1/trenches").await;
     assert_eq!(list[0]["id"], id);
     assert_eq!(list[0]["cuts"], 4);
-    // The site manager pages back through every pass, two at a time, newest first.
+    // Any reader (the site manager reviewing history) pages back through every pass, two at a time, newest first.
     let stored: usize = cuts
         .iter()
         .map(|c| c["passes"].as_array().unwrap().len())

@@ -3,14 +3,17 @@
 //! cannot give a header), checks it against the stored hashes and puts the
 //! [`Identity`] on the request; each route asks for its least role with
 //! [`Require`]. Every request that is not a read — commands, e-stops, refused ones
-//! too — goes into the audit log with the token's name, role and peer.
+//! too — goes into the audit log with the token's name, role and peer. Rows of
+//! requests no valid token allowed (401, 403) may not take the write queue's last
+//! places ([`crate::store::AUDIT_RESERVE`]): under a flood of them some are dropped,
+//! counted, never the machine's records.
 
 use std::marker::PhantomData;
 use std::net::SocketAddr;
 
 use axum::extract::{ConnectInfo, FromRequestParts, MatchedPath, Request, State};
 use axum::http::request::Parts;
-use axum::http::{Method, header};
+use axum::http::{Method, StatusCode, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
@@ -73,16 +76,26 @@ pub async fn authenticate(State(app): State<AppState>, mut req: Request, next: N
             .extensions()
             .get::<ErrorNote>()
             .map(|n| n.0.clone());
-        app.writes.push_audit(WriteOp::Audit {
+        let status = response.status();
+        // A request no valid token allowed (401, 403) is what a flood is made of: its
+        // row yields the queue's reserve to the machine's records. An allowed one is
+        // queued like any record.
+        let vouched = identity.is_some() && status != StatusCode::FORBIDDEN;
+        let row = WriteOp::Audit {
             token_id: identity.as_ref().map(|i| i.token_id),
             token_name: identity.as_ref().map(|i| i.name.clone()),
             role: identity.as_ref().map(|i| i.role.as_str().to_owned()),
             peer,
             method: method.to_string(),
             route,
-            status: response.status().as_u16(),
+            status: status.as_u16(),
             message,
-        });
+        };
+        if vouched {
+            app.writes.push(row);
+        } else {
+            app.writes.push_audit(row);
+        }
     }
     response
 }

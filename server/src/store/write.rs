@@ -18,7 +18,8 @@ use super::{Store, StoreError, now_rfc3339};
 
 /// Ops the queue holds before new ones are refused (and counted).
 pub const WRITE_QUEUE_CAPACITY: usize = 1024;
-/// Attempts at one op before it is given up (a second apart: ten minutes).
+/// Attempts at one op before it is given up (a second apart, plus each attempt's own
+/// wait on a busy file: ten minutes or more).
 pub const MAX_ATTEMPTS: u32 = 600;
 /// Places of the queue kept for the machine's records: an audit row finding fewer free
 /// is dropped (counted, alarmed) instead of queued.
@@ -108,6 +109,24 @@ pub enum WriteOp {
     /// Publishes a stream message once everything queued before it is written (a
     /// client that reacts to it finds the rows it announces).
     Announce(crate::supervisor::actor::StreamText),
+}
+
+impl WriteOp {
+    /// What the op writes, with its id where it has one (for an alarm or a log line).
+    pub fn kind(&self) -> String {
+        match self {
+            WriteOp::TrenchStarted { id, .. } => format!("trench {id} started"),
+            WriteOp::CutStarted { id, .. } => format!("cut {id} started"),
+            WriteOp::PassStarted { id, .. } => format!("pass {id} started"),
+            WriteOp::PassFinished { row, .. } => format!("pass {} finished", row.id),
+            WriteOp::CutEnded { id, .. } => format!("cut {id} ended"),
+            WriteOp::TrenchEnded { id, .. } => format!("trench {id} ended"),
+            WriteOp::Event { kind, .. } => format!("event {kind}"),
+            WriteOp::Audit { method, route, .. } => format!("audit {method} {route}"),
+            WriteOp::Flush(_) => "flush".to_owned(),
+            WriteOp::Announce(_) => "announcement".to_owned(),
+        }
+    }
 }
 
 /// An alarm shown in the status until it clears.
@@ -223,6 +242,7 @@ impl WriteQueue {
 
     /// Queues an audit row unless fewer than [`AUDIT_RESERVE`] places are free: then it
     /// is dropped (counted, alarmed), and the places stay for the machine's records.
+    /// The alarm clears when the queue is back under half full.
     pub fn push_audit(&self, op: WriteOp) {
         if self.tx.capacity() > AUDIT_RESERVE {
             self.push(op);
@@ -232,8 +252,9 @@ impl WriteQueue {
         self.alarms.raise(
             "audit_dropped",
             format!(
-                "requests arrive faster than the audit log is written; {dropped} audit \
-                 records were dropped to keep room for the machine's records"
+                "the database write queue is three quarters full (the database slow or \
+                 failing, or a flood of refused requests): {dropped} audit records of \
+                 refused requests were dropped to keep room for the machine's records"
             ),
         );
     }
@@ -338,6 +359,19 @@ impl Writer {
                         tracing::info!("database writes resumed");
                         self.announce_alarm("db_write_failed", false, "database writes resumed");
                     }
+                    // The queue's overflow alarms say "it is too full"; once it has room
+                    // again they clear (what was lost stays in the counters).
+                    if self.rx.len() < WRITE_QUEUE_CAPACITY / 2 {
+                        for code in ["db_queue_full", "audit_dropped"] {
+                            if self.alarms.clear(code) {
+                                self.announce_alarm(
+                                    code,
+                                    false,
+                                    "the database write queue has room again",
+                                );
+                            }
+                        }
+                    }
                     if let Some(ack) = ack {
                         let _ = ack.send(Ok(()));
                     }
@@ -346,11 +380,12 @@ impl Writer {
                 Err(err) if is_permanent(&err) => {
                     self.stats.errors.fetch_add(1, Ordering::Relaxed);
                     self.stats.lost.fetch_add(1, Ordering::Relaxed);
-                    tracing::error!(%err, "the database refused a record; not stored");
+                    let kind = op.kind();
+                    tracing::error!(%err, kind = %kind, "the database refused a record; not stored");
                     let lost = self.stats.lost.load(Ordering::Relaxed);
                     let message = format!(
-                        "the database refused a record, which was not stored ({lost} lost \
-                         so far): {err}"
+                        "the database refused a record ({kind}), which was not stored \
+                         ({lost} lost so far; it stays raised until a restart): {err}"
                     );
                     if self.alarms.raise("db_write_refused", message.clone()) {
                         self.announce_alarm("db_write_refused", true, &message);
