@@ -778,6 +778,7 @@ impl Actor {
                                 message: format!(
                                     "e-stop from the {origin}: neutral at tick {latched_tick}, {latency_ticks} tick(s) after the request"
                                 ),
+                                from_api: origin == EStopSource::Api,
                             },
                             json!({
                                 "source": source,

@@ -246,6 +246,10 @@ pub struct State {
     /// An e-stop was asked of a running machine and the loop has not yet reported the
     /// latch: a reset now could clear the flag before any tick saw it, so it waits.
     pub estop_unconfirmed: bool,
+    /// The loop latched an API e-stop before the supervisor had its command (the API
+    /// sets the loop's flag first, and the two reports race): the command's reason, who
+    /// pressed it and where, becomes the latch's when it arrives.
+    pub estop_awaiting_reason: bool,
     /// The activity in progress.
     pub activity: Option<Activity>,
     /// Ids used so far.
@@ -278,6 +282,7 @@ impl State {
             ),
             reset_pending: false,
             estop_unconfirmed: false,
+            estop_awaiting_reason: false,
             activity: None,
             ids,
             position_m: 0.0,
@@ -357,7 +362,11 @@ impl Command {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Latch {
     /// An e-stop (API or radio) took effect.
-    EStop { message: String },
+    EStop {
+        message: String,
+        /// Set through the API (its command brings the reason), not the radio.
+        from_api: bool,
+    },
     /// A fault (watchdog, bus, controller).
     Fault { message: String },
 }
@@ -522,6 +531,7 @@ pub fn step(state: &State, input: Input) -> Step {
                 Ok(()) if s.mode.is_latched() => {
                     s.mode = Mode::Idle;
                     s.latch_reason = None;
+                    s.estop_awaiting_reason = false;
                     fx.push(Effect::Event {
                         kind: "reset",
                         message: "operator reset: the machine is idle".into(),
@@ -565,6 +575,16 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
     match cmd {
         Command::EStop { reason } => {
             fx.push(Effect::EStopMachine);
+            if std::mem::take(&mut s.estop_awaiting_reason) {
+                // This command's flag is what the loop already latched on: it is the
+                // e-stop itself, not a second press, and its reason is the latch's.
+                s.latch_reason = Some(reason.clone());
+                fx.push(Effect::Event {
+                    kind: "estop_requested",
+                    message: format!("e-stop: {reason}"),
+                });
+                return Reply::Accepted { id: None };
+            }
             let was = s.mode;
             if !was.is_latched() {
                 s.estop_unconfirmed = true;
@@ -1157,7 +1177,14 @@ fn latched(s: &mut State, fx: &mut Vec<Effect>, latch: Latch) {
     // The loop latches once per latch, so each report is one event: `estop` (the
     // actor adds the measured latency) or `fault`.
     let (mode, message, abort, kind) = match latch {
-        Latch::EStop { message } => (Mode::Estopped, message, AbortReason::Estop, "estop"),
+        Latch::EStop { message, from_api } => {
+            // An API e-stop whose command has not arrived yet (else it would be
+            // unconfirmed): the reason comes with the command.
+            if from_api && !s.estop_unconfirmed && !s.mode.is_latched() {
+                s.estop_awaiting_reason = true;
+            }
+            (Mode::Estopped, message, AbortReason::Estop, "estop")
+        }
         Latch::Fault { message } => (Mode::Fault, message, AbortReason::Fault, "fault"),
     };
     // The loop has latched: whatever e-stop was on its way has reached it.
@@ -1481,11 +1508,79 @@ mod tests {
             &s,
             Input::Latched(Latch::EStop {
                 message: "api".into(),
+                from_api: true,
             }),
         )
         .state;
         let r = step(&s, Input::Command(Command::Reset));
         assert_eq!(r.reply, Some(Reply::Deferred));
+    }
+
+    #[test]
+    fn an_estop_keeps_who_pressed_it_when_the_loop_reports_first() {
+        // The API sets the loop's flag before it queues the command, so the loop's
+        // report of the latch can reach the supervisor first.
+        let s = step(
+            &idle(),
+            Input::Command(Command::DigPass {
+                controller: ControllerKind::P,
+            }),
+        )
+        .state;
+        let s = step(
+            &s,
+            Input::Latched(Latch::EStop {
+                message: "e-stop from the API: neutral at tick 9".into(),
+                from_api: true,
+            }),
+        )
+        .state;
+        assert_eq!(s.mode, Mode::Estopped);
+        assert_eq!(s.activity, None);
+        let r = step(
+            &s,
+            Input::Command(Command::EStop {
+                reason: "Escape key in the dashboard (first operator)".into(),
+            }),
+        );
+        assert_eq!(
+            r.state.latch_reason.as_deref(),
+            Some("Escape key in the dashboard (first operator)")
+        );
+        assert!(r.effects.contains(&Effect::Event {
+            kind: "estop_requested",
+            message: "e-stop: Escape key in the dashboard (first operator)".into(),
+        }));
+        // A second press is one, and keeps the reason.
+        let again = step(
+            &r.state,
+            Input::Command(Command::EStop {
+                reason: "E-stop button".into(),
+            }),
+        );
+        assert_eq!(again.state.latch_reason, r.state.latch_reason);
+        assert!(again.effects.contains(&Effect::Event {
+            kind: "estop_requested",
+            message: "e-stop pressed while latched: E-stop button".into(),
+        }));
+        // The radio's e-stop has no command: a press after it does not take its place.
+        let radio = step(
+            &step(
+                &idle(),
+                Input::Latched(Latch::EStop {
+                    message: "e-stop from the radio".into(),
+                    from_api: false,
+                }),
+            )
+            .state,
+            Input::Command(Command::EStop {
+                reason: "E-stop button".into(),
+            }),
+        );
+        assert_eq!(
+            radio.state.latch_reason.as_deref(),
+            Some("e-stop from the radio")
+        );
     }
 
     /// Idle, presence required, an operator present.
@@ -1709,7 +1804,8 @@ mod tests {
                 message: "stale".into()
             })),
             Just(Input::Latched(Latch::EStop {
-                message: "radio".into()
+                message: "radio".into(),
+                from_api: false,
             })),
             any::<bool>().prop_map(|present| Input::Presence { present }),
             Just(Input::Command(Command::Resume)),
