@@ -739,6 +739,22 @@ async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_cl
         );
         tokio_tungstenite::connect_async(req)
     };
+    // Connects once a place is free: a closed client's place frees within a moment.
+    let connect_when_free = async || {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+        loop {
+            match connect().await {
+                Ok((ws, _)) => break ws,
+                Err(e) => {
+                    assert!(
+                        tokio::time::Instant::now() < deadline,
+                        "no place freed: {e}"
+                    );
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            }
+        }
+    };
     let (mut first, _) = connect().await.unwrap();
     let (_second, _) = connect().await.unwrap();
     // The third is refused with the JSON error, saying why.
@@ -763,19 +779,7 @@ async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_cl
     // A client that leaves frees its place.
     first.close(None).await.unwrap();
     drop(first);
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    let _third = loop {
-        match connect().await {
-            Ok((ws, _)) => break ws,
-            Err(e) => {
-                assert!(
-                    tokio::time::Instant::now() < deadline,
-                    "no place freed: {e}"
-                );
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-        }
-    };
+    let third = connect_when_free().await;
     let m = server.metrics().await;
     assert_eq!(m.value("excavator_ws_clients", &[]), Some(2.0));
     assert_eq!(
@@ -784,17 +788,8 @@ async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_cl
     );
     // A client sending more than a heartbeat's worth (here 64 KiB) loses its stream
     // instead of making the service buffer it; the place it held is freed.
-    drop(_third);
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
-    let (mut big, _) = loop {
-        match connect().await {
-            Ok(ws) => break ws,
-            Err(e) => {
-                assert!(tokio::time::Instant::now() < deadline, "no place: {e}");
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-        }
-    };
+    drop(third);
+    let mut big = connect_when_free().await;
     big.send(tokio_tungstenite::tungstenite::Message::text(
         "x".repeat(64 * 1024),
     ))
@@ -811,6 +806,8 @@ async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_cl
     })
     .await;
     assert!(closed.is_ok(), "a 64 KiB message did not close the stream");
+    // With the second client still on, a new one gets the place the big one held.
+    let _fourth = connect_when_free().await;
     // A cap out of range is refused at start.
     let out = std::process::Command::new(excavator_e2e::binary())
         .args(["serve", "--max-stream-clients", "0", "--db"])
