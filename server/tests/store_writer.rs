@@ -10,34 +10,17 @@ use sqlx::Connection;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
-    let dir = std::env::temp_dir().join(format!("excavator-store-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("w.db");
+    let path = scratch("locked");
     let store = Store::open(&path).await.unwrap();
     let alarms = Alarms::default();
     let (stream, mut seen) = tokio::sync::broadcast::channel(16);
     let (writer, writes) = Writer::new(store.clone(), alarms.clone());
     let task = tokio::spawn(writer.announce_to(stream).run());
 
-    // Another process holds the write lock.
-    let mut other = sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
-        .await
-        .unwrap();
-    sqlx::query("BEGIN EXCLUSIVE")
-        .execute(&mut other)
-        .await
-        .unwrap();
+    let mut other = hold_write_lock(&path).await;
 
     for k in 0..3 {
-        writes.push(WriteOp::Event {
-            kind: "test".into(),
-            message: format!("event {k}"),
-            details: serde_json::json!({}),
-            trench_id: None,
-            cut_id: None,
-            pass_id: None,
-        });
+        writes.push(event(k));
     }
     // The first write waits out the busy timeout, fails, and raises the alarm.
     let mut raised = false;
@@ -82,6 +65,18 @@ fn scratch(name: &str) -> std::path::PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir.join("w.db")
+}
+
+/// Another process holds the database's write lock until `ROLLBACK` on the connection.
+async fn hold_write_lock(path: &std::path::Path) -> sqlx::SqliteConnection {
+    let mut other = sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
+        .await
+        .unwrap();
+    sqlx::query("BEGIN EXCLUSIVE")
+        .execute(&mut other)
+        .await
+        .unwrap();
+    other
 }
 
 fn event(k: usize) -> WriteOp {
@@ -156,13 +151,7 @@ async fn a_flood_of_audit_rows_leaves_room_for_the_machines_records() {
     let alarms = Alarms::default();
     let (writer, writes) = Writer::new(store.clone(), alarms.clone());
     let task = tokio::spawn(writer.run());
-    let mut other = sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
-        .await
-        .unwrap();
-    sqlx::query("BEGIN EXCLUSIVE")
-        .execute(&mut other)
-        .await
-        .unwrap();
+    let mut other = hold_write_lock(&path).await;
 
     for _ in 0..3 * excavator::store::WRITE_QUEUE_CAPACITY {
         writes.push_audit(audit());

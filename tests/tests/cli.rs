@@ -130,18 +130,15 @@ async fn tokens_are_created_listed_and_revoked_while_the_service_runs() {
     let db = dir.join("t.db");
     let server = Server::start(&db, &["--sim-speed", "1"]).await.unwrap();
     let db = db.to_str().unwrap();
-    let (ok, stdout, _) = run(&[
-        "token",
-        "create",
-        "--db",
-        db,
-        "--role",
-        "manager",
-        "--name",
-        "site manager",
-    ]);
-    assert!(ok);
-    let token = stdout.lines().last().unwrap().trim().to_owned();
+    // `token create` succeeds and prints the secret as its last line.
+    let create = |role: &str, name: &str| {
+        let (ok, stdout, stderr) = run(&[
+            "token", "create", "--db", db, "--role", role, "--name", name,
+        ]);
+        assert!(ok, "{stderr}");
+        stdout.lines().last().unwrap().trim().to_owned()
+    };
+    let token = create("manager", "site manager");
     assert!(token.starts_with("exc_") && token.len() > 60, "{token}");
     assert_eq!(server.get(&token, "/api/v1/tokens").await.0, 200);
     let (ok, stdout, _) = run(&["token", "list", "--db", db, "--json"]);
@@ -168,21 +165,8 @@ async fn tokens_are_created_listed_and_revoked_while_the_service_runs() {
     assert!(!ok);
     assert!(stderr.contains("no active token"), "{stderr}");
     // Names are not unique: a name two active tokens share revokes neither.
-    let mut tablet = String::new();
-    for _ in 0..2 {
-        let (ok, stdout, _) = run(&[
-            "token",
-            "create",
-            "--db",
-            db,
-            "--role",
-            "viewer",
-            "--name",
-            "cab tablet",
-        ]);
-        assert!(ok);
-        tablet = stdout.lines().last().unwrap().trim().to_owned();
-    }
+    create("viewer", "cab tablet");
+    let tablet = create("viewer", "cab tablet");
     let (ok, _, stderr) = run(&["token", "revoke", "--db", db, "cab tablet"]);
     assert!(!ok);
     assert!(

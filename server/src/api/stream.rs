@@ -139,6 +139,16 @@ pub async fn stream(
         .on_upgrade(move |socket| client(app, socket, counts_as_presence, token_id, place)))
 }
 
+/// Tells the client why the service ends its stream (close code 1008, policy), giving
+/// up after [`SEND_TIMEOUT`]: the stream ends either way.
+async fn close_for_policy(socket: &mut WebSocket, reason: String) {
+    let frame = axum::extract::ws::CloseFrame {
+        code: 1008,
+        reason: reason.into(),
+    };
+    let _ = tokio::time::timeout(SEND_TIMEOUT, socket.send(Message::Close(Some(frame)))).await;
+}
+
 /// A client's message is a heartbeat.
 fn is_heartbeat(text: &str) -> bool {
     #[derive(serde::Deserialize)]
@@ -191,14 +201,7 @@ async fn client(
                 }
                 Err(RecvError::Lagged(n)) => {
                     app.stream_stats.dropped.fetch_add(1, Ordering::Relaxed);
-                    let _ = tokio::time::timeout(
-                        SEND_TIMEOUT,
-                        socket.send(Message::Close(Some(axum::extract::ws::CloseFrame {
-                            code: 1008,
-                            reason: format!("too slow: {n} messages behind; reconnect").into(),
-                        }))),
-                    )
-                    .await;
+                    close_for_policy(&mut socket, format!("too slow: {n} messages behind; reconnect")).await;
                     ok = false;
                 }
                 Err(RecvError::Closed) => ok = false,
@@ -208,14 +211,7 @@ async fn client(
                 // valid), and the messages flowing: the check gives up after a second.
                 let check = tokio::time::timeout(SEND_TIMEOUT, app.store.token_is_active(token_id));
                 if let Ok(Ok(false)) = check.await {
-                    let _ = tokio::time::timeout(
-                        SEND_TIMEOUT,
-                        socket.send(Message::Close(Some(axum::extract::ws::CloseFrame {
-                            code: 1008,
-                            reason: "the access token was revoked".into(),
-                        }))),
-                    )
-                    .await;
+                    close_for_policy(&mut socket, "the access token was revoked".into()).await;
                     ok = false;
                 }
             }

@@ -379,10 +379,9 @@ impl Writer {
                 }
                 Err(err) if is_permanent(&err) => {
                     self.stats.errors.fetch_add(1, Ordering::Relaxed);
-                    self.stats.lost.fetch_add(1, Ordering::Relaxed);
+                    let lost = self.stats.lost.fetch_add(1, Ordering::Relaxed) + 1;
                     let kind = op.kind();
                     tracing::error!(%err, kind = %kind, "the database refused a record; not stored");
-                    let lost = self.stats.lost.load(Ordering::Relaxed);
                     let message = format!(
                         "the database refused a record ({kind}), which was not stored \
                          ({lost} lost so far; it stays raised until a restart): {err}"

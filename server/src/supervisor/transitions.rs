@@ -1518,6 +1518,24 @@ mod tests {
 
     #[test]
     fn an_estop_keeps_who_pressed_it_when_the_loop_reports_first() {
+        let press = |s: &State, reason: &str| {
+            step(
+                s,
+                Input::Command(Command::EStop {
+                    reason: reason.into(),
+                }),
+            )
+        };
+        let loop_latched = |s: &State, message: &str, from_api: bool| {
+            step(
+                s,
+                Input::Latched(Latch::EStop {
+                    message: message.into(),
+                    from_api,
+                }),
+            )
+            .state
+        };
         // The API sets the loop's flag before it queues the command, so the loop's
         // report of the latch can reach the supervisor first.
         let s = step(
@@ -1527,22 +1545,10 @@ mod tests {
             }),
         )
         .state;
-        let s = step(
-            &s,
-            Input::Latched(Latch::EStop {
-                message: "e-stop from the API: neutral at tick 9".into(),
-                from_api: true,
-            }),
-        )
-        .state;
+        let s = loop_latched(&s, "e-stop from the API: neutral at tick 9", true);
         assert_eq!(s.mode, Mode::Estopped);
         assert_eq!(s.activity, None);
-        let r = step(
-            &s,
-            Input::Command(Command::EStop {
-                reason: "Escape key in the dashboard (first operator)".into(),
-            }),
-        );
+        let r = press(&s, "Escape key in the dashboard (first operator)");
         assert_eq!(
             r.state.latch_reason.as_deref(),
             Some("Escape key in the dashboard (first operator)")
@@ -1552,30 +1558,16 @@ mod tests {
             message: "e-stop: Escape key in the dashboard (first operator)".into(),
         }));
         // A second press is one, and keeps the reason.
-        let again = step(
-            &r.state,
-            Input::Command(Command::EStop {
-                reason: "E-stop button".into(),
-            }),
-        );
+        let again = press(&r.state, "E-stop button");
         assert_eq!(again.state.latch_reason, r.state.latch_reason);
         assert!(again.effects.contains(&Effect::Event {
             kind: "estop_requested",
             message: "e-stop pressed while latched: E-stop button".into(),
         }));
         // The radio's e-stop has no command: a press after it does not take its place.
-        let radio = step(
-            &step(
-                &idle(),
-                Input::Latched(Latch::EStop {
-                    message: "e-stop from the radio".into(),
-                    from_api: false,
-                }),
-            )
-            .state,
-            Input::Command(Command::EStop {
-                reason: "E-stop button".into(),
-            }),
+        let radio = press(
+            &loop_latched(&idle(), "e-stop from the radio", false),
+            "E-stop button",
         );
         assert_eq!(
             radio.state.latch_reason.as_deref(),
