@@ -40,6 +40,107 @@ pub struct LoadOptions {
     pub estop_trials: usize,
 }
 
+/// What the e-stop trials measured.
+struct EStopTrials {
+    /// Per trial, the stored e-stop's latency, ticks.
+    latency_ticks: Vec<f64>,
+    /// Trials repeated because a fault latched the loop first (see [`estop_trials`]).
+    repeated: usize,
+}
+
+/// The id of the newest stored event (of `kind`, or of any kind), 0 when none.
+async fn newest_event(
+    server: &Server,
+    token: &str,
+    kind: Option<&str>,
+) -> anyhow::Result<(i64, Value)> {
+    let path = match kind {
+        Some(kind) => format!("/api/v1/events?kind={kind}&limit=1"),
+        None => "/api/v1/events?limit=1".to_owned(),
+    };
+    let (code, body) = server.get(token, &path).await;
+    if code != 200 {
+        bail!("GET {path}: {code} {body}");
+    }
+    let newest = body.get(0).cloned().unwrap_or(Value::Null);
+    Ok((newest["id"].as_i64().unwrap_or(0), newest))
+}
+
+/// `trials` e-stops, each of a machine that is not latched, each checked for its own
+/// stored `estop` event. Under this load the loop may latch a missed-deadline fault
+/// between a trial's reset and its press; the loop is then already neutral, so the press
+/// is "an e-stop pressed while latched" with no latency of its own to measure. Such a
+/// trial is repeated (at most `trials` times in all); any other missing event is an error.
+async fn estop_trials(server: &Server, token: &str, trials: usize) -> anyhow::Result<EStopTrials> {
+    let mut out = EStopTrials {
+        latency_ticks: Vec::with_capacity(trials),
+        repeated: 0,
+    };
+    while out.latency_ticks.len() < trials {
+        let k = out.latency_ticks.len();
+        let (before_id, _) = newest_event(server, token, None).await?;
+        // The first trial stops the trench; a fault latched under load is reset first.
+        let latched = server.status().await["estop"]["latched"] == true;
+        if k > 0 || out.repeated > 0 || latched {
+            let mut attempts = 0;
+            loop {
+                let (code, body) = server.post(token, "/api/v1/estop/reset", None).await;
+                match code {
+                    200 => break,
+                    409 if attempts < 200 => {
+                        attempts += 1;
+                        tokio::time::sleep(Duration::from_millis(5)).await;
+                    }
+                    _ => bail!("reset {k}: {code} {body}"),
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(15)).await;
+        }
+        let (code, body) = server
+            .post(token, "/api/v1/estop", Some(json!({"reason": "load"})))
+            .await;
+        if code != 200 {
+            bail!("estop {k}: {code} {body}");
+        }
+        server
+            .wait_for(Duration::from_secs(10), "latched", |s| {
+                s["state"] == "estopped" && s["reset_pending"] == false
+            })
+            .await;
+        // Events reach the database through the writer's queue: wait for this one.
+        let waited_until = Instant::now() + Duration::from_secs(5);
+        let estop = loop {
+            let (id, e) = newest_event(server, token, Some("estop")).await?;
+            if id > before_id && e["source"] == "api" {
+                break Some(e);
+            }
+            if Instant::now() > waited_until {
+                break None;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        };
+        match estop {
+            Some(e) => out
+                .latency_ticks
+                .push(e["latency_ticks"].as_f64().unwrap_or(f64::NAN)),
+            None => {
+                let (fault_id, fault) = newest_event(server, token, Some("fault")).await?;
+                if fault_id <= before_id {
+                    bail!("estop {k}: latched, but no e-stop event was stored within 5 s");
+                }
+                if out.repeated >= trials {
+                    bail!(
+                        "estop {k}: {} trials repeated after faults, the last {fault}",
+                        out.repeated
+                    );
+                }
+                out.repeated += 1;
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Cumulative counts of a Prometheus histogram by upper bound, s.
 fn histogram(metrics: &str, name: &str) -> Vec<(f64, f64)> {
     let scrape = Scrape::parse(metrics.lines().map(|l| Ok(l.to_owned()))).ok();
@@ -355,38 +456,7 @@ pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
     let still_digging = state == "digging" || state == "tramming";
 
     // E-stop trials, the clients and requests still on.
-    let mut estop_ticks = Vec::new();
-    for k in 0..o.estop_trials {
-        // Each trial stops a machine that is not latched (the first one stops the
-        // trench; a fault latched under load is reset first).
-        let latched = server.status().await["estop"]["latched"] == true;
-        if k > 0 || latched {
-            let mut attempts = 0;
-            loop {
-                let (code, body) = server.post(&token, "/api/v1/estop/reset", None).await;
-                match code {
-                    200 => break,
-                    409 if attempts < 200 => {
-                        attempts += 1;
-                        tokio::time::sleep(Duration::from_millis(5)).await;
-                    }
-                    _ => bail!("reset {k}: {code} {body}"),
-                }
-            }
-            tokio::time::sleep(Duration::from_millis(15)).await;
-        }
-        let (code, body) = server
-            .post(&token, "/api/v1/estop", Some(json!({"reason": "load"})))
-            .await;
-        if code != 200 {
-            bail!("estop {k}: {code} {body}");
-        }
-        server
-            .wait_for(Duration::from_secs(10), "latched", |s| {
-                s["state"] == "estopped" && s["reset_pending"] == false
-            })
-            .await;
-    }
+    let trials = estop_trials(server, &token, o.estop_trials).await?;
     let m4 = metrics(server).await?;
     stop.store(true, Ordering::Relaxed);
     let (latencies, codes) = rest.await?;
@@ -400,16 +470,7 @@ pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
             fast_received.push(received.load(Ordering::Relaxed) as f64);
         }
     }
-    // The stored e-stops of this run: their latency in ticks.
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let (_, events) = server
-        .get(&token, "/api/v1/events?kind=estop&limit=500")
-        .await;
-    for e in events.as_array().into_iter().flatten() {
-        if e["source"] == "api" {
-            estop_ticks.push(e["latency_ticks"].as_f64().unwrap_or(f64::NAN));
-        }
-    }
+    let mut estop_ticks = trials.latency_ticks;
     estop_ticks.sort_by(f64::total_cmp);
     fast_received.sort_by(f64::total_cmp);
     let mut lat = latencies;
@@ -440,6 +501,7 @@ pub async fn run(server: &Server, o: LoadOptions) -> anyhow::Result<Value> {
             "resolution": "upper bound of the histogram bucket (the probe's in the same buckets)"},
         "trench_still_digging_after_load": still_digging,
         "estop_ticks": {"trials": o.estop_trials, "recorded": estop_ticks.len(),
+            "repeated_after_a_fault": trials.repeated,
             "p50": percentile(&estop_ticks, 50.0), "p99": percentile(&estop_ticks, 99.0),
             "max": estop_ticks.last().copied().unwrap_or(f64::NAN)},
         "ws": {"dropped_clients": dropped, "slow_client_still_open": slow_open_to_the_end,
