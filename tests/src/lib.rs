@@ -21,6 +21,32 @@ use tokio::process::{Child, Command};
 
 static TURN: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
+/// A live stream client.
+pub type Stream =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// Reads `ws` until the service closes it (at most `within`): its close frame. Panics
+/// if the stream stays open or ends without one.
+pub async fn close_frame(
+    ws: &mut Stream,
+    within: Duration,
+) -> tokio_tungstenite::tungstenite::protocol::CloseFrame {
+    use futures_util::StreamExt;
+    use tokio_tungstenite::tungstenite::Message;
+    let close = tokio::time::timeout(within, async {
+        loop {
+            match ws.next().await {
+                Some(Ok(Message::Close(frame))) => break frame,
+                Some(Ok(_)) => {}
+                other => panic!("the stream ended without a close frame: {other:?}"),
+            }
+        }
+    })
+    .await
+    .expect("the stream stayed open");
+    close.expect("a close frame with a reason")
+}
+
 /// Holds the machine for one test at a time.
 pub async fn exclusive() -> tokio::sync::MutexGuard<'static, ()> {
     TURN.lock().await
@@ -213,6 +239,16 @@ impl Server {
             .header("content-type", content_type)
             .body(body);
         answer(req).await
+    }
+
+    /// Opens the live stream with `token` (as a program does: a bearer header).
+    pub async fn open_stream(&self, token: &str) -> anyhow::Result<Stream> {
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+        let mut req = format!("ws://{}/api/v1/stream", self.addr).into_client_request()?;
+        req.headers_mut()
+            .insert("authorization", format!("Bearer {token}").parse()?);
+        let (ws, _) = tokio_tungstenite::connect_async(req).await?;
+        Ok(ws)
     }
 
     /// The status.

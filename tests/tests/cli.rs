@@ -5,7 +5,9 @@
 
 use std::process::Command;
 
-use excavator_e2e::{Server, binary, exclusive, scratch};
+use std::time::Duration;
+
+use excavator_e2e::{Server, binary, close_frame, exclusive, scratch};
 
 fn run(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(binary()).args(args).output().unwrap();
@@ -158,9 +160,14 @@ async fn tokens_are_created_listed_and_revoked_while_the_service_runs() {
     let needle = token.as_bytes();
     assert!(!raw.windows(needle.len()).any(|w| w == needle));
     assert!(!wal.windows(needle.len()).any(|w| w == needle));
+    // Revoked by another process, the token loses its requests and its open stream.
+    let mut watching = server.open_stream(&token).await.unwrap();
     let (ok, _, _) = run(&["token", "revoke", "--db", db, "site manager"]);
     assert!(ok);
     assert_eq!(server.get(&token, "/api/v1/tokens").await.0, 401);
+    let frame = close_frame(&mut watching, Duration::from_secs(10)).await;
+    assert_eq!(u16::from(frame.code), 1008);
+    assert_eq!(frame.reason.as_str(), "the access token was revoked");
     let (ok, _, stderr) = run(&["token", "revoke", "--db", db, "site manager"]);
     assert!(!ok);
     assert!(stderr.contains("no active token"), "{stderr}");

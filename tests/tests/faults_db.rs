@@ -3,7 +3,8 @@
 //! the test fills) and the database locked by another process (an exclusive
 //! transaction held from here). In both: passes run, an e-stop latches within 2 ticks,
 //! the alarm shows in `/api/v1/status` and `/metrics`, writes resume once they can,
-//! and everything the API acknowledged is stored.
+//! and everything the API acknowledged is stored. An e-stop never waits behind
+//! requests that wait for the database.
 
 #![allow(clippy::unwrap_used)]
 
@@ -303,4 +304,91 @@ async fn a_database_locked_by_another_process_raises_an_alarm_and_nothing_is_los
     sqlx::query("COMMIT").execute(&mut holder).await.unwrap();
     holder.close().await.unwrap();
     nothing_acknowledged_is_lost(&server, &manager, &passes, 3).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_does_not_wait_behind_requests_that_wait_for_the_database() {
+    let _turn = exclusive().await;
+    let dir = scratch("db-estop-first");
+    let db = dir.join("first.db");
+    let server = Server::start(&db, &["--sim-speed", "1"]).await.unwrap();
+    let manager = server.create_token("manager", "site manager");
+    server.reset().await;
+    let pass = dig(&server).await;
+    server
+        .wait_for(LONG, "digging", |s| s["state"] == "digging")
+        .await;
+
+    // Another process takes the write lock; token creations then wait for it, each
+    // holding one of the service's few database connections, and more than it has.
+    let options = SqliteConnectOptions::from_str("sqlite://")
+        .unwrap()
+        .filename(&db)
+        .busy_timeout(Duration::from_secs(10));
+    let mut holder = SqliteConnection::connect_with(&options).await.unwrap();
+    sqlx::query("BEGIN EXCLUSIVE")
+        .execute(&mut holder)
+        .await
+        .unwrap();
+    let answered = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let waiting: Vec<_> = (0..8)
+        .map(|k| {
+            let (http, url, manager, answered) = (
+                server.http.clone(),
+                format!("{}/api/v1/tokens", server.base),
+                manager.clone(),
+                answered.clone(),
+            );
+            tokio::spawn(async move {
+                let r = http
+                    .post(url)
+                    .bearer_auth(manager)
+                    .json(&json!({"name": format!("tablet {k}"), "role": "viewer"}))
+                    .send()
+                    .await;
+                answered.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                r.map(|r| r.status().as_u16()).unwrap_or(0)
+            })
+        })
+        .collect();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(
+        answered.load(std::sync::atomic::Ordering::SeqCst),
+        0,
+        "the lock did not hold them"
+    );
+
+    // The e-stop is answered while every one of them still waits (they wait at least
+    // the service's 2 s busy timeout), and the machine is stopped.
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/estop",
+            Some(json!({"reason": "behind a locked database"})),
+        )
+        .await;
+    assert_eq!(code, 200, "{body}");
+    assert_eq!(
+        answered.load(std::sync::atomic::Ordering::SeqCst),
+        0,
+        "the e-stop waited behind requests that wait for the database"
+    );
+    assert_eq!(body["latched"], true, "{body}");
+    assert_eq!(body["state"], "estopped", "{body}");
+
+    sqlx::query("COMMIT").execute(&mut holder).await.unwrap();
+    holder.close().await.unwrap();
+    for w in waiting {
+        let code = w.await.unwrap();
+        assert!(code == 201 || code == 503, "a waiting creation got {code}");
+    }
+    // The e-stop and the pass it ended are stored once the database is free.
+    let ended = server.pass_ended(LONG, pass).await;
+    assert_eq!(ended["outcome"], "aborted", "{ended}");
+    let stored = server
+        .wait_event(LONG, "estop_requested", |e| {
+            e["message"] == "e-stop: behind a locked database"
+        })
+        .await;
+    assert_eq!(stored["kind"], "estop_requested");
 }

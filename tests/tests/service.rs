@@ -6,7 +6,7 @@
 
 use std::time::Duration;
 
-use excavator_e2e::{Server, cli_json, exclusive, scratch};
+use excavator_e2e::{Server, cli_json, close_frame, exclusive, scratch};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
@@ -387,12 +387,7 @@ async fn roles_tokens_and_bad_requests() {
         .as_i64()
         .unwrap();
     // A stream the doomed token holds open.
-    let mut req = format!("ws://{}/api/v1/stream", server.addr)
-        .into_client_request()
-        .unwrap();
-    req.headers_mut()
-        .insert("authorization", format!("Bearer {doomed}").parse().unwrap());
-    let (mut watching, _) = tokio_tungstenite::connect_async(req).await.unwrap();
+    let mut watching = server.open_stream(&doomed).await.unwrap();
     let r = server
         .http
         .delete(format!("{}/api/v1/tokens/{doomed_id}", server.base))
@@ -403,18 +398,7 @@ async fn roles_tokens_and_bad_requests() {
     assert_eq!(r.status(), 204);
     assert_eq!(server.get(&doomed, "/api/v1/status").await.0, 401);
     // Its open stream is closed too, saying why.
-    let close = tokio::time::timeout(Duration::from_secs(10), async {
-        loop {
-            match watching.next().await {
-                Some(Ok(tokio_tungstenite::tungstenite::Message::Close(frame))) => break frame,
-                Some(Ok(_)) => {}
-                other => panic!("the stream ended without a close frame: {other:?}"),
-            }
-        }
-    })
-    .await
-    .expect("the revoked token's stream stayed open");
-    let frame = close.expect("a close frame with a reason");
+    let frame = close_frame(&mut watching, Duration::from_secs(10)).await;
     assert_eq!(u16::from(frame.code), 1008);
     assert_eq!(frame.reason.as_str(), "the access token was revoked");
     // The role matrix.

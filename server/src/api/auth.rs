@@ -7,9 +7,18 @@
 //! requests no valid token allowed (401, 403) may not take the write queue's last
 //! places ([`crate::store::AUDIT_RESERVE`]): under a flood of them some are dropped,
 //! counted, never the machine's records.
+//!
+//! An e-stop wins over everything (SERVICE.md), the database too: its token is checked
+//! against the tokens held in memory ([`TokenWatch`], read every
+//! [`super::stream::TOKEN_RECHECK`]), so a locked or slow database cannot hold it up.
+//! Only a token the memory does not know yet (created by `excavator token` in the
+//! last seconds) is looked up. The price is that a token revoked from the command line
+//! may still e-stop for up to that period, which is the safe direction. Every other
+//! request is checked against the database, so a revocation takes effect at once.
 
 use std::marker::PhantomData;
 use std::net::SocketAddr;
+use std::sync::Arc;
 
 use axum::extract::{ConnectInfo, FromRequestParts, MatchedPath, Request, State};
 use axum::http::request::Parts;
@@ -17,9 +26,92 @@ use axum::http::{Method, StatusCode, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
+use tokio::sync::{Notify, watch};
+
 use super::AppState;
 use super::error::{ApiError, ErrorNote};
-use crate::store::{Identity, Role, WriteOp};
+use super::stream::{SEND_TIMEOUT, TOKEN_RECHECK};
+use crate::store::{Identity, Role, Store, TokenSnapshot, WriteOp};
+
+/// The tokens as last read, shared by every request and open stream: one task reads
+/// them every [`TOKEN_RECHECK`], and at once when [`TokenWatch::refresh`] is called
+/// (after a token is created or revoked through the API). `excavator token` writes the
+/// database from another process, so the periodic read is what notices it.
+#[derive(Clone, Debug)]
+pub struct TokenWatch {
+    snapshot: watch::Receiver<Arc<TokenSnapshot>>,
+    refresh: Arc<Notify>,
+}
+
+impl TokenWatch {
+    /// Starts the reading task (it ends when the last `TokenWatch` is dropped).
+    pub fn start(store: Store) -> Self {
+        let (tx, snapshot) = watch::channel(Arc::new(TokenSnapshot::default()));
+        let refresh = Arc::new(Notify::new());
+        let asked = Arc::clone(&refresh);
+        tokio::spawn(async move {
+            let mut every = tokio::time::interval(TOKEN_RECHECK);
+            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            let mut failing = false;
+            loop {
+                tokio::select! {
+                    _ = every.tick() => {}
+                    () = asked.notified() => {}
+                    () = tx.closed() => break,
+                }
+                // A database that cannot answer soon keeps the last snapshot (the
+                // tokens it holds were valid) and is tried again next time.
+                match tokio::time::timeout(SEND_TIMEOUT, store.token_snapshot()).await {
+                    Ok(Ok(read)) => {
+                        if failing {
+                            tracing::info!("the tokens are readable again");
+                            failing = false;
+                        }
+                        tx.send_if_modified(|current| {
+                            let changed = **current != read;
+                            if changed {
+                                *current = Arc::new(read);
+                            }
+                            changed
+                        });
+                    }
+                    Ok(Err(err)) if !failing => {
+                        tracing::warn!(%err, "cannot read the tokens: e-stops and open streams use the last ones read");
+                        failing = true;
+                    }
+                    Err(_) if !failing => {
+                        tracing::warn!(
+                            "reading the tokens took over a second: e-stops and open streams use the last ones read"
+                        );
+                        failing = true;
+                    }
+                    Ok(Err(_)) | Err(_) => {}
+                }
+            }
+        });
+        Self { snapshot, refresh }
+    }
+
+    /// Reads the tokens now (after one was created or revoked), not at the next period.
+    pub fn refresh(&self) {
+        self.refresh.notify_one();
+    }
+
+    /// The snapshot as it changes.
+    pub fn subscribe(&self) -> watch::Receiver<Arc<TokenSnapshot>> {
+        self.snapshot.clone()
+    }
+
+    /// The identity of `token` in the last snapshot.
+    fn identity(&self, token: &str) -> Option<Identity> {
+        self.snapshot.borrow().identity(token).cloned()
+    }
+}
+
+/// `POST /api/v1/estop`: the route whose token is checked in memory first.
+fn is_estop(method: &Method, route: &str) -> bool {
+    method == Method::POST && route == "/api/v1/estop"
+}
 
 fn bearer(req: &Request) -> Option<String> {
     if let Some(value) = req.headers().get(header::AUTHORIZATION) {
@@ -56,12 +148,19 @@ pub async fn authenticate(State(app): State<AppState>, mut req: Request, next: N
         None => Err(ApiError::unauthorized(
             "an access token is required: Authorization: Bearer TOKEN",
         )),
-        Some(token) => match app.store.verify_token(&token).await {
-            Ok(Some(identity)) => Ok(identity),
-            Ok(None) => Err(ApiError::unauthorized(
-                "the access token is not valid (unknown or revoked)",
-            )),
-            Err(err) => Err(ApiError::from(err)),
+        Some(token) => match app
+            .tokens
+            .identity(&token)
+            .filter(|_| is_estop(&method, &route))
+        {
+            Some(identity) => Ok(identity),
+            None => match app.store.verify_token(&token).await {
+                Ok(Some(identity)) => Ok(identity),
+                Ok(None) => Err(ApiError::unauthorized(
+                    "the access token is not valid (unknown or revoked)",
+                )),
+                Err(err) => Err(ApiError::from(err)),
+            },
         },
     };
     let (response, identity) = match identity {

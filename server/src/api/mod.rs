@@ -38,6 +38,8 @@ pub struct AppState {
     pub alarms: Alarms,
     pub stream: broadcast::Sender<StreamText>,
     pub stream_stats: Arc<stream::StreamStats>,
+    /// The tokens held in memory (e-stops and open streams are checked against them).
+    pub tokens: auth::TokenWatch,
     pub defaults: routes::Defaults,
     pub max_trench_length_m: f64,
     pub cut_length_m: f64,

@@ -513,7 +513,15 @@ pub async fn estop(
         _ => format!("API e-stop by {} ({})", identity.name, identity.role),
     };
     run(&app, Command::EStop { reason }, who(&identity, peer)).await?;
-    body?;
+    // The machine is stopped either way; the refusal says so, or a script that sees
+    // a 422 could think its e-stop failed.
+    body.map_err(|mut e| {
+        e.message = format!(
+            "the e-stop was applied, but its body was refused: {}",
+            e.message
+        );
+        e
+    })?;
     Ok(Json(EStopAnswer {
         latched: true,
         state: app.supervisor.status().state,
@@ -819,6 +827,8 @@ pub async fn create_token(
             crate::store::StoreError::Invalid(m) => ApiError::invalid(m),
             other => ApiError::from(other),
         })?;
+    // Known in memory at once, so its e-stop never needs the database.
+    app.tokens.refresh();
     Ok((
         StatusCode::CREATED,
         Json(CreatedToken {
@@ -840,6 +850,8 @@ pub async fn revoke_token(
     PathId(id): PathId,
 ) -> Result<StatusCode, ApiError> {
     if app.store.revoke_token(&id.to_string()).await? {
+        // Its open streams close now, not at the next periodic read.
+        app.tokens.refresh();
         Ok(StatusCode::NO_CONTENT)
     } else {
         Err(ApiError::not_found(format!("no active token {id}")))

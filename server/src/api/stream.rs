@@ -8,7 +8,9 @@
 //! or manager token it is the operator's presence that auto cuts and trenches need
 //! (supervised autonomy); a viewer's does not count. Anything else a client sends is
 //! ignored; a message over 4 KiB closes the stream. A token revoked while its stream
-//! is open loses the stream within [`TOKEN_RECHECK`].
+//! is open loses the stream within [`TOKEN_RECHECK`] (at once when revoked through the
+//! API): one task reads the tokens for all streams ([`super::auth::TokenWatch`]), so
+//! a crowd of clients does not become a crowd of queries.
 //!
 //! Programs authenticate with `Authorization: Bearer TOKEN`; browsers, which cannot
 //! set that header on a WebSocket, with `?token=TOKEN`. The Origin, when sent, must be
@@ -166,9 +168,9 @@ async fn client(
     token_id: i64,
     place: OwnedSemaphorePermit,
 ) {
-    let mut recheck = tokio::time::interval(TOKEN_RECHECK);
-    recheck.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    recheck.reset();
+    let mut tokens = app.tokens.subscribe();
+    // A revocation read between the token's check and now counts too.
+    tokens.mark_changed();
     let mut rx = app.stream.subscribe();
     // The state first, so a client never shows an empty screen as live.
     let mut hello = serde_json::to_value(app.supervisor.status()).unwrap_or_default();
@@ -206,11 +208,9 @@ async fn client(
                 }
                 Err(RecvError::Closed) => ok = false,
             },
-            _ = recheck.tick() => {
-                // A database that cannot answer soon keeps the stream (the token was
-                // valid), and the messages flowing: the check gives up after a second.
-                let check = tokio::time::timeout(SEND_TIMEOUT, app.store.token_is_active(token_id));
-                if let Ok(Ok(false)) = check.await {
+            Ok(()) = tokens.changed() => {
+                let revoked = tokens.borrow_and_update().is_revoked(token_id);
+                if revoked {
                     close_for_policy(&mut socket, "the access token was revoked".into()).await;
                     ok = false;
                 }

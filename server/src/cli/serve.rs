@@ -420,6 +420,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         stream_stats: Arc::new(api::stream::StreamStats::with_max_clients(
             max_stream_clients,
         )),
+        tokens: api::auth::TokenWatch::start(store.clone()),
         defaults,
         max_trench_length_m,
         cut_length_m,

@@ -26,7 +26,7 @@ use thiserror::Error;
 
 pub use read::{AuditView, CutView, EventView, PassView, Saturation, TrenchSummary, TrenchView};
 pub use samples::{SAMPLE_COLUMNS, Samples};
-pub use tokens::{Identity, Role, TokenView};
+pub use tokens::{Identity, Role, TokenSnapshot, TokenView};
 pub use write::{
     AUDIT_RESERVE, Alarm, Alarms, PassRow, WRITE_QUEUE_CAPACITY, WriteOp, WriteQueue, Writer,
     WriterStats,

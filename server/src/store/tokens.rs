@@ -77,6 +77,29 @@ pub struct Identity {
     pub role: Role,
 }
 
+/// The tokens as read at one moment: the active ones by the hash of their secret, and
+/// the ids of the revoked ones (ascending).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct TokenSnapshot {
+    active: std::collections::HashMap<String, Identity>,
+    revoked: Vec<i64>,
+}
+
+impl TokenSnapshot {
+    /// The identity of `token` if it was active when read.
+    pub fn identity(&self, token: &str) -> Option<&Identity> {
+        if !token.starts_with(TOKEN_PREFIX) || token.len() > 200 {
+            return None;
+        }
+        self.active.get(&hash(token))
+    }
+
+    /// Whether token `token_id` had been revoked when read.
+    pub fn is_revoked(&self, token_id: i64) -> bool {
+        self.revoked.binary_search(&token_id).is_ok()
+    }
+}
+
 /// A token as listed (never the secret).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 pub struct TokenView {
@@ -188,14 +211,28 @@ impl Store {
         Ok(affected > 0)
     }
 
-    /// Whether token `id` exists and is not revoked (an open stream checks it now and
-    /// then: a token revoked while its stream is open must not go on watching).
-    pub async fn token_is_active(&self, id: i64) -> Result<bool, StoreError> {
-        let row = sqlx::query("SELECT 1 FROM tokens WHERE id = ?1 AND revoked_at IS NULL")
-            .bind(id)
-            .fetch_optional(self.pool())
+    /// Every token as it stands now: what the service keeps in memory so that an
+    /// e-stop need not wait for the database, and open streams are checked against
+    /// (one query for all of them, see `api::auth::TokenWatch`).
+    pub async fn token_snapshot(&self) -> Result<TokenSnapshot, StoreError> {
+        let rows = sqlx::query("SELECT id, name, role, hash, revoked_at IS NOT NULL AS revoked FROM tokens ORDER BY id")
+            .fetch_all(self.pool())
             .await?;
-        Ok(row.is_some())
+        let mut snapshot = TokenSnapshot::default();
+        for r in rows {
+            let token_id: i64 = r.try_get("id")?;
+            if r.try_get::<bool, _>("revoked")? {
+                snapshot.revoked.push(token_id);
+            } else {
+                let identity = Identity {
+                    token_id,
+                    name: r.try_get("name")?,
+                    role: r.try_get::<String, _>("role")?.parse()?,
+                };
+                snapshot.active.insert(r.try_get("hash")?, identity);
+            }
+        }
+        Ok(snapshot)
     }
 
     /// The identity of a valid, unrevoked token.
