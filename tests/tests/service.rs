@@ -344,6 +344,15 @@ async fn sigterm_mid_pass_records_it_aborted_for_shutdown() {
     let pass = store.pass(pass_id).await.unwrap().unwrap();
     assert_eq!(pass.outcome.as_deref(), Some("aborted"));
     assert_eq!(pass.abort_reason.as_deref(), Some("shutdown"));
+    // The shutdown's stop is no e-stop: a site manager's history counts none.
+    let events = store.events(None, 500, None).await.unwrap();
+    let kinds: Vec<&str> = events.iter().map(|e| e.kind.as_str()).collect();
+    assert!(kinds.contains(&"shutdown"), "{kinds:?}");
+    assert!(!kinds.contains(&"estop"), "{kinds:?}");
+    assert!(
+        events.iter().all(|e| !e.message.contains("e-stop from")),
+        "{events:?}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

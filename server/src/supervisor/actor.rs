@@ -5,6 +5,7 @@
 //! the status snapshot the API reads without a round trip.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use control_core::kinematics::ArmGeometry;
 use serde::Serialize;
@@ -178,6 +179,8 @@ pub struct SupervisorHandle {
     control: Arc<crate::rt::LoopControl>,
     estop: Arc<dyn Fn() + Send + Sync>,
     presence: Arc<Presence>,
+    /// Set before a shutdown's stop, shared with the actor (see [`Self::shutdown`]).
+    shutting_down: Arc<AtomicBool>,
 }
 
 impl std::fmt::Debug for SupervisorHandle {
@@ -239,7 +242,12 @@ impl SupervisorHandle {
     }
 
     /// Shuts down: e-stop, records closed with reason `shutdown`, machine stopped.
+    ///
+    /// The stop sets the loop's e-stop flag, as an API e-stop does; the actor is told
+    /// first, so that the loop's report of it, whichever message it meets first, is
+    /// recorded as the shutdown it is and never as an e-stop somebody pressed.
     pub async fn shutdown(&self) {
+        self.shutting_down.store(true, Ordering::Release);
         (self.estop)();
         let (done, rx) = oneshot::channel();
         if self.tx.send(Msg::Shutdown { done }).await.is_ok() {
@@ -294,7 +302,7 @@ struct Actor {
     status: watch::Sender<StatusView>,
     geometry: ArmGeometry,
     pending_reset: Option<oneshot::Sender<Answer>>,
-    shutting_down: bool,
+    shutting_down: Arc<AtomicBool>,
     machine_view: MachineView,
     presence: Arc<Presence>,
 }
@@ -324,6 +332,7 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
     let control = Arc::clone(machine.control());
     let (status_tx, status_rx) = watch::channel(status_of(&state, &machine_view, &presence));
     let estop_machine = machine.estop_fn();
+    let shutting_down = Arc::new(AtomicBool::new(false));
     let mut actor = Actor {
         state,
         machine: Some(machine),
@@ -333,7 +342,7 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
         status: status_tx,
         geometry,
         pending_reset: None,
-        shutting_down: false,
+        shutting_down: Arc::clone(&shutting_down),
         machine_view,
         presence: Arc::clone(&presence),
     };
@@ -394,6 +403,7 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
             control,
             estop: estop_machine,
             presence,
+            shutting_down,
         },
         task,
     )
@@ -639,7 +649,7 @@ impl Actor {
                 );
             }
             Effect::TrenchEnded { id, end, reason } => {
-                let reason = if self.shutting_down && reason.is_some() {
+                let reason = if self.shutting_down() && reason.is_some() {
                     Some(AbortReason::Shutdown)
                 } else {
                     reason
@@ -683,8 +693,13 @@ impl Actor {
         }
     }
 
+    /// Whether the service is shutting down (set by the handle before its stop).
+    fn shutting_down(&self) -> bool {
+        self.shutting_down.load(Ordering::Acquire)
+    }
+
     fn command(&mut self, command: Command, who: Who, reply: oneshot::Sender<Answer>) {
-        if self.shutting_down && !matches!(command, Command::EStop { .. }) {
+        if self.shutting_down() && !matches!(command, Command::EStop { .. }) {
             let _ = reply.send(Answer::Refused {
                 reason: "the service is shutting down".into(),
             });
@@ -740,6 +755,19 @@ impl Actor {
                 if let Some(reply) = reply {
                     let _ = reply.send(answer_for_api);
                 }
+            }
+            Report::Latched {
+                fault:
+                    LoopFault::EStop {
+                        origin: EStopSource::Api,
+                        latched_tick,
+                        ..
+                    },
+                ..
+            } if self.shutting_down() => {
+                // The shutdown's own stop: not an e-stop anybody pressed, so neither
+                // an `estop` event nor one counted.
+                self.apply(Input::Shutdown, json!({"latched_tick": latched_tick}));
             }
             Report::Latched {
                 fault,
@@ -843,7 +871,7 @@ impl Actor {
             .and_then(|a| a.cut_id);
         let pausing = activity.is_some_and(|a| a.pause_requested);
         let reason = match done.aborted {
-            Some(_) if self.shutting_down => Some(AbortReason::Shutdown),
+            Some(_) if self.shutting_down() => Some(AbortReason::Shutdown),
             // Our own controlled stop for want of an operator.
             Some(AbortReason::Operator) if pausing => Some(AbortReason::PresenceLost),
             other => other,
@@ -929,20 +957,18 @@ impl Actor {
             let _ = stream.send(stream_json("pass_finished", json!({"pass": body})));
         });
         if let Some(err) = &done.error {
-            let kind = if matches!(
-                reason,
-                Some(AbortReason::Operator | AbortReason::PresenceLost)
-            ) {
-                "pass_aborted"
-            } else {
-                "pass_error"
+            let (kind, message) = match reason {
+                // The loop saw the shutdown's stop as an e-stop: say what it was.
+                Some(AbortReason::Shutdown) => (
+                    "pass_aborted",
+                    format!("pass {pass_id}: stopped for the service's shutdown"),
+                ),
+                Some(AbortReason::Operator | AbortReason::PresenceLost) => {
+                    ("pass_aborted", format!("pass {pass_id}: {err}"))
+                }
+                _ => ("pass_error", format!("pass {pass_id}: {err}")),
             };
-            self.event(
-                kind,
-                format!("pass {pass_id}: {err}"),
-                json!({}),
-                (trench_id, in_cut, Some(pass_id)),
-            );
+            self.event(kind, message, json!({}), (trench_id, in_cut, Some(pass_id)));
         }
         let end = match reason {
             None => PassEnd::Completed {
@@ -960,7 +986,7 @@ impl Actor {
     }
 
     async fn shutdown(&mut self, reports: &mut mpsc::Receiver<Report>) {
-        self.shutting_down = true;
+        self.shutting_down.store(true, Ordering::Release);
         let busy = self.state.activity.and_then(|a| a.pass_id);
         let mode = self.state.mode;
         self.apply(Input::Shutdown, json!({}));
