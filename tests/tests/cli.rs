@@ -182,3 +182,45 @@ async fn tokens_are_created_listed_and_revoked_while_the_service_runs() {
     );
     assert_eq!(server.get(&tablet, "/api/v1/status").await.0, 200);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_config_file_switches_rerun_recordings_on() {
+    let _turn = exclusive().await;
+    let dir = scratch("cli-config-rerun");
+    let recordings = dir.join("recordings");
+    let config = dir.join("excavator.toml");
+    std::fs::write(
+        &config,
+        format!("rerun_save = {:?}\n", recordings.to_str().unwrap()),
+    )
+    .unwrap();
+    let server = Server::start(
+        &dir.join("c.db"),
+        &["--sim-speed", "0", "--config", config.to_str().unwrap()],
+    )
+    .await
+    .unwrap();
+    server.reset().await;
+    let (code, body) = server
+        .post(
+            server.operator(),
+            "/api/v1/commands/dig-pass",
+            Some(serde_json::json!({})),
+        )
+        .await;
+    assert_eq!(code, 202, "{body}");
+    let pass = body["pass_id"].as_i64().unwrap();
+    server.pass_ended(Duration::from_secs(120), pass).await;
+    // The lone pass's recording is written where the file said, and closed.
+    let file = recordings.join(format!("pass-{pass}.rrd"));
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while std::fs::metadata(&file).map_or(0, |m| m.len()) == 0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no recording at {}: {:?}",
+            file.display(),
+            std::fs::read_dir(&recordings).map(|d| d.count())
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}

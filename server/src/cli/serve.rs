@@ -107,6 +107,9 @@ struct ConfigFile {
     #[serde(default)]
     allow_origins: Vec<String>,
     web: Option<PathBuf>,
+    /// As `--rerun-connect` and `--rerun-save`.
+    rerun_connect: Option<String>,
+    rerun_save: Option<PathBuf>,
     /// Operator presence required for auto cuts and trenches (default true).
     presence: Option<bool>,
     presence_timeout_s: Option<f64>,
@@ -281,10 +284,11 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let alarms = Alarms::default();
     let (stream_tx, _) = broadcast::channel(STREAM_CAPACITY);
     // Subscribed before the machine starts, so it sees the scene and every pass.
+    let rerun_save = args.rerun_save.clone().or(file.rerun_save.clone());
     let recorder = excavator::recording::start(
         excavator::recording::RecordingConfig {
-            connect: args.rerun_connect.clone(),
-            save_dir: args.rerun_save.clone(),
+            connect: args.rerun_connect.clone().or(file.rerun_connect.clone()),
+            save_dir: rerun_save.clone(),
         },
         &stream_tx,
     )?;
@@ -428,7 +432,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         scene,
         metrics: Some(metrics),
         sim_faults,
-        recordings: args.rerun_save.clone(),
+        recordings: rerun_save,
     };
     let (api_router, _) = api::router(state);
     let web = args
