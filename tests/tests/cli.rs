@@ -72,7 +72,7 @@ fn serve_refuses_bad_options_with_the_reason() {
         ),
         (
             vec!["serve", "--db", db, "--config", many_cuts.to_str().unwrap()],
-            "config defaults.tram_m (too many cuts) = 0.06 is outside [0.1, inf]",
+            "config defaults.length_m = 10 m trammed tram_m = 0.06 m apart makes 148 cuts, at most 100: tram_m must be at least 0.089 m for this length",
         ),
         (
             vec!["serve", "--db", db, "--config", "/nonexistent.toml"],
@@ -196,7 +196,9 @@ async fn the_config_file_switches_rerun_recordings_on() {
     .unwrap();
     let server = Server::start(
         &dir.join("c.db"),
-        &["--sim-speed", "0", "--config", config.to_str().unwrap()],
+        // 10x: the recorder keeps up with every message (as fast as possible, it may
+        // fall behind the stream and skip some, by design).
+        &["--sim-speed", "10", "--config", config.to_str().unwrap()],
     )
     .await
     .unwrap();

@@ -224,13 +224,16 @@ impl Recorder {
             "pass_started" => {
                 let id = v["pass_id"].as_i64().unwrap_or(0);
                 // A lone pass or a lone cut gets its own file; a trench's passes go to
-                // the trench's.
-                if self.file_for.is_none() {
-                    match (v["trench_id"].as_i64(), v["cut_id"].as_i64()) {
-                        (Some(t), _) => self.open_file("trench", t),
-                        (None, Some(c)) => self.open_file("cut", c),
-                        (None, None) => self.open_file("pass", id),
-                    }
+                // the trench's. A file of something else is closed first: its end was
+                // lost if the recorder fell behind the stream, and one recording never
+                // holds two activities.
+                let target = match (v["trench_id"].as_i64(), v["cut_id"].as_i64()) {
+                    (Some(t), _) => ("trench", t),
+                    (None, Some(c)) => ("cut", c),
+                    (None, None) => ("pass", id),
+                };
+                if self.file_for != Some(target) {
+                    self.open_file(target.0, target.1);
                 }
                 self.current_pass = Some(id);
                 self.traces.insert(id, Vec::new());
@@ -337,5 +340,58 @@ impl Recorder {
                 view::log_joints(s, joints);
             }
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn started(pass_id: i64, cut_id: Option<i64>, trench_id: Option<i64>) -> Value {
+        serde_json::json!({"type": "pass_started", "pass_id": pass_id, "cut_id": cut_id, "trench_id": trench_id})
+    }
+
+    fn finished(pass_id: i64) -> Value {
+        serde_json::json!({"type": "pass_finished", "pass": {"id": pass_id, "outcome": "completed", "dxy_rms_m": 0.04}})
+    }
+
+    fn files(dir: &Path) -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    }
+
+    #[test]
+    fn a_recording_never_holds_two_activities_even_when_an_end_was_lost() {
+        let dir = std::env::temp_dir().join(format!("excavator-recorder-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut r = Recorder::new(None, Some(dir.clone()));
+        // Pass 1 alone, its end announced: closed under its own name.
+        r.message(&started(1, None, None));
+        r.message(&finished(1));
+        assert_eq!(files(&dir), ["pass-1.rrd"]);
+        // Pass 2 alone, its end lost (the recorder fell behind the stream); then a
+        // trench's first pass: pass 2's file is closed, the trench gets its own.
+        r.message(&started(2, None, None));
+        r.message(&started(3, Some(1), Some(1)));
+        assert_eq!(
+            files(&dir),
+            ["pass-1.rrd", "pass-2.rrd", "trench-1.rrd.part"]
+        );
+        // The trench's next pass stays in the trench's file.
+        r.message(&finished(3));
+        r.message(&started(4, Some(1), Some(1)));
+        assert_eq!(
+            files(&dir),
+            ["pass-1.rrd", "pass-2.rrd", "trench-1.rrd.part"]
+        );
+        r.close_file();
+        assert_eq!(files(&dir), ["pass-1.rrd", "pass-2.rrd", "trench-1.rrd"]);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
