@@ -37,6 +37,23 @@ pub enum ParamError {
         expected: usize,
         got: usize,
     },
+    /// A trench shorter than the one cut it would take: the machine would dig the
+    /// whole cut anyway.
+    #[error(
+        "a trench is at least one cut long: length_m = {length_m} m is shorter than the cut's {cut_length_m} m (for less, dig one cut)"
+    )]
+    ShorterThanACut { length_m: f64, cut_length_m: f64 },
+    /// A trench whose length and tram distance make more cuts than allowed.
+    #[error(
+        "length_m = {length_m} m trammed tram_m = {tram_m} m apart makes {cuts} cuts, at most {max_cuts}: tram_m must be at least {min_tram_m:.3} m for this length"
+    )]
+    TooManyCuts {
+        length_m: f64,
+        tram_m: f64,
+        cuts: usize,
+        max_cuts: usize,
+        min_tram_m: f64,
+    },
     /// The arm cannot reach a point of the requested path.
     #[error(
         "point ({x_m:.3}, {y_m:.3}) m with bucket angle {theta_rad:.3} rad is out of the arm's reach"

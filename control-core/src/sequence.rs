@@ -85,9 +85,10 @@ impl Default for TrenchSpec {
 }
 
 impl TrenchSpec {
-    /// Checks the values, and that the trench fits within `max_length_m` (the ground a
-    /// machine may travel over).
-    pub fn validate(&self, max_length_m: f64) -> Result<(), ParamError> {
+    /// Checks the values, that the trench fits within `max_length_m` (the ground a
+    /// machine may travel over), and that it is at least one cut of `cut_length_m` long
+    /// and at most [`MAX_CUTS`] cuts.
+    pub fn validate(&self, max_length_m: f64, cut_length_m: f64) -> Result<(), ParamError> {
         positive("length_m", self.length_m)?;
         positive("tram_m", self.tram_m)?;
         positive("rms_target_m", self.rms_target_m)?;
@@ -107,12 +108,21 @@ impl TrenchSpec {
                 max: max_length_m,
             });
         }
-        if self.cuts(1.2) > MAX_CUTS {
-            return Err(ParamError::OutOfRange {
-                name: "tram_m (too many cuts)",
-                value: self.tram_m,
-                min: self.length_m / MAX_CUTS as f64,
-                max: f64::INFINITY,
+        positive("cut_length_m", cut_length_m)?;
+        if self.length_m < cut_length_m - 1e-9 {
+            return Err(ParamError::ShorterThanACut {
+                length_m: self.length_m,
+                cut_length_m,
+            });
+        }
+        let cuts = self.cuts(cut_length_m);
+        if cuts > MAX_CUTS {
+            return Err(ParamError::TooManyCuts {
+                length_m: self.length_m,
+                tram_m: self.tram_m,
+                cuts,
+                max_cuts: MAX_CUTS,
+                min_tram_m: (self.length_m - cut_length_m) / (MAX_CUTS - 1) as f64,
             });
         }
         Ok(())

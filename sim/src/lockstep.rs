@@ -624,7 +624,7 @@ pub fn trench_observed(
     spec: &TrenchSpec,
     on_pass: &mut dyn FnMut(usize, &Lockstep, &PassOutcome),
 ) -> Result<Vec<CutOutcome>, ParamError> {
-    spec.validate(MAX_TRENCH_LENGTH_M)?;
+    spec.validate(MAX_TRENCH_LENGTH_M, setup.cut.length_m)?;
     let cuts = spec.cuts(setup.cut.length_m);
     let mut sim = Lockstep::new(setup)?;
     let mut out = Vec::with_capacity(cuts);

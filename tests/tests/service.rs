@@ -541,8 +541,43 @@ async fn roles_tokens_and_bad_requests() {
                 .is_some_and(|m| !m.is_empty())
         );
     }
-    // A malformed e-stop still stops.
+    // A malformed e-stop still stops, and says so.
     assert_eq!(server.status().await["state"], "estopped");
+    let (_, err) = server
+        .post_raw(
+            &operator,
+            "/api/v1/estop",
+            "application/json",
+            br#"{"why": "x"}"#.to_vec(),
+        )
+        .await;
+    let message = err["error"]["message"].as_str().unwrap_or_default();
+    assert!(
+        message.starts_with("the e-stop was applied, but its body was refused"),
+        "{err}"
+    );
+    // A trench the machine would not dig as asked is refused, saying why.
+    for (body, says) in [
+        (
+            json!({"length_m": 0.5}),
+            "a trench is at least one cut long: length_m = 0.5 m is shorter than the cut's 1.2 m",
+        ),
+        (
+            json!({"length_m": 9, "tram_m": 0.06}),
+            "makes 131 cuts, at most 100: tram_m must be at least 0.079 m for this length",
+        ),
+    ] {
+        let (code, err) = server
+            .post(
+                &operator,
+                "/api/v1/commands/auto-trench",
+                Some(body.clone()),
+            )
+            .await;
+        assert_eq!(code, 422, "{body}: {err}");
+        let message = err["error"]["message"].as_str().unwrap_or_default();
+        assert!(message.contains(says), "{body}: {err}");
+    }
     assert_eq!(
         server.get(&operator, "/api/v1/trenches?limit=0").await.0,
         400

@@ -66,7 +66,11 @@ const TRAM_RANGE_M: (f64, f64) = (0.05, 5.0);
 /// The configured defaults pass the checks a command's own values pass (a default a
 /// command could not be given would refuse every command that relies on it, naming a
 /// field the client never sent). The error names the field.
-pub fn check_defaults(d: &Defaults, max_trench_length_m: f64) -> Result<(), String> {
+pub fn check_defaults(
+    d: &Defaults,
+    max_trench_length_m: f64,
+    cut_length_m: f64,
+) -> Result<(), String> {
     let checks = [
         in_range("rms_target_m", d.rms_target_m, 0.0, MAX_RMS_TARGET_M, "m").map(|_| ()),
         in_range("length_m", d.length_m, 0.0, max_trench_length_m, "m").map(|_| ()),
@@ -84,7 +88,7 @@ pub fn check_defaults(d: &Defaults, max_trench_length_m: f64) -> Result<(), Stri
         rms_target_m: d.rms_target_m,
         max_passes_per_cut: d.max_passes as usize,
     }
-    .validate(max_trench_length_m)
+    .validate(max_trench_length_m, cut_length_m)
     .map_err(|e| e.to_string())
 }
 
@@ -354,7 +358,7 @@ pub async fn auto_trench(
         rms_target_m: plan.rms_target_m,
         max_passes_per_cut: plan.max_passes as usize,
     };
-    spec.validate(app.max_trench_length_m)
+    spec.validate(app.max_trench_length_m, app.cut_length_m)
         .map_err(|e| ApiError::invalid(e.to_string()))?;
     let cuts = u32::try_from(spec.cuts(app.cut_length_m)).unwrap_or(u32::MAX);
     let command = Command::AutoTrench {

@@ -249,7 +249,9 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     } else {
         MAX_TRENCH_LENGTH_M
     };
-    api::routes::check_defaults(&defaults, max_trench_length_m)
+    // Every cut of the service is the thesis's (`Setup::thesis` below).
+    let cut_length_m = control_core::trajectory::CutSpec::default().length_m;
+    api::routes::check_defaults(&defaults, max_trench_length_m, cut_length_m)
         .map_err(|e| anyhow::anyhow!("config defaults.{e}"))?;
     let presence = presence_config(&args, &file)?;
     let max_stream_clients = args
@@ -323,7 +325,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     setup.soil = soil;
     (setup.controller, setup.q_filter) =
         excavator::profile::pass_parameters(&profile, defaults.controller);
-    let cut_length_m = setup.cut.length_m;
+    debug_assert_eq!(setup.cut.length_m, cut_length_m);
     let (kind, config) = match &can {
         Some(iface) => {
             let config = excavator::rt::RigConfig::new(

@@ -358,7 +358,7 @@ pub fn run_sim(args: SimArgs) -> anyhow::Result<()> {
             rms_target_m: args.rms_target_m,
             max_passes_per_cut: args.max_passes_per_cut,
         };
-        spec.validate(MAX_TRENCH_LENGTH_M)
+        spec.validate(MAX_TRENCH_LENGTH_M, setup.cut.length_m)
             .context("invalid trench")?;
         let cuts = trench_observed(setup, &spec, &mut |cut, sim, outcome| {
             if let Some(r) = recording.as_mut() {
