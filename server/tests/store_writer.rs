@@ -14,6 +14,7 @@ async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
     let store = Store::open(&path).await.unwrap();
     let alarms = Alarms::default();
     let (stream, mut seen) = tokio::sync::broadcast::channel(16);
+    alarms.announce_to(stream.clone());
     let (writer, writes) = Writer::new(store.clone(), alarms.clone());
     let task = tokio::spawn(writer.announce_to(stream).run());
 
@@ -32,6 +33,12 @@ async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     assert!(raised, "no alarm while the database is locked");
+    // In SQLite's own words, as the operator reads it.
+    let alarm = alarms.list().into_iter().find(|a| a.code == "db_write_failed");
+    assert_eq!(
+        alarm.map(|a| a.message).as_deref(),
+        Some("database writes are failing (retrying): SQLite: database is locked (code 5)")
+    );
     let msg = tokio::time::timeout(Duration::from_secs(5), seen.recv())
         .await
         .unwrap()

@@ -283,8 +283,10 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         .with_context(|| format!("opening the database {}", db.display()))?;
     let recovery = store.recover().await?;
     let max = store.max_ids().await?;
-    let alarms = Alarms::default();
     let (stream_tx, _) = broadcast::channel(STREAM_CAPACITY);
+    // Every alarm raised or cleared reaches the dashboards, whatever raised it.
+    let alarms = Alarms::default();
+    alarms.announce_to(stream_tx.clone());
     // Subscribed before the machine starts, so it sees the scene and every pass.
     let rerun_save = args.rerun_save.clone().or(file.rerun_save.clone());
     let recorder = excavator::recording::start(

@@ -36,7 +36,7 @@ pub use write::{
 #[derive(Debug, Error)]
 pub enum StoreError {
     /// SQLite or sqlx reported an error.
-    #[error("database error: {0}")]
+    #[error("{}", sql_text(.0))]
     Sql(#[from] sqlx::Error),
     /// The schema could not be migrated.
     #[error("migrating the database: {0}")]
@@ -47,6 +47,22 @@ pub enum StoreError {
     /// An argument is invalid.
     #[error("{0}")]
     Invalid(String),
+}
+
+/// What an operator reads of a database error (alarms, API errors): SQLite's own words
+/// and code, e.g. "SQLite: database is locked (code 5)", not sqlx's wrapping of them.
+fn sql_text(err: &sqlx::Error) -> String {
+    match err {
+        sqlx::Error::Database(e) => match e.code() {
+            Some(code) => format!("SQLite: {} (code {code})", e.message()),
+            None => format!("SQLite: {}", e.message()),
+        },
+        sqlx::Error::PoolTimedOut => {
+            "no database connection came free in time (the database is slow or locked)".to_owned()
+        }
+        sqlx::Error::Io(e) => format!("the database file: {e}"),
+        other => format!("the database: {other}"),
+    }
 }
 
 /// The current time as stored: RFC 3339, UTC, millisecond precision.

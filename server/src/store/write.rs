@@ -140,42 +140,72 @@ pub struct Alarm {
     pub since: String,
 }
 
-/// The active alarms, shared by everything that raises or shows them.
+type StreamSender = tokio::sync::broadcast::Sender<crate::supervisor::actor::StreamText>;
+
+/// The active alarms, shared by everything that raises or shows them. Once
+/// [`Alarms::announce_to`] has named the live stream, every alarm raised or cleared is
+/// announced on it (`{"type": "event", "kind": "alarm" | "alarm_cleared",
+/// "code", "message", "at"}`), whatever raised it: a dashboard shows the alarms without
+/// asking (the database may be what failed, so nothing waits for it).
 #[derive(Clone, Debug, Default)]
 pub struct Alarms {
     inner: Arc<Mutex<BTreeMap<String, Alarm>>>,
+    announce: Arc<std::sync::OnceLock<StreamSender>>,
 }
 
 impl Alarms {
-    /// Raises (or updates the message of) alarm `code`; true if it is new. Shown in
-    /// `/api/v1/status` and as `excavator_alarm_active{code}` in `/metrics`.
-    pub fn raise(&self, code: &str, message: impl Into<String>) -> bool {
-        let Ok(mut map) = self.inner.lock() else {
-            return false;
-        };
-        metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(1.0);
-        let message = message.into();
-        match map.get_mut(code) {
-            Some(a) => {
-                a.message = message;
-                false
-            }
-            None => {
-                map.insert(
-                    code.to_owned(),
-                    Alarm {
-                        code: code.to_owned(),
-                        message,
-                        since: now_rfc3339(),
-                    },
-                );
-                true
-            }
+    /// Announces every change from now on on `stream` (set once; later calls are ignored).
+    pub fn announce_to(&self, stream: StreamSender) {
+        let _ = self.announce.set(stream);
+    }
+
+    fn announce(&self, code: &str, raised: bool, message: &str) {
+        if let Some(stream) = self.announce.get() {
+            let text = serde_json::json!({
+                "type": "event", "kind": if raised { "alarm" } else { "alarm_cleared" },
+                "code": code, "message": message, "at": now_rfc3339(),
+            });
+            let _ = stream.send(Arc::from(text.to_string()));
         }
     }
 
-    /// Clears alarm `code`; true if it was raised.
-    pub fn clear(&self, code: &str) -> bool {
+    /// Raises (or updates the message of) alarm `code`; true if it is new. Shown in
+    /// `/api/v1/status`, as `excavator_alarm_active{code}` in `/metrics` and, when new,
+    /// on the stream (not each update: a full queue's count changes with every record
+    /// it refuses, and the stream must not carry a flood of them).
+    pub fn raise(&self, code: &str, message: impl Into<String>) -> bool {
+        let message = message.into();
+        let new = {
+            let Ok(mut map) = self.inner.lock() else {
+                return false;
+            };
+            match map.get_mut(code) {
+                Some(a) => {
+                    a.message.clone_from(&message);
+                    false
+                }
+                None => {
+                    map.insert(
+                        code.to_owned(),
+                        Alarm {
+                            code: code.to_owned(),
+                            message: message.clone(),
+                            since: now_rfc3339(),
+                        },
+                    );
+                    true
+                }
+            }
+        };
+        metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(1.0);
+        if new {
+            self.announce(code, true, &message);
+        }
+        new
+    }
+
+    /// Clears alarm `code`, saying why on the stream; true if it was raised.
+    pub fn clear(&self, code: &str, why: &str) -> bool {
         let cleared = self
             .inner
             .lock()
@@ -183,6 +213,7 @@ impl Alarms {
             .unwrap_or(false);
         if cleared {
             metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(0.0);
+            self.announce(code, false, why);
         }
         cleared
     }
@@ -333,17 +364,6 @@ impl Writer {
         }
     }
 
-    /// An alarm raised or cleared, on the stream (the database may be what failed).
-    fn announce_alarm(&self, code: &str, raised: bool, message: &str) {
-        if let Some(stream) = &self.announce {
-            let text = serde_json::json!({
-                "type": "event", "kind": if raised { "alarm" } else { "alarm_cleared" },
-                "code": code, "message": message, "at": now_rfc3339(),
-            });
-            let _ = stream.send(std::sync::Arc::from(text.to_string()));
-        }
-    }
-
     async fn apply_with_retry(&mut self, mut op: WriteOp) {
         let ack = match &mut op {
             WriteOp::PassFinished { ack, .. } => ack.take(),
@@ -355,21 +375,15 @@ impl Writer {
             match apply(&self.store, &op).await {
                 Ok(()) => {
                     self.stats.written.fetch_add(1, Ordering::Relaxed);
-                    if self.alarms.clear("db_write_failed") {
+                    if self.alarms.clear("db_write_failed", "database writes resumed") {
                         tracing::info!("database writes resumed");
-                        self.announce_alarm("db_write_failed", false, "database writes resumed");
                     }
                     // The queue's overflow alarms say "it is too full"; once it has room
                     // again they clear (what was lost stays in the counters).
                     if self.rx.len() < WRITE_QUEUE_CAPACITY / 2 {
                         for code in ["db_queue_full", "audit_dropped"] {
-                            if self.alarms.clear(code) {
-                                self.announce_alarm(
-                                    code,
-                                    false,
-                                    "the database write queue has room again",
-                                );
-                            }
+                            self.alarms
+                                .clear(code, "the database write queue has room again");
                         }
                     }
                     if let Some(ack) = ack {
@@ -386,9 +400,7 @@ impl Writer {
                         "the database refused a record ({kind}), which was not stored \
                          ({lost} lost so far; it stays raised until a restart): {err}"
                     );
-                    if self.alarms.raise("db_write_refused", message.clone()) {
-                        self.announce_alarm("db_write_refused", true, &message);
-                    }
+                    self.alarms.raise("db_write_refused", message);
                     if let Some(ack) = ack {
                         let _ = ack.send(Err(err.to_string()));
                     }
@@ -397,9 +409,8 @@ impl Writer {
                 Err(err) => {
                     self.stats.errors.fetch_add(1, Ordering::Relaxed);
                     let message = format!("database writes are failing (retrying): {err}");
-                    if self.alarms.raise("db_write_failed", message.clone()) {
+                    if self.alarms.raise("db_write_failed", message) {
                         tracing::error!(%err, "database write failed; retrying");
-                        self.announce_alarm("db_write_failed", true, &message);
                     }
                     if attempt >= MAX_ATTEMPTS {
                         self.stats.lost.fetch_add(1, Ordering::Relaxed);
@@ -642,4 +653,39 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
         WriteOp::Flush(_) | WriteOp::Announce(_) => {}
     }
     Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_alarm_raised_or_cleared_is_announced_once_on_the_stream() {
+        let (stream, mut rx) = tokio::sync::broadcast::channel(16);
+        let alarms = Alarms::default();
+        alarms.raise("db_queue_full", "before anyone listens: not announced");
+        alarms.announce_to(stream);
+        alarms.clear("db_queue_full", "room again");
+        // Raised, then updated (a full queue's count): one announcement.
+        assert!(alarms.raise("machine_stopped", "the machine interface stopped: gone"));
+        assert!(!alarms.raise("machine_stopped", "the machine interface stopped: still"));
+        assert!(alarms.clear("machine_stopped", "restarted"));
+        assert!(!alarms.clear("machine_stopped", "twice"));
+        let mut seen = Vec::new();
+        while let Ok(text) = rx.try_recv() {
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            assert_eq!(v["type"], "event");
+            seen.push(format!("{} {} {}", v["kind"], v["code"], v["message"]));
+        }
+        assert_eq!(
+            seen,
+            [
+                r#""alarm_cleared" "db_queue_full" "room again""#,
+                r#""alarm" "machine_stopped" "the machine interface stopped: gone""#,
+                r#""alarm_cleared" "machine_stopped" "restarted""#,
+            ]
+        );
+        assert!(alarms.list().is_empty());
+    }
 }
