@@ -3,6 +3,8 @@
 // a screenshot of each view in target/screenshots/ (look at them).
 
 import assert from "node:assert/strict";
+import { spawn } from "node:child_process";
+import { createInterface } from "node:readline";
 import { after, before, describe, test } from "node:test";
 import { browser, Service, shot, waitBanner } from "./harness.mjs";
 
@@ -262,6 +264,114 @@ describe("viewer", () => {
     await p.getByText(/not valid/).waitFor();
     await p.getByLabel("Access token").waitFor();
     await shot(p, "signin-refused-1280x800");
+    await p.context().close();
+  });
+});
+
+/** Another process holding the service's database write lock (WAL: its reads go on,
+ * every write waits 2 s and fails) until `release()`; at most 120 s whatever happens. */
+async function holdWriteLock(db) {
+  const script = [
+    "import signal, sqlite3, sys",
+    "signal.alarm(120)",
+    "c = sqlite3.connect(sys.argv[1], isolation_level=None, timeout=10)",
+    'c.execute("BEGIN EXCLUSIVE")',
+    'print("locked", flush=True)',
+    "sys.stdin.read()",
+    'c.execute("ROLLBACK")',
+  ].join("\n");
+  const proc = spawn("python3", ["-c", script, db], { stdio: ["pipe", "pipe", "inherit"] });
+  const exited = new Promise((ok) => proc.on("exit", ok));
+  await new Promise((ok, fail) => {
+    createInterface({ input: proc.stdout }).on("line", (l) => l === "locked" && ok());
+    exited.then((code) => fail(new Error(`python3 exited (${code}) before it held the lock`)));
+  });
+  return {
+    async release() {
+      proc.stdin.end();
+      const t = setTimeout(() => proc.kill("SIGKILL"), 10_000);
+      await exited;
+      clearTimeout(t);
+    },
+  };
+}
+
+describe("alarm strip", () => {
+  test("the database cannot be written: the operator sees the alarm at once, on every view, until writes resume", { timeout: T }, async () => {
+    const p = await page();
+    await p.goto(service.url);
+    await waitState(p, "E-STOPPED");
+    await p.getByRole("status", { name: "Connection" }).getByText("Live").waitFor();
+    const strip = p.getByRole("alert", { name: "Alarms" });
+    const rows = p.locator(".alarms .alarm");
+    assert.equal(await rows.count(), 0, "no alarm is active yet");
+    assert.equal(await strip.isVisible(), false, "no strip without an alarm");
+    const estopBox = async () => {
+      const b = await button(p, "Emergency stop").boundingBox();
+      return `${b.x.toFixed(0)},${b.y.toFixed(0)} ${b.width.toFixed(0)}x${b.height.toFixed(0)}`;
+    };
+    const before = await estopBox();
+    const lock = await holdWriteLock(service.db);
+    try {
+      // The reset's event is a write: it fails, is retried, and the alarm is raised.
+      await button(p, "Reset e-stop").click();
+      await waitState(p, "idle", 10_000);
+      const failed = rows.filter({ hasText: "Nothing is being recorded" });
+      try {
+        await failed.waitFor({ timeout: 20_000 });
+      } catch (e) {
+        throw new Error(`no db_write_failed alarm in the strip: ${e.message}\n${await service.explain(p)}`, { cause: e });
+      }
+      const text = (await failed.textContent()).replace(/\s+/g, " ");
+      assert.match(text, /^ ?Alarm /, "says it is an alarm in words, not colour alone");
+      assert.match(text, /database is locked/);
+      assert.match(text, /\(db_write_failed\)/);
+      assert.match(text, /since \d\d:\d\d:\d\d/);
+      assert.equal(await rows.count(), 1);
+      assert.ok(await strip.isVisible());
+      const status = await service.api("GET", "/status");
+      assert.deepEqual(status.body.alarms.map((a) => a.code), ["db_write_failed"]);
+      // The machine still digs (control never waits for the disk), under the alarm.
+      await button(p, "Dig pass").click();
+      await waitState(p, "digging", 10_000);
+      await shot(p, "operator-alarm-digging-1280x800");
+      // Nothing in the bar moved: Emergency stop stays where it was, in view and pressable.
+      assert.equal(await estopBox(), before);
+      await button(p, "Emergency stop").click({ trial: true, timeout: 2000 });
+      // The side view gives up the strip's height: the bucket stays in view.
+      const inView = async (h) => {
+        const side = await p.locator(".side-canvas").boundingBox();
+        assert.ok(side.y + side.height <= h, `the side view ends at ${side.y + side.height} px, under the ${h} px screen`);
+      };
+      await inView(800);
+      const reset = await button(p, "Reset e-stop").boundingBox();
+      assert.ok(reset.y + reset.height <= 800, `Reset e-stop ends at ${reset.y + reset.height} px, under the 800 px screen`);
+      await shot(p, "operator-alarm-1280x800");
+      await p.setViewportSize({ width: 1024, height: 768 });
+      await p.waitForTimeout(300);
+      const small = await button(p, "Emergency stop").boundingBox();
+      assert.ok(small.y >= 0 && small.y + small.height <= 768 && small.x + small.width <= 1024, "Emergency stop in view at 1024×768");
+      await inView(768);
+      await shot(p, "operator-alarm-1024x768");
+      await p.setViewportSize({ width: 1280, height: 800 });
+      // The frame's strip is on the site manager's views too.
+      await p.getByRole("link", { name: "Trench history" }).click();
+      await failed.waitFor();
+      await shot(p, "history-alarm-1280x800");
+      await p.getByRole("link", { name: "Operator" }).click();
+    } finally {
+      await lock.release();
+    }
+    // The next write that succeeds clears the alarm (the stream says so): the strip goes.
+    try {
+      await strip.waitFor({ state: "hidden", timeout: 30_000 });
+    } catch (e) {
+      throw new Error(`the alarm strip did not clear: ${e.message}\n${await service.explain(p)}`, { cause: e });
+    }
+    assert.equal(await rows.count(), 0);
+    assert.deepEqual((await service.api("GET", "/status")).body.alarms, []);
+    await waitState(p, "idle", 60_000);
+    assert.equal(await estopBox(), before);
     await p.context().close();
   });
 });

@@ -26,7 +26,7 @@ export interface Status {
   active: Active | null;
   reset_pending: boolean;
   position_m?: number;
-  alarms?: { code: string; message: string; since: string }[];
+  alarms?: Alarm[];
   /** Operator presence (supervised autonomy); absent from older services. */
   presence?: { required: boolean; present: boolean; timeout_s: number };
   /** What is behind the bus, and the machine profile the controllers run with. */
@@ -35,6 +35,72 @@ export interface Status {
     sim_speed: number | null;
     profile?: { name: string; machine: string; date: string; source: string };
   };
+}
+
+/** An active alarm as `GET /api/v1/status` lists it (`since`: RFC 3339, the machine's clock). */
+export interface Alarm {
+  code: string;
+  message: string;
+  since: string;
+}
+
+/** What each alarm means for the operator, first in its line (the service's message follows). */
+const ALARM_HEADLINES: Record<string, string> = {
+  db_write_failed: "Nothing is being recorded",
+  db_queue_full: "Records are being lost",
+  audit_dropped: "Audit records dropped",
+  db_write_refused: "A record was lost",
+  machine_stopped: "Machine interface stopped",
+};
+
+/** The alarm's headline: what it means, in words (an unknown code as it is). */
+export function alarmHeadline(code: string): string {
+  return ALARM_HEADLINES[code] ?? code.replace(/_/g, " ");
+}
+
+/**
+ * The alarms after a stream message: `{type: "event", kind: "alarm" | "alarm_cleared",
+ * code, message, at}` raises (or rewords, keeping its `since`) or clears one; any other
+ * message leaves them as they are (the same array, so a caller can skip redrawing).
+ */
+export function applyAlarmEvent(alarms: Alarm[], m: { type: string; [k: string]: unknown }): Alarm[] {
+  if (m.type !== "event" || typeof m.code !== "string") return alarms;
+  const code = m.code;
+  if (m.kind === "alarm_cleared") return alarms.some((a) => a.code === code) ? alarms.filter((a) => a.code !== code) : alarms;
+  if (m.kind !== "alarm") return alarms;
+  const message = typeof m.message === "string" ? m.message : "";
+  const at = typeof m.at === "string" ? m.at : "";
+  const old = alarms.find((a) => a.code === code);
+  if (old) return old.message === message ? alarms : alarms.map((a) => (a.code === code ? { ...a, message } : a));
+  // Ordered by code, as the service lists them, so a status answer does not reorder the strip.
+  return [...alarms, { code, message, since: at }].sort((a, b) => (a.code < b.code ? -1 : a.code > b.code ? 1 : 0));
+}
+
+/** Two alarm lists say the same (nothing to redraw, nothing to announce again). */
+export function sameAlarms(a: Alarm[], b: Alarm[]): boolean {
+  return a.length === b.length && a.every((x, i) => x.code === b[i].code && x.message === b[i].message && x.since === b[i].since);
+}
+
+const two = (n: number) => String(n).padStart(2, "0");
+
+/** "since 14:03:22" in local time (with the date when it is not `now`'s day); the raw text if unparsable. */
+export function alarmSince(since: string, now: Date): string {
+  const d = new Date(since);
+  if (Number.isNaN(d.getTime())) return since ? `since ${since}` : "";
+  const time = `${two(d.getHours())}:${two(d.getMinutes())}:${two(d.getSeconds())}`;
+  const sameDay = d.getFullYear() === now.getFullYear() && d.getMonth() === now.getMonth() && d.getDate() === now.getDate();
+  return sameDay ? `since ${time}` : `since ${d.getFullYear()}-${two(d.getMonth() + 1)}-${two(d.getDate())} ${time}`;
+}
+
+/** How long the alarm has been active: "for 35 s", "for 4 min", "for 2 h 5 min" (clocks a little apart: "just now"). */
+export function alarmAge(since: string, now: Date): string {
+  const t = Date.parse(since);
+  if (Number.isNaN(t)) return "";
+  const s = Math.floor((now.getTime() - t) / 1000);
+  if (s < 1) return "just now";
+  if (s < 60) return `for ${s} s`;
+  if (s < 3600) return `for ${Math.floor(s / 60)} min`;
+  return `for ${Math.floor(s / 3600)} h ${Math.floor((s % 3600) / 60)} min`;
 }
 
 /** One line on the machine: what is behind the bus and which profile runs it. */

@@ -1,10 +1,24 @@
 //! The dashboard's frame: sign-in, the always-visible bar (Emergency stop, state
-//! banner, connection status, role), the stream, and the routes / (operator),
-//! /history and /trenches/{id} (site manager).
+//! banner, connection status, role, and the strip of the service's active alarms
+//! under them), the stream, and the routes / (operator), /history and
+//! /trenches/{id} (site manager).
 
 import "./style.css";
 import { api, ApiFailure, storedToken, storeToken } from "./api";
-import { bannerFor, newerStatus, takeToken, type Connection, type Role, type Status } from "./logic";
+import {
+  alarmAge,
+  alarmHeadline,
+  alarmSince,
+  applyAlarmEvent,
+  bannerFor,
+  newerStatus,
+  sameAlarms,
+  takeToken,
+  type Alarm,
+  type Connection,
+  type Role,
+  type Status,
+} from "./logic";
 import { HistoryView, TrenchDetailView } from "./manager";
 import { OperatorView } from "./operator";
 import { Stream } from "./stream";
@@ -22,6 +36,10 @@ export class App {
   name = "";
   status: Status | null = null;
   connection: Connection = "connecting";
+  /** The service's active alarms (its status, kept current by the stream's alarm events). */
+  alarms: Alarm[] = [];
+  /** Alarm events seen: a status answer asked for before the latest one is older than it. */
+  private alarmEvents = 0;
   private connectionDetail = "";
   private connectionTechnical = "";
   private stream: Stream | null = null;
@@ -33,6 +51,7 @@ export class App {
   private conn!: HTMLElement;
   private who!: HTMLElement;
   private estopNote!: HTMLElement;
+  private alarmStrip!: HTMLElement;
 
   start(): void {
     const { token, clean } = takeToken(location.href);
@@ -70,6 +89,7 @@ export class App {
           <div class="conn conn-connecting" role="status" aria-live="polite" aria-label="Connection">connecting…</div>
           <div class="who"></div>
         </div>
+        <section class="alarms" role="alert" aria-label="Alarms"></section>
         <p class="estop-note" role="alert"></p>
       </header>
       <nav class="tabs" aria-label="Views">
@@ -83,6 +103,11 @@ export class App {
     this.conn = this.root.querySelector(".conn")!;
     this.who = this.root.querySelector(".who")!;
     this.estopNote = this.root.querySelector(".estop-note")!;
+    this.alarmStrip = this.root.querySelector(".alarms")!;
+    // How long each alarm has lasted. Which alarms are active comes from the status on
+    // every (re)connect and then from the stream, which announces each one raised or
+    // cleared (a client that falls behind it is dropped and reconnects).
+    window.setInterval(() => this.alarmAges(), 1000);
     this.root.querySelector(".estop")!.addEventListener("click", () => void this.estop("Emergency stop button"));
     this.root.addEventListener("click", (e) => {
       const a = (e.target as HTMLElement).closest("a[data-nav]") as HTMLAnchorElement | null;
@@ -196,8 +221,11 @@ export class App {
     try {
       // Await first: `this.status` must be read after the answer arrives, or a state the
       // stream delivered meanwhile would be overwritten by this older answer.
+      const events = this.alarmEvents;
       const answer = await api<Status>(this.token, "GET", "/status");
       this.status = newerStatus(this.status, answer);
+      // Unless an alarm was raised or cleared on the stream while it was on its way.
+      if (events === this.alarmEvents) this.setAlarms(answer.alarms ?? []);
       this.render();
     } catch {
       /* the stream reports the connection */
@@ -208,6 +236,9 @@ export class App {
     if (m.type === "state") {
       this.status = newerStatus(this.status, { ...(this.status ?? {}), ...(m as unknown as Status) });
       this.render();
+    } else if (m.type === "event" && (m.kind === "alarm" || m.kind === "alarm_cleared")) {
+      this.alarmEvents++;
+      this.setAlarms(applyAlarmEvent(this.alarms, m));
     } else if (m.type === "shutdown") {
       this.setConnection("offline", "the service is shutting down");
     } else if (m.type === "pass_finished" || m.type === "cut_finished" || m.type === "trench_finished") {
@@ -222,7 +253,10 @@ export class App {
     this.connection = c;
     this.connectionDetail = detail;
     this.connectionTechnical = technical ?? "";
-    if (c !== "live" && was === "live") this.status = null; // never show stale state as live
+    if (c !== "live" && was === "live") {
+      this.status = null; // never show stale state as live
+      this.setAlarms([]); // nor stale alarms: the status after the reconnect says which are active
+    }
     this.render();
   }
 
@@ -244,6 +278,58 @@ export class App {
     this.conn.title = this.conn.textContent + (detail && this.connectionTechnical ? ` (${this.connectionTechnical})` : "");
     this.root.classList.toggle("stale", this.connection !== "live");
     this.view?.update?.();
+  }
+
+  /** Redraws the alarm strip when the alarms changed (a redraw is announced again). */
+  private setAlarms(alarms: Alarm[]): void {
+    if (sameAlarms(this.alarms, alarms) && this.alarmStrip.childElementCount === alarms.length) return;
+    this.alarms = alarms;
+    const now = new Date();
+    this.alarmStrip.replaceChildren(
+      ...alarms.map((a) => {
+        const row = document.createElement("p");
+        row.className = "alarm";
+        row.dataset.code = a.code;
+        const tag = document.createElement("span");
+        tag.className = "alarm-tag";
+        tag.textContent = "Alarm";
+        const text = document.createElement("span");
+        text.className = "alarm-text";
+        const head = document.createElement("strong");
+        head.textContent = alarmHeadline(a.code);
+        text.append(head, `: ${a.message} `);
+        const code = document.createElement("span");
+        code.className = "alarm-code";
+        code.textContent = `(${a.code})`;
+        text.append(code);
+        text.title = `${alarmHeadline(a.code)}: ${a.message} (${a.code})`;
+        const since = document.createElement("span");
+        since.className = "alarm-since";
+        since.textContent = alarmSince(a.since, now);
+        // The age ticks every second: kept out of the live region's words, or a screen
+        // reader would read the alarm out again and again.
+        const age = document.createElement("span");
+        age.className = "alarm-age";
+        age.setAttribute("aria-hidden", "true");
+        age.dataset.since = a.since;
+        age.textContent = ageText(a.since, now);
+        since.append(" ", age);
+        row.append(tag, " ", text, " ", since);
+        return row;
+      }),
+    );
+    this.root.classList.toggle("alarmed", alarms.length > 0);
+    // The side view gives up the strip's height, so the bucket stays in view.
+    this.root.style.setProperty("--alarm-rows", String(alarms.length));
+  }
+
+  private alarmAges(): void {
+    if (this.alarms.length === 0) return;
+    const now = new Date();
+    this.alarmStrip.querySelectorAll<HTMLElement>(".alarm-age").forEach((e) => {
+      const t = ageText(e.dataset.since ?? "", now);
+      if (e.textContent !== t) e.textContent = t;
+    });
   }
 
   private route(): void {
@@ -283,6 +369,11 @@ export class App {
       machine_time_s: this.operator?.lastTimeS ?? NaN,
     };
   }
+}
+
+function ageText(since: string, now: Date): string {
+  const age = alarmAge(since, now);
+  return age ? `(${age})` : "";
 }
 
 const app = new App();

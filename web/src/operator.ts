@@ -258,7 +258,11 @@ export class OperatorView {
     presence.classList.toggle("bad", !!this.app.status?.presence && !this.app.status.presence.required);
     const machine = this.el.querySelector(".machine")!;
     const mtext = machineText(this.app.status);
-    if (machine.textContent !== mtext) machine.textContent = mtext;
+    if (machine.textContent !== mtext) {
+      machine.textContent = mtext;
+      // Cut to one line under an alarm (style.css): the whole of it on hover.
+      (machine as HTMLElement).title = mtext;
+    }
     const a = this.app.status?.active ?? null;
     if (a?.kind === "trench" && a.tram_m) this.lastTramM = a.tram_m;
     this.progress.textContent = progressText(a, this.lastTramM);

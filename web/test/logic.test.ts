@@ -1,7 +1,11 @@
 // The dashboard's decisions: banner, enablement, reconnect back-off, token handling,
-// sorting, the telemetry window and the CSV reader.
+// sorting, the telemetry window, the CSV reader and the alarm strip's words.
 import { describe, expect, it } from "vitest";
 import {
+  alarmAge,
+  alarmHeadline,
+  alarmSince,
+  applyAlarmEvent,
   backoffMs,
   bannerFor,
   bounds,
@@ -14,9 +18,11 @@ import {
   presenceText,
   progressText,
   refusalText,
+  sameAlarms,
   sortTrenches,
   takeToken,
   Window,
+  type Alarm,
   type Control,
   type Status,
   type TrenchRow,
@@ -246,5 +252,63 @@ describe("samples CSV", () => {
     const c = parseCsv("t_s,tip_x_m\n0,1.5\n0.01,1.25\n");
     expect(c.get("tip_x_m")).toEqual([1.5, 1.25]);
     expect(c.get("t_s")).toEqual([0, 0.01]);
+  });
+});
+
+describe("alarms", () => {
+  const failed: Alarm = { code: "db_write_failed", message: "database writes are failing (retrying): database is locked", since: "2026-01-02T13:00:00.000Z" };
+  const raised = { type: "event", kind: "alarm", code: "db_write_failed", message: failed.message, at: failed.since };
+
+  it("raises an alarm from the stream, once, keeping its first since when reworded", () => {
+    const one = applyAlarmEvent([], raised);
+    expect(one).toEqual([failed]);
+    expect(applyAlarmEvent(one, raised)).toBe(one);
+    const reworded = applyAlarmEvent(one, { ...raised, message: "disk full", at: "2026-01-02T13:05:00.000Z" });
+    expect(reworded).toEqual([{ ...failed, message: "disk full" }]);
+  });
+
+  it("keeps the service's order (by code) and clears only the one named", () => {
+    const two = applyAlarmEvent(applyAlarmEvent([], raised), {
+      type: "event",
+      kind: "alarm",
+      code: "audit_dropped",
+      message: "dropped",
+      at: "2026-01-02T13:01:00.000Z",
+    });
+    expect(two.map((a) => a.code)).toEqual(["audit_dropped", "db_write_failed"]);
+    const cleared = applyAlarmEvent(two, { type: "event", kind: "alarm_cleared", code: "db_write_failed", message: "database writes resumed" });
+    expect(cleared.map((a) => a.code)).toEqual(["audit_dropped"]);
+    // Clearing what is not raised, or any other message, changes nothing (same array).
+    expect(applyAlarmEvent(cleared, { type: "event", kind: "alarm_cleared", code: "db_queue_full" })).toBe(cleared);
+    expect(applyAlarmEvent(cleared, { type: "event", kind: "cut_started", message: "cut 1" })).toBe(cleared);
+    expect(applyAlarmEvent(cleared, { type: "telemetry" })).toBe(cleared);
+  });
+
+  it("compares lists by what the strip shows", () => {
+    expect(sameAlarms([failed], [{ ...failed }])).toBe(true);
+    expect(sameAlarms([failed], [{ ...failed, message: "other" }])).toBe(false);
+    expect(sameAlarms([failed], [])).toBe(false);
+    expect(sameAlarms([], [])).toBe(true);
+  });
+
+  it("says what each alarm means in words, an unknown code as it is", () => {
+    expect(alarmHeadline("db_write_failed")).toBe("Nothing is being recorded");
+    for (const code of ["db_queue_full", "audit_dropped", "db_write_refused", "machine_stopped"])
+      expect(alarmHeadline(code)).not.toMatch(/_/);
+    expect(alarmHeadline("new_alarm_kind")).toBe("new alarm kind");
+  });
+
+  it("says since when in local time, with the date on another day, and for how long", () => {
+    const since = new Date(2026, 0, 2, 14, 3, 22).toISOString();
+    expect(alarmSince(since, new Date(2026, 0, 2, 15, 0, 0))).toBe("since 14:03:22");
+    expect(alarmSince(since, new Date(2026, 0, 3, 9, 0, 0))).toBe("since 2026-01-02 14:03:22");
+    expect(alarmSince("not a time", new Date())).toBe("since not a time");
+    const at = (s: number) => new Date(Date.parse(since) + s * 1000);
+    expect(alarmAge(since, at(0))).toBe("just now");
+    expect(alarmAge(since, at(-3))).toBe("just now"); // the machine's clock a little ahead
+    expect(alarmAge(since, at(35))).toBe("for 35 s");
+    expect(alarmAge(since, at(4 * 60 + 59))).toBe("for 4 min");
+    expect(alarmAge(since, at(2 * 3600 + 5 * 60))).toBe("for 2 h 5 min");
+    expect(alarmAge("", at(10))).toBe("");
   });
 });
