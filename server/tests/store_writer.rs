@@ -34,7 +34,10 @@ async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
     }
     assert!(raised, "no alarm while the database is locked");
     // In SQLite's own words, as the operator reads it.
-    let alarm = alarms.list().into_iter().find(|a| a.code == "db_write_failed");
+    let alarm = alarms
+        .list()
+        .into_iter()
+        .find(|a| a.code == "db_write_failed");
     assert_eq!(
         alarm.map(|a| a.message).as_deref(),
         Some("database writes are failing (retrying): SQLite: database is locked (code 5)")
@@ -105,6 +108,7 @@ fn audit() -> WriteOp {
         peer: Some("192.0.2.7:40000".into()),
         method: "POST".into(),
         route: "/api/v1/commands/stop".into(),
+        path: Some("/api/v1/commands/stop".into()),
         status: 401,
         message: Some("an access token is required".into()),
     }

@@ -181,6 +181,35 @@ async fn tokens_are_created_listed_and_revoked_while_the_service_runs() {
         "{stderr}"
     );
     assert_eq!(server.get(&tablet, "/api/v1/status").await.0, 200);
+    // Every one of those commands is in the audit log, refused ones too, with the user.
+    let auditor = create("manager", "auditor");
+    let (code, audit) = server.get(&auditor, "/api/v1/audit?limit=500").await;
+    assert_eq!(code, 200, "{audit}");
+    let rows: Vec<String> = audit
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|a| a["method"] == "CLI")
+        .map(|a| {
+            assert!(
+                a["peer"]
+                    .as_str()
+                    .is_some_and(|p| p.starts_with("command line, user ")),
+                "{a}"
+            );
+            format!("{} {} {}", a["route"], a["status"], a["message"])
+        })
+        .collect();
+    let expected = [
+        r#""excavator token create" 201 "created manager token 5 \"auditor\"""#,
+        r#""excavator token revoke" 409 "2 active tokens are named \"cab tablet\": revoke each by its id (excavator token list shows them)""#,
+        r#""excavator token create" 201 "created viewer token 4 \"cab tablet\"""#,
+        r#""excavator token create" 201 "created viewer token 3 \"cab tablet\"""#,
+        r#""excavator token revoke" 404 "no active token with id or name \"site manager\"""#,
+        r#""excavator token revoke" 204 "revoked token \"site manager\"""#,
+        r#""excavator token create" 201 "created manager token 2 \"site manager\"""#,
+    ];
+    assert_eq!(rows, expected, "{audit:#}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

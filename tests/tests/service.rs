@@ -243,6 +243,17 @@ async fn estop_mid_pass_latches_within_two_ticks_and_refuses_commands_until_rese
     let s = server.status().await;
     assert_eq!(s["state"], "idle");
     assert!(s["active"].is_null());
+    // The reset's event says who reset, as the e-stop's says who pressed it.
+    let reset = server
+        .wait_event(LONG, "reset", |e| e["by"] == "first operator")
+        .await;
+    assert_eq!(reset["role"], "operator", "{reset}");
+    assert!(
+        reset["peer"]
+            .as_str()
+            .is_some_and(|p| p.starts_with("127.0.0.1")),
+        "{reset}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -601,11 +612,20 @@ async fn roles_tokens_and_bad_requests() {
             .iter()
             .any(|a| a["token_name"].is_null() && a["status"] == 401)
     );
-    assert!(audit.iter().all(|a| {
+    assert!(audit.iter().filter(|a| a["method"] != "CLI").all(|a| {
         a["peer"]
             .as_str()
             .is_some_and(|p| p.starts_with("127.0.0.1"))
     }));
+    // Which token was revoked: the request's own path beside its route's pattern.
+    let doomed_path = format!("/api/v1/tokens/{doomed_id}");
+    assert!(
+        audit.iter().any(|a| a["method"] == "DELETE"
+            && a["route"] == "/api/v1/tokens/{id}"
+            && a["path"] == doomed_path.as_str()
+            && a["status"] == 204),
+        "{audit:?}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -29,7 +29,7 @@ use axum::response::{IntoResponse, Response};
 use tokio::sync::{Notify, watch};
 
 use super::AppState;
-use super::error::{ApiError, ErrorNote};
+use super::error::{ApiError, AuditNote};
 use super::stream::{SEND_TIMEOUT, TOKEN_RECHECK};
 use crate::store::{Identity, Role, Store, TokenSnapshot, WriteOp};
 
@@ -108,6 +108,9 @@ impl TokenWatch {
     }
 }
 
+/// The most of a request's path the audit log keeps.
+const MAX_AUDIT_PATH_CHARS: usize = 512;
+
 /// `POST /api/v1/estop`: the route whose token is checked in memory first.
 fn is_estop(method: &Method, route: &str) -> bool {
     method == Method::POST && route == "/api/v1/estop"
@@ -144,6 +147,13 @@ pub async fn authenticate(State(app): State<AppState>, mut req: Request, next: N
         .extensions()
         .get::<MatchedPath>()
         .map_or_else(|| req.uri().path().to_owned(), |m| m.as_str().to_owned());
+    // The request's own path (which token, pass, trench), bounded like every stored text.
+    let path: String = req
+        .uri()
+        .path()
+        .chars()
+        .take(MAX_AUDIT_PATH_CHARS)
+        .collect();
     let identity = match bearer(&req) {
         None => Err(ApiError::unauthorized(
             "an access token is required: Authorization: Bearer TOKEN",
@@ -173,7 +183,7 @@ pub async fn authenticate(State(app): State<AppState>, mut req: Request, next: N
     if method != Method::GET && method != Method::HEAD && method != Method::OPTIONS {
         let message = response
             .extensions()
-            .get::<ErrorNote>()
+            .get::<AuditNote>()
             .map(|n| n.0.clone());
         let status = response.status();
         // A request no valid token allowed (401, 403) is what a flood is made of: its
@@ -187,6 +197,7 @@ pub async fn authenticate(State(app): State<AppState>, mut req: Request, next: N
             peer,
             method: method.to_string(),
             route,
+            path: Some(path),
             status: status.as_u16(),
             message,
         };

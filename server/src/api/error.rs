@@ -38,9 +38,11 @@ pub struct ErrorDetail {
     pub message: String,
 }
 
-/// Kept on the response for the audit log.
+/// What the audit log says of a request, kept on its response: why it was refused (every
+/// [`ApiError`] leaves one), or what it did (a handler adds one where the route and
+/// status do not say it, e.g. the token it created).
 #[derive(Clone, Debug)]
-pub struct ErrorNote(pub String);
+pub struct AuditNote(pub String);
 
 impl ApiError {
     pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
@@ -102,7 +104,7 @@ impl IntoResponse for ApiError {
                 axum::http::HeaderValue::from_static("close"),
             );
         }
-        response.extensions_mut().insert(ErrorNote(self.message));
+        response.extensions_mut().insert(AuditNote(self.message));
         response
     }
 }

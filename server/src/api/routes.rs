@@ -1,9 +1,9 @@
 //! The routes of `/api/v1` (names are a contract: scripts depend on them).
 
-use axum::Json;
 use axum::extract::{ConnectInfo, Path, Query, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use axum::{Extension, Json};
 use control_core::controller::ControllerKind;
 use control_core::sequence::TrenchSpec;
 use serde::{Deserialize, Serialize};
@@ -12,7 +12,7 @@ use utoipa::{IntoParams, ToSchema};
 
 use super::AppState;
 use super::auth::{Manager, Operator, Require, Viewer};
-use super::error::{ApiError, ApiJson, ErrorBody, MaybeJson};
+use super::error::{ApiError, ApiJson, AuditNote, ErrorBody, MaybeJson};
 use crate::store::Alarm;
 use crate::store::{
     Alarms, AuditView, CutView, EventView, Identity, PassView, Role, TokenView, TrenchSummary,
@@ -822,7 +822,7 @@ pub async fn create_token(
     State(app): State<AppState>,
     _: Require<Manager>,
     ApiJson(body): ApiJson<NewToken>,
-) -> Result<(StatusCode, Json<CreatedToken>), ApiError> {
+) -> Result<(StatusCode, Extension<AuditNote>, Json<CreatedToken>), ApiError> {
     let (id, token) = app
         .store
         .create_token(&body.name, body.role)
@@ -833,11 +833,16 @@ pub async fn create_token(
         })?;
     // Known in memory at once, so its e-stop never needs the database.
     app.tokens.refresh();
+    let name = body.name.trim().to_owned();
+    // The audit log says what was given to whom: a manager creating another manager
+    // token is what a site's review looks for.
+    let note = AuditNote(format!("created {} token {id} {name:?}", body.role));
     Ok((
         StatusCode::CREATED,
+        Extension(note),
         Json(CreatedToken {
             id,
-            name: body.name.trim().to_owned(),
+            name,
             role: body.role,
             token,
         }),

@@ -579,6 +579,31 @@ fn parse_role(s: &str) -> Result<Role, String> {
         .map_err(|e: excavator::store::StoreError| e.to_string())
 }
 
+/// An audit row for a token command of the command line (SERVICE.md: every command,
+/// refused ones too, with who and from where): who is the system user, the route is the
+/// command. It is written at once (the CLI is not the service, whose rows go through
+/// its writer); failing to write it is said, never hidden, but does not undo the command.
+async fn audit_cli(store: &Store, command: &str, status: u16, message: String) {
+    let user = std::env::var("SUDO_USER")
+        .or_else(|_| std::env::var("USER"))
+        .or_else(|_| std::env::var("LOGNAME"))
+        .unwrap_or_else(|_| "unknown".to_owned());
+    let op = excavator::store::WriteOp::Audit {
+        token_id: None,
+        token_name: None,
+        role: None,
+        peer: Some(format!("command line, user {user}")),
+        method: "CLI".to_owned(),
+        route: command.to_owned(),
+        path: None,
+        status,
+        message: Some(message),
+    };
+    if let Err(err) = store.write_now(&op).await {
+        eprintln!("warning: the audit log did not record this command: {err}");
+    }
+}
+
 pub fn token(args: TokenArgs) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -601,7 +626,13 @@ pub fn token(args: TokenArgs) -> anyhow::Result<()> {
             .with_context(|| format!("opening {}", db.display()))?;
         match args.command {
             TokenCommand::Create { role, name, .. } => {
-                let (id, token) = store.create_token(&name, role).await?;
+                let created = store.create_token(&name, role).await;
+                let (status, message) = match &created {
+                    Ok((id, _)) => (201, format!("created {role} token {id} {:?}", name.trim())),
+                    Err(err) => (422, err.to_string()),
+                };
+                audit_cli(&store, "excavator token create", status, message).await;
+                let (id, token) = created?;
                 eprintln!("created {role} token {id} ({name}); it is shown only once:");
                 println!("{token}");
             }
@@ -624,8 +655,15 @@ pub fn token(args: TokenArgs) -> anyhow::Result<()> {
                 }
             }
             TokenCommand::Revoke { token, .. } => {
-                if !store.revoke_token(&token).await? {
-                    bail!("no active token with id or name {token:?}");
+                let revoked = store.revoke_token(&token).await;
+                let (status, message) = match &revoked {
+                    Ok(true) => (204, format!("revoked token {token:?}")),
+                    Ok(false) => (404, format!("no active token with id or name {token:?}")),
+                    Err(err) => (409, err.to_string()),
+                };
+                audit_cli(&store, "excavator token revoke", status, message.clone()).await;
+                if !revoked? {
+                    bail!("{message}");
                 }
                 println!("revoked {token}");
             }

@@ -324,10 +324,15 @@ pub struct AuditView {
     pub token_name: Option<String>,
     pub role: Option<String>,
     pub peer: Option<String>,
+    /// `POST`, `DELETE`, …, or `CLI` for the command line's `excavator token`.
     pub method: String,
+    /// The route's pattern (`/api/v1/tokens/{id}`), or the CLI command.
     pub route: String,
+    /// The request's own path (`/api/v1/tokens/7`); none for the CLI and older rows.
+    pub path: Option<String>,
     pub status: i64,
-    /// The error message of a refused request.
+    /// Why a refused request was refused, or what an accepted one did when it says
+    /// (e.g. the token it created).
     pub message: Option<String>,
 }
 
@@ -339,7 +344,7 @@ impl Store {
         before: Option<i64>,
     ) -> Result<Vec<AuditView>, StoreError> {
         Ok(sqlx::query_as(
-            "SELECT id, at, token_id, token_name, role, peer, method, route, status, message
+            "SELECT id, at, token_id, token_name, role, peer, method, route, path, status, message
              FROM audit WHERE id < ?1 ORDER BY id DESC LIMIT ?2",
         )
         .bind(before.unwrap_or(i64::MAX))

@@ -100,8 +100,12 @@ pub enum WriteOp {
         role: Option<String>,
         peer: Option<String>,
         method: String,
+        /// The route's pattern (`/api/v1/tokens/{id}`), or the CLI command.
         route: String,
+        /// The request's own path (`/api/v1/tokens/7`).
+        path: Option<String>,
         status: u16,
+        /// Why it was refused, or what it did.
         message: Option<String>,
     },
     /// Answers when everything queued before it is written (shutdown, tests).
@@ -375,7 +379,10 @@ impl Writer {
             match apply(&self.store, &op).await {
                 Ok(()) => {
                     self.stats.written.fetch_add(1, Ordering::Relaxed);
-                    if self.alarms.clear("db_write_failed", "database writes resumed") {
+                    if self
+                        .alarms
+                        .clear("db_write_failed", "database writes resumed")
+                    {
                         tracing::info!("database writes resumed");
                     }
                     // The queue's overflow alarms say "it is too full"; once it has room
@@ -442,6 +449,14 @@ fn is_permanent(err: &StoreError) -> bool {
         ),
         StoreError::Invalid(_) | StoreError::Corrupt(_) => true,
         StoreError::Sql(_) | StoreError::Migrate(_) => false,
+    }
+}
+
+impl Store {
+    /// Writes `op` now, not through a writer's queue: for `excavator token`, a process
+    /// apart from the service (whose records go only through its one writer).
+    pub async fn write_now(&self, op: &WriteOp) -> Result<(), StoreError> {
+        apply(self, op).await
     }
 }
 
@@ -631,12 +646,13 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
             peer,
             method,
             route,
+            path,
             status,
             message,
         } => {
             sqlx::query(
-                "INSERT INTO audit (at, token_id, token_name, role, peer, method, route, status, message)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+                "INSERT INTO audit (at, token_id, token_name, role, peer, method, route, status, message, path)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
             )
             .bind(&now)
             .bind(token_id)
@@ -647,6 +663,7 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
             .bind(route)
             .bind(status)
             .bind(message)
+            .bind(path)
             .execute(pool)
             .await?;
         }

@@ -301,7 +301,9 @@ struct Actor {
     stream: broadcast::Sender<StreamText>,
     status: watch::Sender<StatusView>,
     geometry: ArmGeometry,
-    pending_reset: Option<oneshot::Sender<Answer>>,
+    /// The reset the machine has yet to answer: its reply, and who asked (for the
+    /// `reset` event, as an e-stop's names who pressed it).
+    pending_reset: Option<(oneshot::Sender<Answer>, serde_json::Value)>,
     shutting_down: Arc<AtomicBool>,
     machine_view: MachineView,
     presence: Arc<Presence>,
@@ -708,7 +710,7 @@ impl Actor {
         let details = json!({"by": who.name, "role": who.role, "peer": who.peer});
         let is_reset = matches!(command, Command::Reset);
         let name = command.name();
-        let answer = self.apply(Input::Command(command), details);
+        let answer = self.apply(Input::Command(command), details.clone());
         // One line per command with its outcome (the audit log has the HTTP side).
         match &answer {
             Some(Reply::Refused { reason }) => {
@@ -729,7 +731,7 @@ impl Actor {
                 let _ = reply.send(Answer::Refused { reason });
             }
             Some(Reply::Deferred) if is_reset => {
-                if let Some(old) = self.pending_reset.replace(reply) {
+                if let Some((old, _)) = self.pending_reset.replace((reply, details)) {
                     let _ = old.send(Answer::Refused {
                         reason: "superseded by another reset".into(),
                     });
@@ -744,14 +746,17 @@ impl Actor {
     fn report(&mut self, report: Report) {
         match report {
             Report::ResetAnswered(answer) => {
-                let reply = self.pending_reset.take();
+                let (reply, who) = self.pending_reset.take().unzip();
                 let answer_for_api = match &answer {
                     Ok(()) => Answer::Accepted { id: None },
                     Err(reason) => Answer::Refused {
                         reason: format!("reset refused: {reason}"),
                     },
                 };
-                self.apply(Input::ResetAnswered(answer), json!({}));
+                self.apply(
+                    Input::ResetAnswered(answer),
+                    who.unwrap_or_else(|| json!({})),
+                );
                 if let Some(reply) = reply {
                     let _ = reply.send(answer_for_api);
                 }
