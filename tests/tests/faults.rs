@@ -88,6 +88,7 @@ async fn the_radio_estop_mid_pass_latches_and_refuses_a_reset_while_pressed() {
         .post(server.operator(), "/api/v1/estop/reset", None)
         .await;
     assert_eq!(code, 409, "{body}");
+    assert_eq!(body["error"]["reason"], "reset_refused", "{body}");
     assert!(
         body["error"]["message"].as_str().unwrap().contains("radio"),
         "{body}"

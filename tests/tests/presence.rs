@@ -102,6 +102,7 @@ async fn presence_lost_pauses_an_auto_trench_in_neutral_until_an_operator_resume
     // Nobody watching: refused, saying why.
     let (code, body) = auto_trench(&server).await;
     assert_eq!(code, 409, "{body}");
+    assert_eq!(body["error"]["reason"], "no_operator", "{body}");
     assert!(
         body["error"]["message"]
             .as_str()

@@ -166,6 +166,8 @@ async fn estop_mid_pass_latches_within_two_ticks_and_refuses_commands_until_rese
         .await;
     assert_eq!(code, 409, "{body}");
     assert_eq!(body["error"]["code"], "conflict");
+    // For programs, why: the machine is latched.
+    assert_eq!(body["error"]["reason"], "latched", "{body}");
     assert!(
         body["error"]["message"].as_str().unwrap().contains("reset"),
         "{body}"
@@ -651,6 +653,7 @@ async fn two_dig_pass_requests_at_once_one_runs_one_is_refused() {
     codes.sort_unstable();
     assert_eq!(codes, [202, 409], "{ba} {bb}");
     let refused = if ca == 409 { ba } else { bb };
+    assert_eq!(refused["error"]["reason"], "busy", "{refused}");
     assert!(
         refused["error"]["message"]
             .as_str()

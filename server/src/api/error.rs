@@ -19,6 +19,8 @@ pub struct ApiError {
     pub status: StatusCode,
     pub code: &'static str,
     pub message: String,
+    /// Why a command was refused (409), for programs.
+    pub reason: Option<&'static str>,
 }
 
 /// The error body.
@@ -36,6 +38,11 @@ pub struct ErrorDetail {
     pub code: String,
     /// For a person.
     pub message: String,
+    /// A refused command's (409) stable reason: `latched` (e-stopped or a fault: reset
+    /// first), `busy`, `paused`, `nothing_to_do`, `reset_not_yet`, `reset_refused`,
+    /// `no_operator`, `out_of_travel`, `not_stoppable`, `shutting_down`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
 }
 
 /// What the audit log says of a request, kept on its response: why it was refused (every
@@ -50,7 +57,14 @@ impl ApiError {
             status,
             code,
             message: message.into(),
+            reason: None,
         }
+    }
+
+    /// With a refused command's stable reason (`error.reason`).
+    pub fn with_reason(mut self, reason: &'static str) -> Self {
+        self.reason = Some(reason);
+        self
     }
 
     pub fn unauthorized(message: impl Into<String>) -> Self {
@@ -92,6 +106,7 @@ impl IntoResponse for ApiError {
             error: ErrorDetail {
                 code: self.code.to_owned(),
                 message: self.message.clone(),
+                reason: self.reason.map(str::to_owned),
             },
         };
         let mut response = (self.status, Json(body)).into_response();

@@ -137,7 +137,9 @@ async fn run(app: &AppState, command: Command, who: Who) -> Result<Option<i64>, 
             let _ = tokio::time::timeout(STORED_BEFORE_ANSWER, app.writes.flush()).await;
             Ok(id)
         }
-        Answer::Refused { reason } => Err(ApiError::conflict(reason)),
+        Answer::Refused { reason, kind } => {
+            Err(ApiError::conflict(reason).with_reason(kind.as_str()))
+        }
     }
 }
 

@@ -17,7 +17,7 @@ use super::machine::{Job, MachineHandle, PassDone, Report};
 use super::presence::Presence;
 use super::transitions::{
     AbortReason, Activity, ActivityKind, Command, Effect, Input, Latch, Mode, NextIds, PassEnd,
-    Reply, State, step,
+    Refusal, Reply, State, step,
 };
 use crate::rt::{EStopSource, LoopFault};
 use crate::store::{
@@ -40,8 +40,8 @@ pub struct Who {
 pub enum Answer {
     /// Accepted; the id of what it started.
     Accepted { id: Option<i64> },
-    /// Refused by the state (HTTP 409).
-    Refused { reason: String },
+    /// Refused by the state (HTTP 409), with its kind for programs.
+    Refused { reason: String, kind: Refusal },
 }
 
 enum Msg {
@@ -704,6 +704,7 @@ impl Actor {
         if self.shutting_down() && !matches!(command, Command::EStop { .. }) {
             let _ = reply.send(Answer::Refused {
                 reason: "the service is shutting down".into(),
+                kind: Refusal::ShuttingDown,
             });
             return;
         }
@@ -713,7 +714,7 @@ impl Actor {
         let answer = self.apply(Input::Command(command), details.clone());
         // One line per command with its outcome (the audit log has the HTTP side).
         match &answer {
-            Some(Reply::Refused { reason }) => {
+            Some(Reply::Refused { reason, .. }) => {
                 tracing::info!(command = name, by = %who.name, role = %who.role, peer = %who.peer, outcome = "refused", reason = %reason, "command")
             }
             Some(Reply::Accepted { id }) => {
@@ -727,13 +728,14 @@ impl Actor {
             Some(Reply::Accepted { id }) => {
                 let _ = reply.send(Answer::Accepted { id });
             }
-            Some(Reply::Refused { reason }) => {
-                let _ = reply.send(Answer::Refused { reason });
+            Some(Reply::Refused { reason, kind }) => {
+                let _ = reply.send(Answer::Refused { reason, kind });
             }
             Some(Reply::Deferred) if is_reset => {
                 if let Some((old, _)) = self.pending_reset.replace((reply, details)) {
                     let _ = old.send(Answer::Refused {
                         reason: "superseded by another reset".into(),
+                        kind: Refusal::ResetNotYet,
                     });
                 }
             }
@@ -751,6 +753,7 @@ impl Actor {
                     Ok(()) => Answer::Accepted { id: None },
                     Err(reason) => Answer::Refused {
                         reason: format!("reset refused: {reason}"),
+                        kind: Refusal::ResetRefused,
                     },
                 };
                 self.apply(

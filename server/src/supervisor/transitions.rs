@@ -458,14 +458,68 @@ pub enum Reply {
     Accepted { id: Option<i64> },
     /// Accepted; the answer comes when the machine has answered (a reset).
     Deferred,
-    /// Refused by the state, with the reason (HTTP 409).
-    Refused { reason: String },
+    /// Refused by the state, with the reason (HTTP 409) and its kind.
+    Refused { reason: String, kind: Refusal },
 }
 
-fn refuse(reason: impl Into<String>) -> Reply {
+/// Why a command was refused, for programs (the API's `error.reason`): stable names,
+/// where the message is for a person.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Refusal {
+    /// E-stopped or latched by a fault: an operator must reset first.
+    Latched,
+    /// Another activity runs.
+    Busy,
+    /// An auto cut or trench waits for an operator to resume, stop or abort it.
+    Paused,
+    /// Nothing to stop, abort, resume or reset.
+    NothingToDo,
+    /// A reset is being handled, or the e-stop has not reached the machine yet.
+    ResetNotYet,
+    /// The machine refused the reset (its reason says why: radio e-stop, PLC silent…).
+    ResetRefused,
+    /// An auto cut or trench needs an operator's presence.
+    NoOperator,
+    /// It would take the machine off the ground it may dig from.
+    OutOfTravel,
+    /// A lone tram has no pass to stop after.
+    NotStoppable,
+    /// The service is shutting down.
+    ShuttingDown,
+}
+
+impl Refusal {
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Refusal::Latched => "latched",
+            Refusal::Busy => "busy",
+            Refusal::Paused => "paused",
+            Refusal::NothingToDo => "nothing_to_do",
+            Refusal::ResetNotYet => "reset_not_yet",
+            Refusal::ResetRefused => "reset_refused",
+            Refusal::NoOperator => "no_operator",
+            Refusal::OutOfTravel => "out_of_travel",
+            Refusal::NotStoppable => "not_stoppable",
+            Refusal::ShuttingDown => "shutting_down",
+        }
+    }
+}
+
+fn refuse(kind: Refusal, reason: impl Into<String>) -> Reply {
     Reply::Refused {
         reason: reason.into(),
+        kind,
     }
+}
+
+/// Refused because the machine is not idle: latched, paused or busy, and why.
+fn refuse_busy(state: &State) -> Reply {
+    let kind = match (state.mode, &state.activity) {
+        (Mode::Estopped | Mode::Fault, _) => Refusal::Latched,
+        (Mode::Paused, Some(_)) => Refusal::Paused,
+        _ => Refusal::Busy,
+    };
+    refuse(kind, busy_reason(state))
 }
 
 /// The result of one transition.
@@ -602,16 +656,17 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         }
         Command::Reset => {
             if !s.mode.is_latched() {
-                return refuse(format!(
-                    "nothing to reset: the machine is {}",
-                    s.mode.as_str()
-                ));
+                return refuse(
+                    Refusal::NothingToDo,
+                    format!("nothing to reset: the machine is {}", s.mode.as_str()),
+                );
             }
             if s.reset_pending {
-                return refuse("a reset is already being handled");
+                return refuse(Refusal::ResetNotYet, "a reset is already being handled");
             }
             if s.estop_unconfirmed {
                 return refuse(
+                    Refusal::ResetNotYet,
                     "the e-stop has not reached the machine yet (within a tick or two); reset again in a moment",
                 );
             }
@@ -621,7 +676,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         }
         Command::Stop if s.mode == Mode::Paused => {
             let Some(a) = s.activity else {
-                return refuse("nothing to stop");
+                return refuse(Refusal::NothingToDo, "nothing to stop");
             };
             if let Some(cut_id) = a.cut_id {
                 fx.push(Effect::CutEnded {
@@ -647,7 +702,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         }
         Command::Abort if s.mode == Mode::Paused => {
             let Some(a) = s.activity else {
-                return refuse("nothing to abort");
+                return refuse(Refusal::NothingToDo, "nothing to abort");
             };
             end_activity(s, fx, &a, CutEnd::Aborted, Some(AbortReason::Operator));
             fx.push(Effect::Event {
@@ -661,6 +716,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         Command::Stop => match &mut s.activity {
             // A tram alone ends no pass: accepting would promise a stop that never comes.
             Some(a) if a.kind == ActivityKind::Tram => refuse(
+                Refusal::NotStoppable,
                 "a tram has no pass to stop after: abort it to stop the machine now (a controlled stop)",
             ),
             Some(a) if a.kind != ActivityKind::Pass || s.mode == Mode::Digging => {
@@ -671,10 +727,10 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
                 });
                 Reply::Accepted { id: Some(a.id) }
             }
-            _ => refuse(format!(
-                "nothing to stop: the machine is {}",
-                s.mode.as_str()
-            )),
+            _ => refuse(
+                Refusal::NothingToDo,
+                format!("nothing to stop: the machine is {}", s.mode.as_str()),
+            ),
         },
         Command::Abort => match s.activity {
             Some(a) if !s.mode.is_latched() => {
@@ -685,14 +741,14 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
                 });
                 Reply::Accepted { id: Some(a.id) }
             }
-            _ => refuse(format!(
-                "nothing to abort: the machine is {}",
-                s.mode.as_str()
-            )),
+            _ => refuse(
+                Refusal::NothingToDo,
+                format!("nothing to abort: the machine is {}", s.mode.as_str()),
+            ),
         },
         Command::DigPass { controller } => {
             if s.mode != Mode::Idle || s.activity.is_some() {
-                return refuse(busy_reason(s));
+                return refuse_busy(s);
             }
             let pass_id = s.ids.pass();
             s.activity = Some(Activity {
@@ -725,10 +781,10 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         }
         Command::AutoCut { controller, plan } => {
             if s.mode != Mode::Idle || s.activity.is_some() {
-                return refuse(busy_reason(s));
+                return refuse_busy(s);
             }
             if let Some(reason) = s.presence_refusal() {
-                return refuse(reason);
+                return refuse(Refusal::NoOperator, reason);
             }
             let cut_id = s.ids.cut();
             s.activity = Some(Activity {
@@ -760,14 +816,17 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
         }
         Command::Tram { dx_m } => {
             if s.mode != Mode::Idle || s.activity.is_some() {
-                return refuse(busy_reason(s));
+                return refuse_busy(s);
             }
             let to = s.position_m + dx_m;
             if !s.can_be_at(to) {
-                return refuse(format!(
-                    "a tram of {dx_m:.2} m would take the machine to {to:.2} m, off the ground it may dig from ({:.2} to {:.2} m)",
-                    s.travel_range_m.0, s.travel_range_m.1
-                ));
+                return refuse(
+                    Refusal::OutOfTravel,
+                    format!(
+                        "a tram of {dx_m:.2} m would take the machine to {to:.2} m, off the ground it may dig from ({:.2} to {:.2} m)",
+                        s.travel_range_m.0, s.travel_range_m.1
+                    ),
+                );
             }
             s.activity = Some(Activity {
                 kind: ActivityKind::Tram,
@@ -797,17 +856,20 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             trench,
         } => {
             if s.mode != Mode::Idle || s.activity.is_some() {
-                return refuse(busy_reason(s));
+                return refuse_busy(s);
             }
             if let Some(reason) = s.presence_refusal() {
-                return refuse(reason);
+                return refuse(Refusal::NoOperator, reason);
             }
             let last_m = s.position_m - f64::from(trench.cuts.saturating_sub(1)) * trench.tram_m;
             if !s.can_be_at(last_m) {
-                return refuse(format!(
-                    "the trench would take the machine to {last_m:.2} m, off the ground it may dig from ({:.2} to {:.2} m); it is at {:.2} m: tram forward or dig a shorter trench",
-                    s.travel_range_m.0, s.travel_range_m.1, s.position_m
-                ));
+                return refuse(
+                    Refusal::OutOfTravel,
+                    format!(
+                        "the trench would take the machine to {last_m:.2} m, off the ground it may dig from ({:.2} to {:.2} m); it is at {:.2} m: tram forward or dig a shorter trench",
+                        s.travel_range_m.0, s.travel_range_m.1, s.position_m
+                    ),
+                );
             }
             let trench_id = s.ids.trench();
             let cut_id = s.ids.cut();
@@ -1105,16 +1167,16 @@ fn presence(s: &mut State, fx: &mut Vec<Effect>, present: bool) {
 /// An operator resumes a paused activity where it stopped.
 fn resume(s: &mut State, fx: &mut Vec<Effect>) -> Reply {
     if s.mode != Mode::Paused {
-        return refuse(format!(
-            "nothing to resume: the machine is {}",
-            s.mode.as_str()
-        ));
+        return refuse(
+            Refusal::NothingToDo,
+            format!("nothing to resume: the machine is {}", s.mode.as_str()),
+        );
     }
     let Some(mut a) = s.activity else {
-        return refuse("nothing to resume");
+        return refuse(Refusal::NothingToDo, "nothing to resume");
     };
     if let Some(reason) = s.presence_refusal() {
-        return refuse(reason);
+        return refuse(Refusal::NoOperator, reason);
     }
     fx.push(Effect::Event {
         kind: "resumed",
@@ -1288,7 +1350,10 @@ mod tests {
             }),
         );
         match r2.reply {
-            Some(Reply::Refused { reason }) => assert!(reason.contains("dig pass"), "{reason}"),
+            Some(Reply::Refused { reason, kind }) => {
+                assert!(reason.contains("dig pass"), "{reason}");
+                assert_eq!(kind, Refusal::Busy);
+            }
             other => panic!("{other:?}"),
         }
         assert!(r2.effects.is_empty());
@@ -1464,7 +1529,10 @@ mod tests {
         // "Stop after the pass" has no pass to wait for: refused, saying what does stop.
         let stop = step(&r.state, Input::Command(Command::Stop));
         match stop.reply {
-            Some(Reply::Refused { reason }) => assert!(reason.contains("abort it"), "{reason}"),
+            Some(Reply::Refused { reason, kind }) => {
+                assert!(reason.contains("abort it"), "{reason}");
+                assert_eq!(kind, Refusal::NotStoppable);
+            }
             other => panic!("{other:?}"),
         }
         assert_eq!(stop.state, r.state);
@@ -1488,7 +1556,10 @@ mod tests {
             }),
         );
         match r.reply {
-            Some(Reply::Refused { reason }) => assert!(reason.contains("tram forward"), "{reason}"),
+            Some(Reply::Refused { reason, kind }) => {
+                assert!(reason.contains("tram forward"), "{reason}");
+                assert_eq!(kind, Refusal::OutOfTravel);
+            }
             other => panic!("{other:?}"),
         }
     }
@@ -1595,7 +1666,10 @@ mod tests {
         let s = idle().with_presence_required(true);
         let r = step(&s, auto_trench(2));
         match r.reply {
-            Some(Reply::Refused { reason }) => assert!(reason.contains("no operator"), "{reason}"),
+            Some(Reply::Refused { reason, kind }) => {
+                assert!(reason.contains("no operator"), "{reason}");
+                assert_eq!(kind, Refusal::NoOperator);
+            }
             other => panic!("{other:?}"),
         }
         assert!(r.effects.is_empty());
