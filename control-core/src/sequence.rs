@@ -122,7 +122,10 @@ impl TrenchSpec {
                 tram_m: self.tram_m,
                 cuts,
                 max_cuts: MAX_CUTS,
-                min_tram_m: (self.length_m - cut_length_m) / (MAX_CUTS - 1) as f64,
+                // Up to the next millimetre, so the tram it says is one that is accepted.
+                min_tram_m: ((self.length_m - cut_length_m) / (MAX_CUTS - 1) as f64 * 1000.0)
+                    .ceil()
+                    / 1000.0,
             });
         }
         Ok(())

@@ -34,33 +34,39 @@ use super::stream::{SEND_TIMEOUT, TOKEN_RECHECK};
 use crate::store::{Identity, Role, Store, TokenSnapshot, WriteOp};
 
 /// The tokens as last read, shared by every request and open stream: one task reads
-/// them every [`TOKEN_RECHECK`], and at once when [`TokenWatch::refresh`] is called
-/// (after a token is created or revoked through the API). `excavator token` writes the
-/// database from another process, so the periodic read is what notices it.
+/// them every [`TOKEN_RECHECK`] (every quarter second while reads fail), and at once
+/// when [`TokenWatch::refresh`] is called (after a token is created through the API); a
+/// revoke through the API marks it at once ([`TokenWatch::revoked`]). `excavator token`
+/// writes the database from another process, so the periodic read is what notices it.
+/// While the database cannot be read the last snapshot stays: an e-stop must go through.
 #[derive(Clone, Debug)]
 pub struct TokenWatch {
     snapshot: watch::Receiver<Arc<TokenSnapshot>>,
+    tx: Arc<watch::Sender<Arc<TokenSnapshot>>>,
     refresh: Arc<Notify>,
 }
+
+/// How soon a failed read of the tokens is tried again.
+const TOKEN_RETRY: std::time::Duration = std::time::Duration::from_millis(250);
 
 impl TokenWatch {
     /// Starts the reading task (it ends when the last `TokenWatch` is dropped).
     pub fn start(store: Store) -> Self {
         let (tx, snapshot) = watch::channel(Arc::new(TokenSnapshot::default()));
+        let tx = Arc::new(tx);
         let refresh = Arc::new(Notify::new());
-        let asked = Arc::clone(&refresh);
+        let (asked, sender) = (Arc::clone(&refresh), Arc::downgrade(&tx));
         tokio::spawn(async move {
-            let mut every = tokio::time::interval(TOKEN_RECHECK);
-            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             let mut failing = false;
             loop {
+                let wait = if failing { TOKEN_RETRY } else { TOKEN_RECHECK };
                 tokio::select! {
-                    _ = every.tick() => {}
+                    () = tokio::time::sleep(wait) => {}
                     () = asked.notified() => {}
-                    () = tx.closed() => break,
                 }
+                let Some(tx) = sender.upgrade() else { break };
                 // A database that cannot answer soon keeps the last snapshot (the
-                // tokens it holds were valid) and is tried again next time.
+                // tokens it holds were valid) and is tried again shortly.
                 match tokio::time::timeout(SEND_TIMEOUT, store.token_snapshot()).await {
                     Ok(Ok(read)) => {
                         if failing {
@@ -89,12 +95,25 @@ impl TokenWatch {
                 }
             }
         });
-        Self { snapshot, refresh }
+        // The first read now, not a period from now.
+        refresh.notify_one();
+        Self {
+            snapshot,
+            tx,
+            refresh,
+        }
     }
 
-    /// Reads the tokens now (after one was created or revoked), not at the next period.
+    /// Reads the tokens now (after one was created), not at the next period.
     pub fn refresh(&self) {
         self.refresh.notify_one();
+    }
+
+    /// Token `token_id` was revoked through the service: its e-stops and open streams
+    /// end now, not at the next read.
+    pub fn revoked(&self, token_id: i64) {
+        self.tx
+            .send_modify(|snapshot| Arc::make_mut(snapshot).revoke(token_id));
     }
 
     /// The snapshot as it changes.

@@ -132,9 +132,14 @@ fn cut_plan(
 const STORED_BEFORE_ANSWER: std::time::Duration = std::time::Duration::from_secs(1);
 
 async fn run(app: &AppState, command: Command, who: Who) -> Result<Option<i64>, ApiError> {
+    // An e-stop's answer never waits for the database: the machine is stopped, and its
+    // events are stored behind it.
+    let is_estop = matches!(command, Command::EStop { .. });
     match app.supervisor.command(command, who).await? {
         Answer::Accepted { id } => {
-            let _ = tokio::time::timeout(STORED_BEFORE_ANSWER, app.writes.flush()).await;
+            if !is_estop {
+                let _ = tokio::time::timeout(STORED_BEFORE_ANSWER, app.writes.flush()).await;
+            }
             Ok(id)
         }
         Answer::Refused { reason, kind } => {
@@ -861,7 +866,9 @@ pub async fn revoke_token(
     PathId(id): PathId,
 ) -> Result<StatusCode, ApiError> {
     if app.store.revoke_token(&id.to_string()).await? {
-        // Its open streams close now, not at the next periodic read.
+        // Its e-stops and open streams end now, not at the next periodic read.
+        app.tokens.revoked(id);
+        // And a read after the commit, so a read begun before it cannot undo the mark.
         app.tokens.refresh();
         Ok(StatusCode::NO_CONTENT)
     } else {

@@ -584,10 +584,16 @@ fn parse_role(s: &str) -> Result<Role, String> {
 /// command. It is written at once (the CLI is not the service, whose rows go through
 /// its writer); failing to write it is said, never hidden, but does not undo the command.
 async fn audit_cli(store: &Store, command: &str, status: u16, message: String) {
-    let user = std::env::var("SUDO_USER")
-        .or_else(|_| std::env::var("USER"))
-        .or_else(|_| std::env::var("LOGNAME"))
-        .unwrap_or_else(|_| "unknown".to_owned());
+    // The process's real user (the environment's names are only claims, kept beside it).
+    let uid = nix::unistd::getuid();
+    let name = nix::unistd::User::from_uid(uid)
+        .ok()
+        .flatten()
+        .map_or_else(|| "?".to_owned(), |u| u.name);
+    let mut user = format!("{name} (uid {uid})");
+    if let Ok(by) = std::env::var("SUDO_USER") {
+        user.push_str(&format!(", through sudo by {by:?}"));
+    }
     let op = excavator::store::WriteOp::Audit {
         token_id: None,
         token_name: None,

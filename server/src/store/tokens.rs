@@ -98,6 +98,15 @@ impl TokenSnapshot {
     pub fn is_revoked(&self, token_id: i64) -> bool {
         self.revoked.binary_search(&token_id).is_ok()
     }
+
+    /// Marks token `token_id` revoked (the service revoked it: known before the next read).
+    pub fn revoke(&mut self, token_id: i64) {
+        self.active
+            .retain(|_, identity| identity.token_id != token_id);
+        if let Err(at) = self.revoked.binary_search(&token_id) {
+            self.revoked.insert(at, token_id);
+        }
+    }
 }
 
 /// A token as listed (never the secret).

@@ -179,42 +179,38 @@ impl Alarms {
     /// it refuses, and the stream must not carry a flood of them).
     pub fn raise(&self, code: &str, message: impl Into<String>) -> bool {
         let message = message.into();
-        let new = {
-            let Ok(mut map) = self.inner.lock() else {
-                return false;
-            };
-            match map.get_mut(code) {
-                Some(a) => {
-                    a.message.clone_from(&message);
-                    false
-                }
-                None => {
-                    map.insert(
-                        code.to_owned(),
-                        Alarm {
-                            code: code.to_owned(),
-                            message: message.clone(),
-                            since: now_rfc3339(),
-                        },
-                    );
-                    true
-                }
-            }
+        // The gauge and the announcement under the lock: a clear in between cannot be
+        // announced before the raise it clears.
+        let Ok(mut map) = self.inner.lock() else {
+            return false;
         };
         metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(1.0);
-        if new {
-            self.announce(code, true, &message);
+        match map.get_mut(code) {
+            Some(a) => {
+                a.message = message;
+                false
+            }
+            None => {
+                self.announce(code, true, &message);
+                map.insert(
+                    code.to_owned(),
+                    Alarm {
+                        code: code.to_owned(),
+                        message,
+                        since: now_rfc3339(),
+                    },
+                );
+                true
+            }
         }
-        new
     }
 
     /// Clears alarm `code`, saying why on the stream; true if it was raised.
     pub fn clear(&self, code: &str, why: &str) -> bool {
-        let cleared = self
-            .inner
-            .lock()
-            .map(|mut m| m.remove(code).is_some())
-            .unwrap_or(false);
+        let Ok(mut map) = self.inner.lock() else {
+            return false;
+        };
+        let cleared = map.remove(code).is_some();
         if cleared {
             metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(0.0);
             self.announce(code, false, why);

@@ -773,9 +773,10 @@ impl Actor {
                     },
                 ..
             } if self.shutting_down() => {
-                // The shutdown's own stop: not an e-stop anybody pressed, so neither
-                // an `estop` event nor one counted.
-                self.apply(Input::Shutdown, json!({"latched_tick": latched_tick}));
+                // The shutdown's own stop: not an e-stop anybody pressed, so neither an
+                // `estop` event nor one counted. `shutdown` (its message may come after
+                // this report) ends the activity and waits for the pass's end.
+                tracing::debug!(latched_tick, "the loop latched for the shutdown");
             }
             Report::Latched {
                 fault,
