@@ -209,6 +209,9 @@ async fn estop_mid_pass_latches_within_two_ticks_and_refuses_commands_until_rese
         if let Some(e) = events.as_array().and_then(|a| a.first()) {
             latency = e["latency_ticks"].as_u64();
             assert_eq!(e["source"], "api");
+            // It belongs to the pass it stopped, whichever reached the supervisor first:
+            // the command or the loop's report of the latch.
+            assert_eq!(e["pass_id"], pass_id, "{e}");
             break;
         }
         tokio::time::sleep(Duration::from_millis(20)).await;

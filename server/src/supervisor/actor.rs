@@ -305,6 +305,9 @@ struct Actor {
     /// `reset` event, as an e-stop's names who pressed it).
     pending_reset: Option<(oneshot::Sender<Answer>, serde_json::Value)>,
     shutting_down: Arc<AtomicBool>,
+    /// The activity the last latch ended (the state forgets it at once): the loop's
+    /// report of that latch and the interrupted pass's end still belong to it.
+    interrupted: Option<Activity>,
     machine_view: MachineView,
     presence: Arc<Presence>,
 }
@@ -345,6 +348,7 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
         geometry,
         pending_reset: None,
         shutting_down: Arc::clone(&shutting_down),
+        interrupted: None,
         machine_view,
         presence: Arc::clone(&presence),
     };
@@ -492,9 +496,19 @@ impl Actor {
     /// Runs one input through the transition function and carries out the effects;
     /// `details` go with the events it produces.
     fn apply(&mut self, input: Input, details: serde_json::Value) -> Option<Reply> {
-        let before_ids = ids_of(self.state.activity.as_ref());
+        let before = self.state.activity;
+        let was_latched = self.state.mode.is_latched();
+        // The loop's report of a latch an e-stop command already made: its event belongs
+        // to what that latch ended (a trench's e-stops are counted by its events).
+        let before_ids = match (&input, before) {
+            (Input::Latched(_), None) if was_latched => ids_of(self.interrupted.as_ref()),
+            _ => ids_of(before.as_ref()),
+        };
         let result = step(&self.state, input);
         self.state = result.state;
+        if !was_latched && self.state.mode.is_latched() {
+            self.interrupted = before;
+        }
         for effect in result.effects {
             self.effect(effect, &details, before_ids);
         }
@@ -874,7 +888,11 @@ impl Actor {
     }
 
     fn pass_done(&mut self, done: PassDone) {
-        let activity = self.state.activity;
+        // A pass a latch ended still reports to its trench and cut.
+        let interrupted = self
+            .interrupted
+            .filter(|a| a.pass_id == Some(done.pass_id));
+        let activity = self.state.activity.or(interrupted);
         let in_cut = activity
             .filter(|a| a.pass_id == Some(done.pass_id))
             .and_then(|a| a.cut_id);
