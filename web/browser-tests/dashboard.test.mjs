@@ -23,13 +23,13 @@ after(async () => {
   await service?.stop();
 });
 
-async function page(size = { width: 1280, height: 800 }, options = {}) {
+async function page(size = { width: 1280, height: 800 }, options = {}, of = service) {
   const context = await chrome.newContext({ viewport: size, ...options });
   const p = await context.newPage();
   p.on("pageerror", (e) => console.error("page error:", e.message));
   p.on("request", (r) => {
     const u = new URL(r.url());
-    if (!["blob:", "data:"].includes(u.protocol) && u.host !== new URL(service.base).host) foreign.push(r.url());
+    if (!["blob:", "data:"].includes(u.protocol) && u.host !== new URL(of.base).host) foreign.push(r.url());
   });
   return p;
 }
@@ -41,6 +41,10 @@ const waitState = (p, label, timeout) => waitBanner(service, p, label, timeout);
 
 describe("operator view", { concurrency: false }, () => {
   let p;
+  // Its live page would go on drawing the 20× telemetry under the later tests.
+  after(async () => {
+    await p?.context().close();
+  });
 
   test("signs in from the printed URL; the token leaves the address bar; first paint", { timeout: T }, async () => {
     p = await page();
@@ -373,6 +377,160 @@ describe("alarm strip", () => {
     await waitState(p, "idle", 60_000);
     assert.equal(await estopBox(), before);
     await p.context().close();
+  });
+});
+
+describe("site manager", { concurrency: false }, () => {
+  // A service of its own, with a history longer than a page: 53 trenches, the oldest
+  // two dug to the end, the rest aborted as soon as started (so it takes seconds).
+  let site;
+  let p;
+  const PAGE = 50;
+  const idle = async () => {
+    const deadline = Date.now() + 60_000;
+    for (;;) {
+      const s = await site.api("GET", "/status");
+      if (s.body?.state === "idle") return;
+      assert.ok(Date.now() < deadline, `not idle: ${JSON.stringify(s.body)}`);
+      await new Promise((ok) => setTimeout(ok, 20));
+    }
+  };
+  const trench = async (abort) => {
+    const r = await site.api("POST", "/commands/auto-trench", { length_m: 1.2, max_passes_per_cut: 1 });
+    assert.equal(r.status, 202, JSON.stringify(r.body));
+    if (abort) {
+      // Refused only when the trench has already ended by itself: it is in the history either way.
+      const a = await site.api("POST", "/commands/abort");
+      if (a.status !== 202) console.log(`# abort of trench ${r.body.trench_id}: ${a.status} ${JSON.stringify(a.body)}`);
+      assert.ok([202, 409].includes(a.status), JSON.stringify(a.body));
+    }
+    await idle();
+    return r.body.trench_id;
+  };
+  const rows = () => p.locator("main table tbody tr");
+  const text = async (l) => (await l.textContent()).replace(/\s+/g, " ");
+
+  before(async () => {
+    site = await Service.start(["--sim-speed", "20", "--no-presence"]);
+    assert.equal((await site.api("POST", "/estop/reset")).status, 200);
+    await idle();
+    for (let i = 0; i < 2; i++) await trench(false);
+    for (let i = 2; i < PAGE + 3; i++) await trench(true);
+  });
+  after(async () => {
+    await p?.context().close();
+    await site?.stop();
+  });
+
+  test("the trench history pages: Older trenches brings the older ones, then goes; a finished trench comes on top", { timeout: T }, async () => {
+    p = await page({ width: 1280, height: 800 }, {}, site);
+    await p.goto(`${site.base}/history?token=${site.token("manager")}`);
+    await p.locator(".who").getByText("manager", { exact: true }).waitFor();
+    await p.getByRole("status").getByText(`The newest ${PAGE} trenches are shown.`).waitFor();
+    assert.equal(await rows().count(), PAGE);
+    assert.equal(await p.locator('main a[href="/trenches/1"]').count(), 0, "the oldest trench is on the next page");
+    const older = button(p, "Older trenches");
+    await older.click();
+    await p.getByRole("status").getByText(`All ${PAGE + 3} trenches are shown.`).waitFor();
+    assert.equal(await rows().count(), PAGE + 3);
+    assert.equal(await older.count(), 0, "no Older trenches once all are shown");
+    await p.locator('main a[href="/trenches/1"]').waitFor();
+    assert.match(await rows().last().textContent(), /completed/);
+    // Live: a trench that finishes now comes on top, the older pages stay.
+    const id = await trench(false);
+    await p.locator(`main a[href="/trenches/${id}"]`).waitFor({ timeout: 10_000 });
+    assert.equal(await rows().count(), PAGE + 4);
+    assert.match(await rows().first().textContent(), /completed/);
+    await p.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
+    await shot(p, "history-paged-1280x800");
+  });
+
+  test("events: an e-stop mid-trench shows who pressed it, its source and latency; filters, pages, links to the trench", { timeout: T }, async () => {
+    // A trench that lasts: the target out of reach, six passes a cut.
+    const started = await site.api("POST", "/commands/auto-trench", { length_m: 1.8, rms_target_m: 0.001, max_passes_per_cut: 6 });
+    assert.equal(started.status, 202, JSON.stringify(started.body));
+    const id = started.body.trench_id;
+    await waitBanner(site, p, "digging", 30_000);
+    await button(p, "Emergency stop").click();
+    await waitBanner(site, p, "E-STOPPED", 5000);
+    await p.getByRole("link", { name: "Operator" }).click();
+    await button(p, "Reset e-stop").click();
+    await waitBanner(site, p, "idle", 30_000);
+
+    const t0 = Date.now();
+    const lap = (what) => console.log(`# events test: ${what} after ${((Date.now() - t0) / 1000).toFixed(1)} s`);
+    await p.getByRole("link", { name: "Events" }).click();
+    assert.equal(await p.getByRole("link", { name: "Events" }).getAttribute("aria-current"), "page");
+    const kind = p.getByRole("combobox", { name: "Event kind" });
+    assert.equal(await kind.inputValue(), "all");
+    // Everything, newest first, a page at a time.
+    await p.getByRole("status").getByText(`The newest ${PAGE} events are shown.`).waitFor();
+    assert.equal(await rows().count(), PAGE);
+    assert.match(await text(rows().first()), /Reset operator reset/);
+    await button(p, "Older events").click();
+    await p.getByRole("status").getByText(`The newest ${2 * PAGE} events are shown.`).waitFor();
+    assert.equal(await rows().count(), 2 * PAGE);
+    await shot(p, "events-all-1280x800");
+    lap("two pages of all events");
+
+    await kind.selectOption({ label: "E-stops" });
+    assert.match(p.url(), /\/events\?show=estops$/);
+    const estop = rows().filter({ hasText: "from the API" });
+    await estop.first().waitFor();
+    assert.deepEqual([...new Set(await rows().evaluateAll((rs) => rs.map((r) => r.dataset.kind)))].sort(), ["estop", "estop_requested"]);
+    const latch = await text(estop.first());
+    console.log(`# the e-stop's row: ${latch.trim()}`);
+    assert.match(latch, /E-stop /);
+    assert.match(latch, /requested by manager-\d+ \(manager\)/, "who pressed it");
+    assert.match(latch, /\d+(\.\d)? ms \(\d+ ticks?\)/, "the measured latency");
+    const asked = rows().filter({ hasText: "Emergency stop button in the dashboard" }).first();
+    assert.match(await text(asked), /E-stop requested/);
+    assert.equal(await button(p, "Older events").count(), 0, "one e-stop: no older page");
+    await p.getByRole("status").getByText("All 2 events are shown.").waitFor();
+    await shot(p, "events-estops-1280x800");
+    await p.setViewportSize({ width: 1024, height: 768 });
+    await p.waitForTimeout(300);
+    await shot(p, "events-estops-1024x768");
+    lap("the e-stops");
+    await p.setViewportSize({ width: 1280, height: 800 });
+
+    // The filter is in the address: back on it after a reload.
+    await p.reload();
+    assert.equal(await p.getByRole("combobox", { name: "Event kind" }).inputValue(), "estops");
+    await estop.first().waitFor();
+    // Faults and errors: only those kinds (the pass the e-stop cut short is one).
+    await kind.selectOption({ label: "Faults and errors" });
+    await p.getByText(/events? (is|are) shown\.|No event of this kind/).first().waitFor();
+    const faults = await rows().evaluateAll((rs) => rs.map((r) => r.dataset.kind));
+    console.log(`# faults and errors after the e-stop: ${JSON.stringify(faults)}`);
+    assert.ok(faults.every((k) => ["fault", "pass_error", "tram_failed", "reset_refused"].includes(k)), JSON.stringify(faults));
+    await kind.selectOption({ label: "E-stops" });
+    await estop.first().getByRole("link", { name: `Trench ${id}`, exact: true }).click();
+    await p.waitForURL(new RegExp(`/trenches/${id}$`));
+    const summary = p.getByRole("region", { name: "Trench summary" });
+    await summary.getByText(/stopped: estop/).waitFor();
+    assert.match(await summary.textContent(), /aborted/);
+    // Back to the e-stops, and on to the pass it cut short: its row is marked on the trench's page.
+    await p.goBack();
+    await estop.first().waitFor();
+    assert.equal(await p.getByRole("combobox", { name: "Event kind" }).inputValue(), "estops");
+    const passLink = asked.getByRole("link", { name: /^Pass \d+ of trench/ });
+    const passId = (await passLink.getAttribute("href")).match(/#pass-(\d+)$/)[1];
+    await passLink.click();
+    await p.locator(`tr#pass-${passId}.target`).waitFor();
+    const box = await p.locator(`tr#pass-${passId}`).boundingBox();
+    assert.ok(box && box.y >= 0 && box.y + box.height <= 800, `the pass's row is in view (${JSON.stringify(box)})`);
+    await shot(p, "trench-from-event-1280x800");
+    lap("the trench and the pass it e-stopped");
+  });
+
+  test("a viewer reads the events too", { timeout: T }, async () => {
+    const v = await page({ width: 1024, height: 768 }, {}, site);
+    await v.goto(`${site.base}/events?show=estops&token=${site.token("viewer")}`);
+    await v.locator(".who").getByText("viewer", { exact: true }).waitFor();
+    await v.locator("main table tbody tr").filter({ hasText: "from the API" }).first().waitFor();
+    assert.equal(await v.getByRole("combobox", { name: "Event kind" }).inputValue(), "estops");
+    await v.context().close();
   });
 });
 

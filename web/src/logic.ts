@@ -457,3 +457,190 @@ export function thin(xs: number[], ys: number[], step: number): [number, number]
   for (let i = 0; i < Math.min(xs.length, ys.length); i += step) out.push([xs[i], ys[i]]);
   return out;
 }
+
+/** Rows of a list the service pages by id (newest first): trenches, events. */
+export interface Paged {
+  id: number;
+}
+
+/** `path?kind=…&limit=…&before=…` for one page of a list (only the parts given). */
+export function pageQuery(path: string, page: { kind?: string | null; limit: number; before?: number | null }): string {
+  const q = new URLSearchParams();
+  if (page.kind) q.set("kind", page.kind);
+  q.set("limit", String(page.limit));
+  if (page.before != null) q.set("before", String(page.before));
+  return `${path}?${q}`;
+}
+
+/**
+ * One page of rows of several kinds, from one page of each (each asked for `limit` rows
+ * below the same id): the newest `limit` of them all, newest first, and whether there
+ * may be older ones (a kind filled its page, or rows were left over). The next page is
+ * asked below the last row's id, so a row left over now comes then.
+ */
+export function mergePages<T extends Paged>(pages: T[][], limit: number): { rows: T[]; more: boolean } {
+  const seen = new Map<number, T>();
+  for (const page of pages) for (const r of page) seen.set(r.id, r);
+  const all = [...seen.values()].sort((a, b) => b.id - a.id);
+  return { rows: all.slice(0, limit), more: all.length > limit || pages.some((p) => p.length >= limit) };
+}
+
+/**
+ * The rows shown after the newest page was asked again (a trench finished, an event
+ * came): a fresh row replaces the shown one of its id, and new ones come first. When
+ * the fresh page is full and ends above every shown row, rows may be missing between
+ * them: the fresh page alone is shown (`reset`), and older ones are paged in again.
+ */
+export function mergeNewest<T extends Paged>(shown: T[], fresh: T[], limit: number): { rows: T[]; reset: boolean } {
+  if (shown.length === 0) return { rows: fresh, reset: true };
+  const newestShown = Math.max(...shown.map((r) => r.id));
+  const oldestFresh = fresh.length ? Math.min(...fresh.map((r) => r.id)) : -Infinity;
+  if (fresh.length >= limit && oldestFresh > newestShown) return { rows: fresh, reset: true };
+  const byId = new Map(shown.map((r) => [r.id, r]));
+  for (const r of fresh) byId.set(r.id, r);
+  return { rows: [...byId.values()].sort((a, b) => b.id - a.id), reset: false };
+}
+
+/** What a site manager asks the event log for, and the event kinds each choice means. */
+export const EVENT_FILTERS: { value: string; label: string; kinds: string[] }[] = [
+  { value: "all", label: "All events", kinds: [] },
+  { value: "estops", label: "E-stops", kinds: ["estop", "estop_requested"] },
+  { value: "faults", label: "Faults and errors", kinds: ["fault", "pass_error", "tram_failed", "reset_refused"] },
+  { value: "resets", label: "Resets", kinds: ["reset", "reset_refused"] },
+  { value: "stops", label: "Stops and aborts", kinds: ["stop_requested", "stopped", "abort", "pass_aborted"] },
+  { value: "trenches", label: "Trenches and cuts", kinds: ["trench_started", "trench_finished", "cut_started", "cut_finished", "tram"] },
+  { value: "presence", label: "Operator presence", kinds: ["presence_lost", "presence_regained", "paused", "resumed", "presence_off"] },
+  { value: "service", label: "Service start and stop", kinds: ["startup", "shutdown", "restart"] },
+];
+
+/** The filter of that name (an unknown one: all events). */
+export function eventFilter(value: string | null | undefined): (typeof EVENT_FILTERS)[number] {
+  return EVENT_FILTERS.find((f) => f.value === value) ?? EVENT_FILTERS[0];
+}
+
+/** An event as `GET /api/v1/events` lists it; kind-specific fields are flattened in. */
+export interface EventRow {
+  id: number;
+  at: string;
+  kind: string;
+  message: string;
+  trench_id: number | null;
+  cut_id: number | null;
+  pass_id: number | null;
+  [k: string]: unknown;
+}
+
+const EVENT_LABELS: Record<string, [string, "stop" | "fault" | "ok" | "busy" | "plain"]> = {
+  estop: ["E-stop", "stop"],
+  estop_requested: ["E-stop requested", "stop"],
+  fault: ["Fault", "fault"],
+  pass_error: ["Pass error", "fault"],
+  tram_failed: ["Tram failed", "fault"],
+  reset_refused: ["Reset refused", "fault"],
+  reset: ["Reset", "ok"],
+  stop_requested: ["Stop requested", "plain"],
+  stopped: ["Stopped", "plain"],
+  abort: ["Abort", "plain"],
+  pass_aborted: ["Pass aborted", "plain"],
+  trench_started: ["Trench started", "busy"],
+  trench_finished: ["Trench finished", "busy"],
+  cut_started: ["Cut started", "busy"],
+  cut_finished: ["Cut finished", "busy"],
+  tram: ["Tram", "busy"],
+  paused: ["Paused", "fault"],
+  resumed: ["Resumed", "ok"],
+  presence_lost: ["Operator presence lost", "fault"],
+  presence_regained: ["Operator presence regained", "ok"],
+  presence_off: ["Presence check off", "fault"],
+  startup: ["Service started", "plain"],
+  shutdown: ["Service shut down", "plain"],
+  restart: ["Restart after a crash", "fault"],
+};
+
+/** An event kind in words (an unknown one as it is), and its tone. */
+export function eventKind(kind: string): { label: string; tone: "stop" | "fault" | "ok" | "busy" | "plain" } {
+  const k = EVENT_LABELS[kind];
+  return k ? { label: k[0], tone: k[1] } : { label: kind.replace(/_/g, " "), tone: "plain" };
+}
+
+/** "14:03:22" in local time, with the date when it is not `now`'s day; the raw text if unparsable. */
+export function eventTime(at: string, now: Date): string {
+  const d = new Date(at);
+  if (Number.isNaN(d.getTime())) return at;
+  const time = `${two(d.getHours())}:${two(d.getMinutes())}:${two(d.getSeconds())}`;
+  const sameDay = d.getFullYear() === now.getFullYear() && d.getMonth() === now.getMonth() && d.getDate() === now.getDate();
+  return sameDay ? time : `${d.getFullYear()}-${two(d.getMonth() + 1)}-${two(d.getDate())} ${time}`;
+}
+
+const SOURCES: Record<string, string> = { api: "API (dashboard or script)", radio: "radio remote" };
+
+/** Who did it (a command's token name and role) or where an e-stop came from. */
+function whoOf(e: EventRow): string {
+  const by = typeof e.by === "string" && e.by ? e.by : "";
+  const role = typeof e.role === "string" && e.role ? ` (${e.role})` : "";
+  return by ? by + role : "";
+}
+
+/**
+ * The e-stop request that goes with an `estop` latch: the `estop_requested` event next
+ * to it (the service writes them one after the other, in either order) among `rows`.
+ */
+function requestOf(e: EventRow, rows: EventRow[]): EventRow | undefined {
+  return rows
+    .filter(
+      (r) =>
+        r.kind === "estop_requested" &&
+        Math.abs(r.id - e.id) <= 3 &&
+        Math.abs(Date.parse(r.at) - Date.parse(e.at)) < 5000 &&
+        !/while latched/.test(r.message),
+    )
+    .sort((a, b) => Math.abs(a.id - e.id) - Math.abs(b.id - e.id))[0];
+}
+
+export interface EventLine {
+  time: string;
+  label: string;
+  tone: "stop" | "fault" | "ok" | "busy" | "plain";
+  /** Who did it, or an e-stop's source (and who asked for it, when the request is shown too). */
+  who: string;
+  /** An e-stop's time from request to neutral valves ("" for any other event). */
+  latency: string;
+  message: string;
+  /** The trench it happened in (an e-stop's latch may name it only in its request). */
+  trench_id: number | null;
+}
+
+/** One event as a row of the event log; `rows` are the rows shown (to find an e-stop's request). */
+export function eventLine(e: EventRow, rows: EventRow[], now: Date): EventLine {
+  const { label, tone } = eventKind(e.kind);
+  let who = whoOf(e);
+  let latency = "";
+  let trench = e.trench_id;
+  if (e.kind === "estop") {
+    const source = typeof e.source === "string" ? (SOURCES[e.source] ?? e.source) : "";
+    const asked = requestOf(e, rows);
+    trench ??= asked?.trench_id ?? null;
+    const by = asked ? whoOf(asked) : "";
+    who = [source && `from the ${source}`, by && `requested by ${by}`].filter(Boolean).join(", ");
+    latency = estopLatency(e);
+  }
+  return { time: eventTime(e.at, now), label, tone, who, latency, message: e.message, trench_id: trench };
+}
+
+/** "12.0 ms (1 tick)"; "≈ 10 ms (1 tick)" when only ticks were counted; "" without figures. */
+export function estopLatency(e: EventRow): string {
+  const ms = typeof e.latency_ms === "number" && Number.isFinite(e.latency_ms) ? e.latency_ms : null;
+  const ticks = typeof e.latency_ticks === "number" ? e.latency_ticks : null;
+  if (ms === null && ticks === null) return "";
+  const t = ticks === null ? "" : ` (${ticks} tick${ticks === 1 ? "" : "s"})`;
+  if (ms === null) return `${ticks} tick${ticks === 1 ? "" : "s"}`;
+  return `${e.clock === "ticks" ? "≈ " : ""}${ms.toFixed(ms < 10 ? 1 : 0)} ms${t}`;
+}
+
+/** What a paged list says under it: how many rows are shown and whether that is all. */
+export function pageText(n: number, more: boolean, noun: [string, string]): string {
+  if (n === 0) return "";
+  const w = n === 1 ? noun[0] : noun[1];
+  if (more) return `The newest ${n} ${w} ${n === 1 ? "is" : "are"} shown.`;
+  return n === 1 ? `The only ${noun[0]} is shown.` : `All ${n} ${w} are shown.`;
+}

@@ -1,6 +1,6 @@
 //! The dashboard's frame: sign-in, the always-visible bar (Emergency stop, state
 //! banner, connection status, role, and the strip of the service's active alarms
-//! under them), the stream, and the routes / (operator), /history and
+//! under them), the stream, and the routes / (operator), /history, /events and
 //! /trenches/{id} (site manager).
 
 import "./style.css";
@@ -19,7 +19,7 @@ import {
   type Role,
   type Status,
 } from "./logic";
-import { HistoryView, TrenchDetailView } from "./manager";
+import { EventsView, HistoryView, TrenchDetailView } from "./manager";
 import { OperatorView } from "./operator";
 import { Stream } from "./stream";
 
@@ -95,6 +95,7 @@ export class App {
       <nav class="tabs" aria-label="Views">
         <a href="/" data-nav>Operator</a>
         <a href="/history" data-nav>Trench history</a>
+        <a href="/events" data-nav>Events</a>
         <span class="hardwired">The software stop adds to, never replaces, the machine's hardwired e-stop.</span>
       </nav>
       <main></main>`;
@@ -346,6 +347,9 @@ export class App {
     if (path === "/history" || path === "/history/") {
       view = new HistoryView(this);
       document.title = "Trench history · Excavator";
+    } else if (path === "/events" || path === "/events/") {
+      view = new EventsView(this);
+      document.title = "Events · Excavator";
     } else if (m) {
       view = new TrenchDetailView(this, Number(m[1]));
       document.title = `Trench ${m[1]} · Excavator`;

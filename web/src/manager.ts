@@ -1,11 +1,28 @@
-//! The site manager's views: the trench history (/history, sortable) and one trench
+//! The site manager's views: the trench history (/history, sortable, paged), the event
+//! log (/events: e-stops, faults, resets…, filtered and paged) and one trench
 //! (/trenches/{id}): per-pass d_xy and orientation RMS per cut (cf. Figure 6.4), the
 //! bucket-tip traces of a cut over its desired profile (cf. Figure 6.6), CSV export.
 
 import uPlot from "uplot";
 import { api, ApiFailure, download } from "./api";
 import { perPassChart } from "./charts";
-import { csvField, durationS, parseCsv, sortTrenches, thin, type SortKey, type TrenchRow } from "./logic";
+import {
+  csvField,
+  durationS,
+  EVENT_FILTERS,
+  eventFilter,
+  eventLine,
+  mergeNewest,
+  mergePages,
+  pageQuery,
+  pageText,
+  parseCsv,
+  sortTrenches,
+  thin,
+  type EventRow,
+  type SortKey,
+  type TrenchRow,
+} from "./logic";
 import type { App } from "./main";
 
 const esc = (s: string) => s.replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
@@ -34,11 +51,18 @@ const COLUMNS: [SortKey, string][] = [
   ["status", "Outcome"],
 ];
 
+/** Rows a page of the trench history or the event log holds (the service's default). */
+const PAGE = 50;
+
 export class HistoryView {
   readonly el = document.createElement("section");
   private rows: TrenchRow[] = [];
   private key: SortKey = "started_at";
   private ascending = false;
+  /** Older trenches may be there (the last page was full). */
+  private more = false;
+  private loading = false;
+  private error = "";
 
   constructor(private app: App) {
     this.el.className = "panel history";
@@ -46,18 +70,46 @@ export class HistoryView {
     this.el.innerHTML = `<h2>Trench history</h2><p class="message">Loading…</p>`;
   }
 
+  /** The newest page again: new trenches come first, changed ones are redrawn, older pages stay. */
   async reload(): Promise<void> {
     if (!this.app.token) return;
     try {
-      this.rows = await api<TrenchRow[]>(this.app.token, "GET", "/trenches?limit=500");
+      const fresh = await api<TrenchRow[]>(this.app.token, "GET", pageQuery("/trenches", { limit: PAGE }));
+      const m = mergeNewest(this.rows, fresh, PAGE);
+      this.rows = m.rows;
+      if (m.reset) this.more = fresh.length >= PAGE;
+      this.error = "";
       this.draw();
     } catch (e) {
-      this.el.querySelector(".message")!.textContent = e instanceof ApiFailure ? e.message : String(e);
+      this.error = e instanceof ApiFailure ? e.message : String(e);
+      if (this.rows.length) this.draw();
+      else this.el.querySelector(".message")!.textContent = this.error;
     }
   }
 
   onMessage(m: { type: string }): void {
     if (m.type === "trench_finished") void this.reload();
+  }
+
+  /** The next page, below the oldest trench shown. */
+  private async older(): Promise<void> {
+    if (!this.app.token || this.loading || !this.rows.length) return;
+    const before = Math.min(...this.rows.map((r) => r.id));
+    this.loading = true;
+    this.el.querySelector<HTMLButtonElement>("button.older")?.setAttribute("aria-disabled", "true");
+    try {
+      const page = await api<TrenchRow[]>(this.app.token, "GET", pageQuery("/trenches", { limit: PAGE, before }));
+      const known = new Set(this.rows.map((r) => r.id));
+      this.rows = [...this.rows, ...page.filter((r) => !known.has(r.id))];
+      this.more = page.length >= PAGE;
+      this.error = "";
+    } catch (e) {
+      this.error = e instanceof ApiFailure ? e.message : String(e);
+    }
+    this.loading = false;
+    this.draw();
+    // The keyboard stays where it was: on the button, or on the line saying all are shown.
+    (this.el.querySelector<HTMLElement>("button.older") ?? this.el.querySelector<HTMLElement>(".page-count"))?.focus();
   }
 
   private draw(): void {
@@ -83,10 +135,13 @@ export class HistoryView {
       </tr>`,
       )
       .join("");
+    const count = pageText(rows.length, this.more, ["trench", "trenches"]) + (this.more ? " Sorting orders the trenches shown." : "");
     this.el.innerHTML = `<h2>Trench history</h2>
       ${rows.length ? "" : `<p class="message">No trench dug yet. Start one with <a href="/" data-nav>Auto trench</a>.</p>`}
       <div class="table-wrap"><table><caption class="sr">Trenches, sortable by each column</caption>
-      <thead><tr>${head}</tr></thead><tbody>${body}</tbody></table></div>`;
+      <thead><tr>${head}</tr></thead><tbody>${body}</tbody></table></div>
+      ${pager(count, this.more, "Older trenches", this.error)}`;
+    this.el.querySelector("button.older")?.addEventListener("click", () => void this.older());
     this.el.querySelectorAll<HTMLButtonElement>("button.sort").forEach((b) =>
       b.addEventListener("click", () => {
         const k = b.dataset.k as SortKey;
@@ -99,6 +154,175 @@ export class HistoryView {
         (this.el.querySelector(`button.sort[data-k="${k}"]`) as HTMLButtonElement | null)?.focus();
       }),
     );
+  }
+}
+
+/** Under a paged table: how many rows are shown, the button for the next page (none when
+ * all are shown) and why a page could not be had. */
+function pager(count: string, more: boolean, label: string, error: string): string {
+  return `<div class="pager">
+      <p class="page-count" role="status" tabindex="-1">${esc(count)}</p>
+      ${more ? `<button type="button" class="older">${esc(label)}</button>` : ""}
+      ${error ? `<p class="message bad" role="alert">${esc(error)}</p>` : ""}
+    </div>`;
+}
+
+/**
+ * The event log (/events, newest first): e-stops with who asked and how fast the valves
+ * went neutral, faults, resets, trench starts…, filtered by what a site manager asks
+ * for (`?show=` keeps the choice in the address), paged, with links to the trench.
+ */
+export class EventsView {
+  readonly el = document.createElement("section");
+  private filter = eventFilter(new URLSearchParams(location.search).get("show"));
+  private rows: EventRow[] = [];
+  private more = false;
+  private loaded = false;
+  private loading = false;
+  private error = "";
+  /** Answers asked for under an earlier filter are dropped. */
+  private generation = 0;
+  private refresh = 0;
+  private body!: HTMLElement;
+  private footer!: HTMLElement;
+
+  constructor(private app: App) {
+    this.el.className = "panel events";
+    this.el.setAttribute("aria-label", "Events");
+    this.el.innerHTML = `<h2>Events</h2>
+      <div class="toolbar">
+        <label>Event kind <select name="filter">${EVENT_FILTERS.map(
+          (f) => `<option value="${f.value}"${f === this.filter ? " selected" : ""}>${esc(f.label)}</option>`,
+        ).join("")}</select></label>
+        <span class="muted">Newest first. Times are this computer's local time.</span>
+      </div>
+      <div class="table-wrap"><table><caption class="sr">Events, newest first</caption>
+        <thead><tr><th>Time</th><th>Event</th><th>Message</th><th>Who / source</th><th class="num">E-stop latency</th><th>Trench / pass</th></tr></thead>
+        <tbody></tbody></table></div>
+      <div class="events-footer"><p class="message">Loading…</p></div>`;
+    this.body = this.el.querySelector("tbody")!;
+    this.footer = this.el.querySelector(".events-footer")!;
+    const sel = this.el.querySelector<HTMLSelectElement>("select[name=filter]")!;
+    sel.addEventListener("change", () => {
+      this.filter = eventFilter(sel.value);
+      history.replaceState(null, "", this.filter.value === "all" ? "/events" : `/events?show=${this.filter.value}`);
+      this.generation++;
+      this.rows = [];
+      this.more = false;
+      this.loaded = false;
+      this.error = "";
+      this.draw();
+      void this.reload();
+    });
+    this.body.addEventListener("click", (e) => {
+      const b = (e.target as HTMLElement).closest<HTMLButtonElement>("button[data-samples]");
+      if (!b || !this.app.token) return;
+      const id = b.dataset.samples!;
+      download(this.app.token, `/passes/${id}/samples.csv`, `pass-${id}-samples.csv`).catch((err) => {
+        this.error = err instanceof ApiFailure ? err.message : String(err);
+        this.drawFooter();
+      });
+    });
+  }
+
+  /** One page of the filter's events below `before`: one request a kind, merged. */
+  private async page(before: number | null): Promise<{ rows: EventRow[]; more: boolean }> {
+    const token = this.app.token!;
+    const kinds = this.filter.kinds.length ? this.filter.kinds : [null];
+    const pages = await Promise.all(kinds.map((kind) => api<EventRow[]>(token, "GET", pageQuery("/events", { kind, limit: PAGE, before }))));
+    return mergePages(pages, PAGE);
+  }
+
+  /** The newest page again: new events come first, older pages stay. */
+  async reload(): Promise<void> {
+    if (!this.app.token) return;
+    const generation = this.generation;
+    try {
+      const fresh = await this.page(null);
+      if (generation !== this.generation) return;
+      const m = mergeNewest(this.rows, fresh.rows, PAGE);
+      this.rows = m.rows;
+      if (m.reset) this.more = fresh.more;
+      this.error = "";
+    } catch (e) {
+      if (generation !== this.generation) return;
+      this.error = e instanceof ApiFailure ? e.message : String(e);
+    }
+    this.loaded = true;
+    this.draw();
+  }
+
+  /** A new event on the stream: the newest page again, a moment later (the service
+   * announces an event before it has written it), once for a burst of them. */
+  onMessage(m: { type: string; kind?: unknown }): void {
+    if (m.type !== "event" || typeof m.kind !== "string" || m.kind === "alarm" || m.kind === "alarm_cleared") return;
+    if (this.filter.kinds.length && !this.filter.kinds.includes(m.kind)) return;
+    if (this.refresh) return;
+    this.refresh = window.setTimeout(() => {
+      this.refresh = 0;
+      if (this.el.isConnected) void this.reload();
+    }, 500);
+  }
+
+  private async older(): Promise<void> {
+    if (!this.app.token || this.loading || !this.rows.length) return;
+    const generation = this.generation;
+    this.loading = true;
+    this.el.querySelector<HTMLButtonElement>("button.older")?.setAttribute("aria-disabled", "true");
+    try {
+      const page = await this.page(Math.min(...this.rows.map((r) => r.id)));
+      if (generation !== this.generation) return;
+      const known = new Set(this.rows.map((r) => r.id));
+      this.rows = [...this.rows, ...page.rows.filter((r) => !known.has(r.id))];
+      this.more = page.more;
+      this.error = "";
+    } catch (e) {
+      if (generation !== this.generation) return;
+      this.error = e instanceof ApiFailure ? e.message : String(e);
+    } finally {
+      this.loading = false;
+    }
+    this.draw();
+    (this.footer.querySelector<HTMLElement>("button.older") ?? this.footer.querySelector<HTMLElement>(".page-count"))?.focus();
+  }
+
+  private draw(): void {
+    const now = new Date();
+    this.body.innerHTML = this.rows
+      .map((e) => {
+        const l = eventLine(e, this.rows, now);
+        const trench = l.trench_id != null ? `<a href="/trenches/${l.trench_id}" data-nav>Trench ${l.trench_id}</a>` : "";
+        const pass =
+          e.pass_id == null
+            ? e.cut_id != null && l.trench_id == null
+              ? `cut ${e.cut_id}`
+              : ""
+            : l.trench_id != null
+              ? `<a href="/trenches/${l.trench_id}#pass-${e.pass_id}" data-nav aria-label="Pass ${e.pass_id} of trench ${l.trench_id}">pass ${e.pass_id}</a>`
+              : `<button type="button" class="link" data-samples="${e.pass_id}" aria-label="Samples of pass ${e.pass_id} (CSV)">pass ${e.pass_id} (CSV)</button>`;
+        return `<tr data-kind="${esc(e.kind)}">
+          <td class="num"><time datetime="${esc(e.at)}" title="${esc(when(e.at))}">${esc(l.time)}</time></td>
+          <td><span class="ev ev-${l.tone}">${esc(l.label)}</span></td>
+          <td class="ev-message">${esc(l.message)}</td>
+          <td class="ev-who">${esc(l.who)}</td>
+          <td class="num"${l.latency ? ` title="${e.clock === "ticks" ? "From the request to neutral valves, counted in control ticks" : "From the request to neutral valves, measured"}"` : ""}>${esc(l.latency)}</td>
+          <td>${[trench, pass].filter(Boolean).join(" · ")}</td>
+        </tr>`;
+      })
+      .join("");
+    this.drawFooter();
+  }
+
+  private drawFooter(): void {
+    if (!this.loaded) {
+      this.footer.innerHTML = `<p class="message">Loading…</p>`;
+      return;
+    }
+    const none = this.rows.length
+      ? ""
+      : `<p class="message">${this.filter.value === "all" ? "No event recorded yet." : `No event of this kind (${esc(this.filter.label.toLowerCase())}) recorded.`}</p>`;
+    this.footer.innerHTML = none + pager(pageText(this.rows.length, this.more, ["event", "events"]), this.more, "Older events", this.error);
+    this.footer.querySelector("button.older")?.addEventListener("click", () => void this.older());
   }
 }
 
@@ -183,7 +407,7 @@ export class TrenchDetailView {
         <tbody>${t.cuts
           .flatMap((c) =>
             c.passes.map(
-              (p) => `<tr><td class="num">${c.index}</td><td class="num">${p.index}</td><td class="num">${cm(p.dxy_rms_m)}</td>
+              (p) => `<tr id="pass-${p.id}"><td class="num">${c.index}</td><td class="num">${p.index}</td><td class="num">${cm(p.dxy_rms_m)}</td>
               <td class="num">${p.theta_rms_rad == null ? "—" : ((p.theta_rms_rad * 180) / Math.PI).toFixed(2) + "°"}</td>
               <td class="num">${[p.saturation.boom, p.saturation.stick, p.saturation.bucket].map((s) => (s == null ? "—" : (s * 100).toFixed(0) + " %")).join(" / ")}</td>
               <td class="num">${p.duration_s == null ? "—" : p.duration_s.toFixed(1) + " s"}</td><td>${esc(p.outcome ?? "running")}</td>
@@ -213,7 +437,8 @@ export class TrenchDetailView {
     } else metrics.textContent = "No pass finished in this trench.";
     const sel = this.el.querySelector<HTMLSelectElement>("select[name=cut]")!;
     sel.addEventListener("change", () => void this.drawTraces(Number(sel.value)));
-    if (t.cuts.length) void this.drawTraces(t.cuts[0].id);
+    if (t.cuts.length) void this.drawTraces(t.cuts[0].id).then(() => this.showTarget(false));
+    this.showTarget(true);
     const msg = this.el.querySelector<HTMLElement>(".message")!;
     this.el.querySelector("button[data-dl=passes]")!.addEventListener("click", () => {
       const header = "trench_id,cut,pass_id,pass,controller,dxy_rms_m,theta_rms_rad,saturation_boom,saturation_stick,saturation_bucket,duration_s,soil_removed_m3,outcome,machine_profile";
@@ -244,6 +469,17 @@ export class TrenchDetailView {
         });
       }),
     );
+  }
+
+  /** The pass an event's link named (`#pass-{id}`): marked and scrolled into view (again
+   * once the traces above it are drawn, unless it stayed in view). */
+  private showTarget(first: boolean): void {
+    const m = location.hash.match(/^#pass-(\d+)$/);
+    const row = m ? this.el.querySelector<HTMLElement>(`#pass-${m[1]}`) : null;
+    if (!row) return;
+    row.classList.add("target");
+    const r = row.getBoundingClientRect();
+    if (first || r.top < 0 || r.bottom > window.innerHeight) row.scrollIntoView({ block: "center" });
   }
 
   /** Figure 6.6-like: the tip traces of each pass of a cut over the desired profile. */

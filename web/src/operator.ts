@@ -12,6 +12,8 @@ interface Config {
   defaults: { controller: string; rms_target_m: number; max_passes: number; length_m: number; tram_m: number };
   controllers: string[];
   max_trench_length_m: number;
+  /** One cut's length, m: a trench is at least one cut long. */
+  cut_length_m: number;
   max_passes: number;
 }
 
@@ -140,6 +142,7 @@ export class OperatorView {
       this.input("passes").max = String(c.max_passes);
       this.input("length").value = String(c.defaults.length_m);
       this.input("length").max = String(c.max_trench_length_m);
+      this.input("length").min = String(c.cut_length_m);
       this.input("tram").value = String(c.defaults.tram_m);
       this.bars.set([], c.defaults.rms_target_m);
     } catch (e) {

@@ -1,5 +1,6 @@
 // The dashboard's decisions: banner, enablement, reconnect back-off, token handling,
-// sorting, the telemetry window, the CSV reader and the alarm strip's words.
+// sorting, the telemetry window, the CSV reader, the alarm strip's words, paging and
+// the event log's rows.
 import { describe, expect, it } from "vitest";
 import {
   alarmAge,
@@ -11,9 +12,19 @@ import {
   bounds,
   csvField,
   enablement,
+  estopLatency,
+  EVENT_FILTERS,
+  eventFilter,
+  eventKind,
+  eventLine,
+  eventTime,
   fit,
   machineText,
+  mergeNewest,
+  mergePages,
   newerStatus,
+  pageQuery,
+  pageText,
   parseCsv,
   presenceText,
   progressText,
@@ -24,6 +35,7 @@ import {
   Window,
   type Alarm,
   type Control,
+  type EventRow,
   type Status,
   type TrenchRow,
 } from "../src/logic";
@@ -310,5 +322,123 @@ describe("alarms", () => {
     expect(alarmAge(since, at(4 * 60 + 59))).toBe("for 4 min");
     expect(alarmAge(since, at(2 * 3600 + 5 * 60))).toBe("for 2 h 5 min");
     expect(alarmAge("", at(10))).toBe("");
+  });
+});
+
+describe("paging", () => {
+  const ids = (rows: { id: number }[]) => rows.map((r) => r.id);
+  it("asks for a page below an id, of a kind, only with the parts given", () => {
+    expect(pageQuery("/trenches", { limit: 50 })).toBe("/trenches?limit=50");
+    expect(pageQuery("/trenches", { limit: 50, before: 101 })).toBe("/trenches?limit=50&before=101");
+    expect(pageQuery("/events", { kind: "estop", limit: 50, before: null })).toBe("/events?kind=estop&limit=50");
+    expect(pageQuery("/events", { kind: null, limit: 2, before: 0 })).toBe("/events?limit=2&before=0");
+  });
+  it("merges one page of each kind into the newest, saying whether older ones may be there", () => {
+    const a = [{ id: 9 }, { id: 5 }, { id: 2 }];
+    const b = [{ id: 8 }, { id: 7 }];
+    expect(mergePages([a, b], 3)).toEqual({ rows: [{ id: 9 }, { id: 8 }, { id: 7 }], more: true });
+    // Every kind gave less than a page and nothing is left over: that is all.
+    expect(mergePages([[{ id: 4 }], [{ id: 3 }]], 3)).toEqual({ rows: [{ id: 4 }, { id: 3 }], more: false });
+    // A full page of one kind: there may be older ones of it.
+    expect(mergePages([[{ id: 4 }, { id: 3 }], []], 2).more).toBe(true);
+    // The same event from two kinds' answers counts once.
+    expect(ids(mergePages([[{ id: 4 }], [{ id: 4 }]], 3).rows)).toEqual([4]);
+    expect(mergePages([[]], 3)).toEqual({ rows: [], more: false });
+  });
+  it("the newest page again: new rows first, changed ones replaced, older pages kept", () => {
+    const shown = [
+      { id: 5, status: "running" },
+      { id: 4, status: "completed" },
+      { id: 1, status: "completed" },
+    ];
+    const m = mergeNewest(shown, [{ id: 6, status: "completed" }, { id: 5, status: "completed" }, { id: 4, status: "completed" }], 3);
+    expect(m.reset).toBe(false);
+    expect(m.rows).toEqual([
+      { id: 6, status: "completed" },
+      { id: 5, status: "completed" },
+      { id: 4, status: "completed" },
+      { id: 1, status: "completed" },
+    ]);
+    expect(mergeNewest([], [{ id: 2 }], 3)).toEqual({ rows: [{ id: 2 }], reset: true });
+    expect(mergeNewest([{ id: 2 }], [], 3)).toEqual({ rows: [{ id: 2 }], reset: false });
+  });
+  it("a full fresh page above every row shown leaves a gap: it is shown alone", () => {
+    expect(mergeNewest([{ id: 3 }, { id: 2 }], [{ id: 9 }, { id: 8 }], 2)).toEqual({ rows: [{ id: 9 }, { id: 8 }], reset: true });
+    // Not full: nothing can be missing between them.
+    expect(mergeNewest([{ id: 3 }], [{ id: 9 }], 2)).toEqual({ rows: [{ id: 9 }, { id: 3 }], reset: false });
+  });
+  it("says how many are shown and whether that is all", () => {
+    expect(pageText(50, true, ["trench", "trenches"])).toBe("The newest 50 trenches are shown.");
+    expect(pageText(53, false, ["trench", "trenches"])).toBe("All 53 trenches are shown.");
+    expect(pageText(1, false, ["event", "events"])).toBe("The only event is shown.");
+    expect(pageText(0, false, ["event", "events"])).toBe("");
+  });
+});
+
+describe("event log", () => {
+  const ev = (id: number, kind: string, extra: Partial<EventRow> = {}): EventRow => ({
+    id,
+    at: "2026-03-02T10:15:07.000Z",
+    kind,
+    message: `${kind} message`,
+    trench_id: null,
+    cut_id: null,
+    pass_id: null,
+    ...extra,
+  });
+  const now = new Date("2026-03-02T11:00:00.000Z");
+  it("offers all events, e-stops and faults, each with the service's kinds", () => {
+    expect(EVENT_FILTERS.map((f) => f.label)).toEqual(expect.arrayContaining(["All events", "E-stops", "Faults and errors"]));
+    expect(eventFilter("estops").kinds).toEqual(["estop", "estop_requested"]);
+    expect(eventFilter("faults").kinds).toContain("fault");
+    expect(eventFilter("faults").kinds).toContain("pass_error");
+    expect(eventFilter("all").kinds).toEqual([]);
+    expect(eventFilter("nonsense").value).toBe("all");
+    expect(eventFilter(null).value).toBe("all");
+    expect(new Set(EVENT_FILTERS.map((f) => f.value)).size).toBe(EVENT_FILTERS.length);
+  });
+  it("names each kind in words, an unknown one as it is", () => {
+    expect(eventKind("estop")).toEqual({ label: "E-stop", tone: "stop" });
+    expect(eventKind("trench_started").label).toBe("Trench started");
+    expect(eventKind("fault").tone).toBe("fault");
+    expect(eventKind("something_new")).toEqual({ label: "something new", tone: "plain" });
+  });
+  it("gives the time of day, and the date when it is not today", () => {
+    const d = new Date(2026, 2, 2, 9, 5, 7);
+    expect(eventTime(d.toISOString(), new Date(2026, 2, 2, 18, 0, 0))).toBe("09:05:07");
+    expect(eventTime(d.toISOString(), new Date(2026, 2, 3, 8, 0, 0))).toBe("2026-03-02 09:05:07");
+    expect(eventTime("garbage", now)).toBe("garbage");
+  });
+  it("an e-stop: where it came from, who asked for it, and how fast the valves went neutral", () => {
+    const latch = ev(11, "estop", { source: "api", latency_ticks: 1, latency_ms: 7.25, clock: "measured" });
+    const asked = ev(12, "estop_requested", { by: "site-manager", role: "manager", trench_id: 4, message: "e-stop: Emergency stop button in the dashboard (site-manager)" });
+    const line = eventLine(latch, [asked, latch], now);
+    expect(line.label).toBe("E-stop");
+    expect(line.who).toBe("from the API (dashboard or script), requested by site-manager (manager)");
+    expect(line.latency).toBe("7.3 ms (1 tick)");
+    // The latch came after the pass had ended: the trench is its request's.
+    expect(line.trench_id).toBe(4);
+    expect(eventLine(asked, [asked, latch], now).who).toBe("site-manager (manager)");
+    expect(eventLine(asked, [asked, latch], now).latency).toBe("");
+    // Alone (filtered out, or a radio e-stop): the source only.
+    expect(eventLine(ev(3, "estop", { source: "radio", latency_ticks: 2, latency_ms: 20, clock: "ticks" }), [], now)).toMatchObject({
+      who: "from the radio remote",
+      latency: "≈ 20 ms (2 ticks)",
+      trench_id: null,
+    });
+    // A press while latched is not the request of a later latch.
+    const again = ev(10, "estop_requested", { by: "x", message: "e-stop pressed while latched: y" });
+    expect(eventLine(ev(11, "estop", { source: "api" }), [again], now).who).toBe("from the API (dashboard or script)");
+    // Nor one long before it.
+    const old = ev(10, "estop_requested", { by: "x", at: "2026-03-02T09:00:00.000Z" });
+    expect(eventLine(ev(11, "estop", { source: "api" }), [old], now).who).toBe("from the API (dashboard or script)");
+  });
+  it("an e-stop without figures has no latency; a command says who gave it", () => {
+    expect(estopLatency(ev(1, "estop"))).toBe("");
+    expect(estopLatency(ev(1, "estop", { latency_ticks: 3 }))).toBe("3 ticks");
+    expect(estopLatency(ev(1, "estop", { latency_ms: 12.4, latency_ticks: 1 }))).toBe("12 ms (1 tick)");
+    const reset = eventLine(ev(5, "reset", { by: "op", role: "operator", trench_id: 2 }), [], now);
+    expect(reset).toMatchObject({ label: "Reset", tone: "ok", who: "op (operator)", trench_id: 2, message: "reset message" });
+    expect(eventLine(ev(6, "cut_started"), [], now).who).toBe("");
   });
 });
