@@ -889,9 +889,7 @@ impl Actor {
 
     fn pass_done(&mut self, done: PassDone) {
         // A pass a latch ended still reports to its trench and cut.
-        let interrupted = self
-            .interrupted
-            .filter(|a| a.pass_id == Some(done.pass_id));
+        let interrupted = self.interrupted.filter(|a| a.pass_id == Some(done.pass_id));
         let activity = self.state.activity.or(interrupted);
         let in_cut = activity
             .filter(|a| a.pass_id == Some(done.pass_id))
