@@ -451,6 +451,14 @@ describe("site manager", { concurrency: false }, () => {
     assert.equal(started.status, 202, JSON.stringify(started.body));
     const id = started.body.trench_id;
     await waitBanner(site, p, "digging", 30_000);
+    // Pressed mid-pass (a trench is between passes for an instant), so the e-stop has a
+    // pass it cut short.
+    for (const until = Date.now() + 30_000; ; ) {
+      const s = await site.api("GET", "/status");
+      if (s.body.active?.pass_id != null) break;
+      assert.ok(Date.now() < until, `no pass under way: ${JSON.stringify(s.body)}`);
+      await new Promise((ok) => setTimeout(ok, 20));
+    }
     await button(p, "Emergency stop").click();
     await waitBanner(site, p, "E-STOPPED", 5000);
     await p.getByRole("link", { name: "Operator" }).click();
@@ -514,7 +522,8 @@ describe("site manager", { concurrency: false }, () => {
     await p.goBack();
     await estop.first().waitFor();
     assert.equal(await p.getByRole("combobox", { name: "Event kind" }).inputValue(), "estops");
-    const passLink = asked.getByRole("link", { name: /^Pass \d+ of trench/ });
+    // The pass it cut short (on both of its rows; the first will do).
+    const passLink = rows().getByRole("link", { name: /^Pass \d+ of trench/ }).first();
     const passId = (await passLink.getAttribute("href")).match(/#pass-(\d+)$/)[1];
     await passLink.click();
     await p.locator(`tr#pass-${passId}.target`).waitFor();
