@@ -93,6 +93,26 @@ async fn estop(server: &Server, reason: &str) {
         .await;
 }
 
+/// Another process's connection to `db` holding its write lock (an exclusive transaction)
+/// until [`release`].
+async fn hold_write_lock(db: &Path) -> SqliteConnection {
+    let options = SqliteConnectOptions::from_str("sqlite://")
+        .unwrap()
+        .filename(db)
+        .busy_timeout(Duration::from_secs(10));
+    let mut holder = SqliteConnection::connect_with(&options).await.unwrap();
+    sqlx::query("BEGIN EXCLUSIVE")
+        .execute(&mut holder)
+        .await
+        .unwrap();
+    holder
+}
+
+async fn release(mut holder: SqliteConnection) {
+    sqlx::query("COMMIT").execute(&mut holder).await.unwrap();
+    holder.close().await.unwrap();
+}
+
 /// The writer's failed attempts so far.
 async fn write_errors(server: &Server) -> f64 {
     server
@@ -284,15 +304,7 @@ async fn a_database_locked_by_another_process_raises_an_alarm_and_nothing_is_los
     server.reset().await;
 
     // Another process (this one) takes the write lock and keeps it.
-    let options = SqliteConnectOptions::from_str("sqlite://")
-        .unwrap()
-        .filename(&db)
-        .busy_timeout(Duration::from_secs(10));
-    let mut holder = SqliteConnection::connect_with(&options).await.unwrap();
-    sqlx::query("BEGIN EXCLUSIVE")
-        .execute(&mut holder)
-        .await
-        .unwrap();
+    let holder = hold_write_lock(&db).await;
     let locked_at = Instant::now();
     let passes = control_goes_on_without_the_database(&server).await;
     // Held for several seconds at least (the writer waits 2 s for a lock each time).
@@ -301,8 +313,7 @@ async fn a_database_locked_by_another_process_raises_an_alarm_and_nothing_is_los
         tokio::time::sleep(Duration::from_secs(5) - held).await;
     }
     assert!(alarm(&server.status().await, "db_write_failed").is_some());
-    sqlx::query("COMMIT").execute(&mut holder).await.unwrap();
-    holder.close().await.unwrap();
+    release(holder).await;
     nothing_acknowledged_is_lost(&server, &manager, &passes, 3).await;
 }
 
@@ -321,15 +332,7 @@ async fn an_estop_does_not_wait_behind_requests_that_wait_for_the_database() {
 
     // Another process takes the write lock; token creations then wait for it, each
     // holding one of the service's few database connections, and more than it has.
-    let options = SqliteConnectOptions::from_str("sqlite://")
-        .unwrap()
-        .filename(&db)
-        .busy_timeout(Duration::from_secs(10));
-    let mut holder = SqliteConnection::connect_with(&options).await.unwrap();
-    sqlx::query("BEGIN EXCLUSIVE")
-        .execute(&mut holder)
-        .await
-        .unwrap();
+    let holder = hold_write_lock(&db).await;
     let answered = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let waiting: Vec<_> = (0..8)
         .map(|k| {
@@ -376,8 +379,7 @@ async fn an_estop_does_not_wait_behind_requests_that_wait_for_the_database() {
     assert_eq!(body["latched"], true, "{body}");
     assert_eq!(body["state"], "estopped", "{body}");
 
-    sqlx::query("COMMIT").execute(&mut holder).await.unwrap();
-    holder.close().await.unwrap();
+    release(holder).await;
     for w in waiting {
         let code = w.await.unwrap();
         assert!(code == 201 || code == 503, "a waiting creation got {code}");
