@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use excavator::store::{Alarms, Store, WriteOp, Writer};
+use excavator::store::{Alarms, EventKind, Store, WriteOp, Writer};
 use sqlx::Connection;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -56,8 +56,23 @@ async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
         alarms.list().is_empty(),
         "the alarm clears when writes resume"
     );
-    let events = store.events(Some("test"), 10, None).await.unwrap();
+    let events = store.events(Some(EventKind::Tram), 10, None).await.unwrap();
     assert_eq!(events.len(), 3, "nothing queued was lost");
+    // The alarm itself is in the event log, raised and cleared, though it was raised
+    // while nothing could be written.
+    let raised = store
+        .events(Some(EventKind::Alarm), 10, None)
+        .await
+        .unwrap();
+    let cleared = store
+        .events(Some(EventKind::AlarmCleared), 10, None)
+        .await
+        .unwrap();
+    assert_eq!(raised.len(), 1, "{raised:?}");
+    assert_eq!(raised[0].details["code"], "db_write_failed", "{raised:?}");
+    assert_eq!(cleared.len(), 1, "{cleared:?}");
+    assert_eq!(cleared[0].details["code"], "db_write_failed", "{cleared:?}");
+    assert!(raised[0].id < cleared[0].id);
     assert!(
         writes
             .stats()
@@ -91,7 +106,8 @@ async fn hold_write_lock(path: &std::path::Path) -> sqlx::SqliteConnection {
 
 fn event(k: usize) -> WriteOp {
     WriteOp::Event {
-        kind: "test".into(),
+        at: excavator::store::now_rfc3339(),
+        kind: EventKind::Tram,
         message: format!("event {k}"),
         details: serde_json::json!({}),
         trench_id: None,
@@ -137,7 +153,14 @@ async fn a_refused_row_is_given_up_at_once_and_the_rows_behind_it_are_written() 
     tokio::time::timeout(Duration::from_secs(10), writes.flush())
         .await
         .expect("the refused row held up the queue");
-    assert_eq!(store.events(Some("test"), 10, None).await.unwrap().len(), 1);
+    assert_eq!(
+        store
+            .events(Some(EventKind::Tram), 10, None)
+            .await
+            .unwrap()
+            .len(),
+        1
+    );
     let lost = writes
         .stats()
         .lost
@@ -185,7 +208,11 @@ async fn a_flood_of_audit_rows_leaves_room_for_the_machines_records() {
         .await
         .unwrap();
     let events = store
-        .events(Some("test"), excavator::store::AUDIT_RESERVE as i64, None)
+        .events(
+            Some(EventKind::Tram),
+            excavator::store::AUDIT_RESERVE as i64,
+            None,
+        )
         .await
         .unwrap();
     assert_eq!(events.len(), excavator::store::AUDIT_RESERVE);

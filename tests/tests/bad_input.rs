@@ -458,6 +458,8 @@ async fn bad_paths_queries_and_methods_get_a_4xx_json_error() {
         ("/api/v1/passes?before=x", 400),
         ("/api/v1/passes?unknown=1", 400),
         ("/api/v1/events?kind=estop&limit=1e3", 400),
+        ("/api/v1/events?kind=nonsense", 400),
+        ("/api/v1/events?kind=ESTOP", 400),
         ("/api/v1/audit?limit=", 400),
         ("/api/v1/stream", 400),
         ("/api/v1/no/such/route", 404),
@@ -473,6 +475,18 @@ async fn bad_paths_queries_and_methods_get_a_4xx_json_error() {
             "GET {path}: {answer}"
         );
     }
+    // A kind the event log never holds is named, with the kinds it does, not an empty
+    // page that reads as "nothing happened".
+    let (_, answer) = server.get(&token, "/api/v1/events?kind=estops").await;
+    let message = answer["error"]["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains("estops")
+            && message.contains("estop_requested")
+            && message.contains("alarm_cleared"),
+        "{answer}"
+    );
+    let (status, answer) = server.get(&token, "/api/v1/events?kind=alarm").await;
+    assert_eq!(status, 200, "{answer}");
     // A method a route does not take.
     for (method, path) in [
         ("PUT", "/api/v1/status"),

@@ -224,6 +224,32 @@ async fn nothing_acknowledged_is_lost(server: &Server, manager: &str, passes: &[
                 .contains("database is unwritable")
         })
         .await;
+    // The alarm is in the event log, each change at the time it happened, though
+    // nothing could be written then: raised before the e-stop, cleared after it.
+    let raised = server
+        .wait_event(LONG, "alarm", |e| e["code"] == "db_write_failed")
+        .await;
+    let cleared = server
+        .wait_event(LONG, "alarm_cleared", |e| e["code"] == "db_write_failed")
+        .await;
+    assert!(
+        raised["message"]
+            .as_str()
+            .unwrap()
+            .contains("database writes are failing"),
+        "{raised}"
+    );
+    let at = |v: &Value| {
+        time::OffsetDateTime::parse(
+            v["at"].as_str().unwrap(),
+            &time::format_description::well_known::Rfc3339,
+        )
+        .unwrap()
+    };
+    assert!(
+        at(&raised) < at(&e) && at(&e) < at(&cleared),
+        "alarm {raised}, e-stop {e}, cleared {cleared}"
+    );
     // Every command the API answered is in the audit log.
     let (code, audit) = server.get(manager, "/api/v1/audit?limit=500").await;
     assert_eq!(code, 200, "{audit}");

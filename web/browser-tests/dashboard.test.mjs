@@ -376,6 +376,18 @@ describe("alarm strip", () => {
     assert.deepEqual((await service.api("GET", "/status")).body.alarms, []);
     await waitState(p, "idle", 60_000);
     assert.equal(await estopBox(), before);
+    // The alarm stays in the event log, raised (while nothing could be written) and
+    // cleared, under "Alarms".
+    await p.getByRole("link", { name: "Events" }).click();
+    await p.getByRole("combobox", { name: "Event kind" }).selectOption({ label: "Alarms" });
+    const logged = p.locator("main table tbody tr");
+    try {
+      await logged.filter({ hasText: "Alarm cleared: Nothing is being recorded" }).first().waitFor({ timeout: 10_000 });
+      await logged.filter({ hasText: "Alarm: Nothing is being recorded" }).filter({ hasText: "database is locked" }).first().waitFor({ timeout: 10_000 });
+    } catch (e) {
+      throw new Error(`the alarm is not in the event log: ${e.message}\n${await service.explain(p)}`, { cause: e });
+    }
+    await shot(p, "events-alarms-1280x800");
     await p.context().close();
   });
 });

@@ -508,7 +508,8 @@ export const EVENT_FILTERS: { value: string; label: string; kinds: string[] }[] 
   { value: "faults", label: "Faults and errors", kinds: ["fault", "pass_error", "tram_failed", "reset_refused"] },
   { value: "resets", label: "Resets", kinds: ["reset", "reset_refused"] },
   { value: "stops", label: "Stops and aborts", kinds: ["stop_requested", "stopped", "abort", "pass_aborted"] },
-  { value: "trenches", label: "Trenches and cuts", kinds: ["trench_started", "trench_finished", "cut_started", "cut_finished", "tram"] },
+  { value: "trenches", label: "Trenches and cuts", kinds: ["trench_started", "trench_finished", "cut_started", "cut_finished", "tram", "tram_done", "tram_aborted"] },
+  { value: "alarms", label: "Alarms", kinds: ["alarm", "alarm_cleared"] },
   { value: "presence", label: "Operator presence", kinds: ["presence_lost", "presence_regained", "paused", "resumed", "presence_off"] },
   { value: "service", label: "Service start and stop", kinds: ["startup", "shutdown", "restart"] },
 ];
@@ -547,6 +548,10 @@ const EVENT_LABELS: Record<string, [string, "stop" | "fault" | "ok" | "busy" | "
   cut_started: ["Cut started", "busy"],
   cut_finished: ["Cut finished", "busy"],
   tram: ["Tram", "busy"],
+  tram_done: ["Tram done", "busy"],
+  tram_aborted: ["Tram aborted", "plain"],
+  alarm: ["Alarm", "fault"],
+  alarm_cleared: ["Alarm cleared", "ok"],
   paused: ["Paused", "fault"],
   resumed: ["Resumed", "ok"],
   presence_lost: ["Operator presence lost", "fault"],
@@ -624,7 +629,9 @@ export function eventLine(e: EventRow, rows: EventRow[], now: Date): EventLine {
     who = [source && `from the ${source}`, by && `requested by ${by}`].filter(Boolean).join(", ");
     latency = estopLatency(e);
   }
-  return { time: eventTime(e.at, now), label, tone, who, latency, message: e.message, trench_id: trench };
+  // An alarm's row says which alarm, in the words of the alarm strip.
+  const shown = (e.kind === "alarm" || e.kind === "alarm_cleared") && typeof e.code === "string" ? `${label}: ${alarmHeadline(e.code)}` : label;
+  return { time: eventTime(e.at, now), label: shown, tone, who, latency, message: e.message, trench_id: trench };
 }
 
 /** "12.0 ms (1 tick)"; "≈ 10 ms (1 tick)" when only ticks were counted; "" without figures. */

@@ -255,7 +255,7 @@ export class EventsView {
   /** A new event on the stream: the newest page again, a moment later (the service
    * announces an event before it has written it), once for a burst of them. */
   onMessage(m: { type: string; kind?: unknown }): void {
-    if (m.type !== "event" || typeof m.kind !== "string" || m.kind === "alarm" || m.kind === "alarm_cleared") return;
+    if (m.type !== "event" || typeof m.kind !== "string") return;
     if (this.filter.kinds.length && !this.filter.kinds.includes(m.kind)) return;
     if (this.refresh) return;
     this.refresh = window.setTimeout(() => {

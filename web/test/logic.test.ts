@@ -441,4 +441,10 @@ describe("event log", () => {
     expect(reset).toMatchObject({ label: "Reset", tone: "ok", who: "op (operator)", trench_id: 2, message: "reset message" });
     expect(eventLine(ev(6, "cut_started"), [], now).who).toBe("");
   });
+  it("an alarm's row says which alarm, in the alarm strip's words", () => {
+    expect(eventLine(ev(7, "alarm", { code: "db_write_failed" }), [], now)).toMatchObject({ label: "Alarm: Nothing is being recorded", tone: "fault" });
+    expect(eventLine(ev(8, "alarm_cleared", { code: "db_write_failed" }), [], now)).toMatchObject({ label: "Alarm cleared: Nothing is being recorded", tone: "ok" });
+    expect(eventLine(ev(9, "alarm", { code: "new_code" }), [], now).label).toBe("Alarm: new code");
+    expect(eventFilter("alarms").kinds).toEqual(["alarm", "alarm_cleared"]);
+  });
 });

@@ -13,7 +13,7 @@ use utoipa::{IntoParams, ToSchema};
 use super::AppState;
 use super::auth::{Manager, Operator, Require, Viewer};
 use super::error::{ApiError, ApiJson, AuditNote, ErrorBody, MaybeJson};
-use crate::store::Alarm;
+use crate::store::{Alarm, EventKind};
 use crate::store::{
     Alarms, AuditView, CutView, EventView, Identity, PassView, Role, TokenView, TrenchSummary,
     TrenchView,
@@ -753,8 +753,10 @@ pub async fn samples_csv(
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct EventQuery {
-    /// Only events of this kind (`estop`, `fault`, `reset`, …).
-    pub kind: Option<String>,
+    /// Only events of this kind (`estop`, `fault`, `reset`, `alarm`, …); any other word
+    /// is a 400 that lists them.
+    #[param(inline)]
+    pub kind: Option<EventKind>,
     /// At most this many (default 50, at most 500).
     #[param(minimum = 1, maximum = 500)]
     pub limit: Option<i64>,
@@ -771,9 +773,7 @@ pub async fn events(
 ) -> Result<Json<Vec<EventView>>, ApiError> {
     let q = query(q)?;
     Ok(Json(
-        app.store
-            .events(q.kind.as_deref(), limit(q.limit)?, q.before)
-            .await?,
+        app.store.events(q.kind, limit(q.limit)?, q.before).await?,
     ))
 }
 

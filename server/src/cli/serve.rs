@@ -300,7 +300,8 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let writer_task = tokio::spawn(writer.announce_to(stream_tx.clone()).run());
     if recovery.passes + recovery.cuts + recovery.trenches > 0 {
         writes.push(excavator::store::WriteOp::Event {
-            kind: "restart".into(),
+            at: excavator::store::now_rfc3339(),
+            kind: excavator::store::EventKind::Restart,
             message: format!(
                 "the previous run ended without a shutdown: {} passes, {} cuts and {} trenches marked aborted (restart)",
                 recovery.passes, recovery.cuts, recovery.trenches

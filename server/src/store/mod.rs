@@ -10,6 +10,7 @@
 //! is never lost. At start-up, whatever a killed process left unfinished is marked
 //! aborted with reason `restart`.
 
+mod kinds;
 mod read;
 mod samples;
 mod tokens;
@@ -24,12 +25,13 @@ use sqlx::sqlite::{
 };
 use thiserror::Error;
 
+pub use kinds::EventKind;
 pub use read::{AuditView, CutView, EventView, PassView, Saturation, TrenchSummary, TrenchView};
 pub use samples::{SAMPLE_COLUMNS, Samples};
 pub use tokens::{Identity, Role, TokenSnapshot, TokenView};
 pub use write::{
-    AUDIT_RESERVE, Alarm, Alarms, PassRow, WRITE_QUEUE_CAPACITY, WriteOp, WriteQueue, Writer,
-    WriterStats,
+    ALARM_JOURNAL_CAPACITY, AUDIT_RESERVE, Alarm, AlarmChange, Alarms, PassRow,
+    WRITE_QUEUE_CAPACITY, WriteOp, WriteQueue, Writer, WriterStats,
 };
 
 /// A database operation failed.

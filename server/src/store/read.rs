@@ -121,7 +121,8 @@ pub struct EventView {
     pub trench_id: Option<i64>,
     pub cut_id: Option<i64>,
     pub pass_id: Option<i64>,
-    /// Kind-specific fields (an e-stop's `latency_ticks`, `latency_ms`, `source`).
+    /// Kind-specific fields (an e-stop's `latency_ticks`, `latency_ms`, `source`; an
+    /// alarm's `code`).
     #[serde(flatten)]
     #[schema(value_type = Object)]
     pub details: serde_json::Map<String, serde_json::Value>,
@@ -279,7 +280,7 @@ impl Store {
     /// Events, newest first, optionally of one kind.
     pub async fn events(
         &self,
-        kind: Option<&str>,
+        kind: Option<super::EventKind>,
         limit: i64,
         before: Option<i64>,
     ) -> Result<Vec<EventView>, StoreError> {
@@ -288,7 +289,7 @@ impl Store {
              WHERE (?1 IS NULL OR kind = ?1) AND id < ?2
              ORDER BY id DESC LIMIT ?3",
         )
-        .bind(kind)
+        .bind(kind.map(super::EventKind::as_str))
         .bind(before.unwrap_or(i64::MAX))
         .bind(limit)
         .fetch_all(self.pool())

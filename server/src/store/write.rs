@@ -86,8 +86,11 @@ pub enum WriteOp {
         status: &'static str,
         abort_reason: Option<&'static str>,
     },
+    /// One row of the event log, stored with the time it happened (`at`, RFC 3339),
+    /// not the time the writer got to it.
     Event {
-        kind: String,
+        at: String,
+        kind: super::EventKind,
         message: String,
         details: serde_json::Value,
         trench_id: Option<i64>,
@@ -146,15 +149,57 @@ pub struct Alarm {
 
 type StreamSender = tokio::sync::broadcast::Sender<crate::supervisor::actor::StreamText>;
 
+/// Alarm changes the writer has not yet stored in the event log, at most this many: a
+/// flapping alarm drops its oldest changes (counted) rather than grow without bound.
+pub const ALARM_JOURNAL_CAPACITY: usize = 64;
+
+/// An alarm raised or cleared, for the event log.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AlarmChange {
+    /// When it changed (RFC 3339).
+    pub at: String,
+    pub code: String,
+    pub raised: bool,
+    /// The alarm's message, or why it cleared.
+    pub message: String,
+}
+
+#[derive(Debug, Default)]
+struct AlarmState {
+    active: BTreeMap<String, Alarm>,
+    journal: std::collections::VecDeque<AlarmChange>,
+    /// Changes dropped from a full journal since the writer last took it.
+    dropped: u64,
+}
+
+impl AlarmState {
+    fn note(&mut self, code: &str, raised: bool, message: &str, at: String) {
+        if self.journal.len() >= ALARM_JOURNAL_CAPACITY {
+            self.journal.pop_front();
+            self.dropped += 1;
+        }
+        self.journal.push_back(AlarmChange {
+            at,
+            code: code.to_owned(),
+            raised,
+            message: message.to_owned(),
+        });
+    }
+}
+
 /// The active alarms, shared by everything that raises or shows them. Once
 /// [`Alarms::announce_to`] has named the live stream, every alarm raised or cleared is
 /// announced on it (`{"type": "event", "kind": "alarm" | "alarm_cleared",
 /// "code", "message", "at"}`), whatever raised it: a dashboard shows the alarms without
-/// asking (the database may be what failed, so nothing waits for it).
+/// asking (the database may be what failed, so nothing waits for it). Each change is
+/// also kept for the [`Writer`], which stores it in the event log (kinds `alarm` and
+/// `alarm_cleared`, with the time it happened) once the database takes writes.
 #[derive(Clone, Debug, Default)]
 pub struct Alarms {
-    inner: Arc<Mutex<BTreeMap<String, Alarm>>>,
+    inner: Arc<Mutex<AlarmState>>,
     announce: Arc<std::sync::OnceLock<StreamSender>>,
+    /// Wakes the writer when a change waits to be stored.
+    changed: Arc<tokio::sync::Notify>,
 }
 
 impl Alarms {
@@ -163,36 +208,40 @@ impl Alarms {
         let _ = self.announce.set(stream);
     }
 
-    fn announce(&self, code: &str, raised: bool, message: &str) {
+    /// Announces a change on the stream and keeps it for the event log (under the lock).
+    fn changed(&self, state: &mut AlarmState, code: &str, raised: bool, message: &str) {
+        let at = now_rfc3339();
         if let Some(stream) = self.announce.get() {
             let text = serde_json::json!({
                 "type": "event", "kind": if raised { "alarm" } else { "alarm_cleared" },
-                "code": code, "message": message, "at": now_rfc3339(),
+                "code": code, "message": message, "at": at,
             });
             let _ = stream.send(Arc::from(text.to_string()));
         }
+        state.note(code, raised, message, at);
+        self.changed.notify_one();
     }
 
     /// Raises (or updates the message of) alarm `code`; true if it is new. Shown in
     /// `/api/v1/status`, as `excavator_alarm_active{code}` in `/metrics` and, when new,
-    /// on the stream (not each update: a full queue's count changes with every record
-    /// it refuses, and the stream must not carry a flood of them).
+    /// on the stream and in the event log (not each update: a full queue's count
+    /// changes with every record it refuses, and neither must carry a flood of them).
     pub fn raise(&self, code: &str, message: impl Into<String>) -> bool {
         let message = message.into();
         // The gauge and the announcement under the lock: a clear in between cannot be
         // announced before the raise it clears.
-        let Ok(mut map) = self.inner.lock() else {
+        let Ok(mut state) = self.inner.lock() else {
             return false;
         };
         metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(1.0);
-        match map.get_mut(code) {
+        match state.active.get_mut(code) {
             Some(a) => {
                 a.message = message;
                 false
             }
             None => {
-                self.announce(code, true, &message);
-                map.insert(
+                self.changed(&mut state, code, true, &message);
+                state.active.insert(
                     code.to_owned(),
                     Alarm {
                         code: code.to_owned(),
@@ -207,13 +256,13 @@ impl Alarms {
 
     /// Clears alarm `code`, saying why on the stream; true if it was raised.
     pub fn clear(&self, code: &str, why: &str) -> bool {
-        let Ok(mut map) = self.inner.lock() else {
+        let Ok(mut state) = self.inner.lock() else {
             return false;
         };
-        let cleared = map.remove(code).is_some();
+        let cleared = state.active.remove(code).is_some();
         if cleared {
             metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(0.0);
-            self.announce(code, false, why);
+            self.changed(&mut state, code, false, why);
         }
         cleared
     }
@@ -222,8 +271,26 @@ impl Alarms {
     pub fn list(&self) -> Vec<Alarm> {
         self.inner
             .lock()
-            .map(|m| m.values().cloned().collect())
+            .map(|s| s.active.values().cloned().collect())
             .unwrap_or_default()
+    }
+
+    /// The changes not yet stored, oldest first, and how many a full journal dropped
+    /// before them.
+    pub fn take_changes(&self) -> (Vec<AlarmChange>, u64) {
+        match self.inner.lock() {
+            Ok(mut state) => (
+                state.journal.drain(..).collect(),
+                std::mem::take(&mut state.dropped),
+            ),
+            Err(_) => (Vec::new(), 0),
+        }
+    }
+
+    /// Resolves once a change waits in the journal (at once if one came since the
+    /// last call).
+    async fn wait_for_change(&self) {
+        self.changed.notified().await;
     }
 }
 
@@ -347,11 +414,23 @@ impl Writer {
         self
     }
 
-    /// Applies ops until every sender is gone.
+    /// Applies ops until every sender is gone, and stores each alarm change in the event
+    /// log as soon as the writer is free (between ops, or woken by the change).
     pub async fn run(mut self) {
-        while let Some(op) = self.rx.recv().await {
+        let alarms = self.alarms.clone();
+        loop {
+            let op = tokio::select! {
+                op = self.rx.recv() => op,
+                () = alarms.wait_for_change() => {
+                    self.store_alarm_changes().await;
+                    continue;
+                }
+            };
+            let Some(op) = op else { break };
             match op {
                 WriteOp::Flush(done) => {
+                    // What was queued before the flush includes the alarms it raised.
+                    self.store_alarm_changes().await;
                     let _ = done.send(());
                 }
                 WriteOp::Announce(text) => {
@@ -360,6 +439,43 @@ impl Writer {
                     }
                 }
                 op => self.apply_with_retry(op).await,
+            }
+            self.store_alarm_changes().await;
+        }
+        self.store_alarm_changes().await;
+    }
+
+    /// Writes the alarm changes waiting in the journal as `alarm` / `alarm_cleared`
+    /// events. Writing them can itself clear an alarm (writes resumed): that change is
+    /// written too, and then there is none left.
+    async fn store_alarm_changes(&mut self) {
+        loop {
+            let (changes, dropped) = self.alarms.take_changes();
+            if changes.is_empty() {
+                return;
+            }
+            if dropped > 0 {
+                tracing::warn!(dropped, "alarm changes dropped from a full journal");
+            }
+            for (i, change) in changes.into_iter().enumerate() {
+                let mut details = serde_json::json!({"code": change.code});
+                if i == 0 && dropped > 0 {
+                    details["dropped_before"] = dropped.into();
+                }
+                let op = WriteOp::Event {
+                    at: change.at,
+                    kind: if change.raised {
+                        super::EventKind::Alarm
+                    } else {
+                        super::EventKind::AlarmCleared
+                    },
+                    message: change.message,
+                    details,
+                    trench_id: None,
+                    cut_id: None,
+                    pass_id: None,
+                };
+                self.apply_with_retry(op).await;
             }
         }
     }
@@ -614,6 +730,7 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
             .await?;
         }
         WriteOp::Event {
+            at,
             kind,
             message,
             details,
@@ -625,8 +742,8 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
                 "INSERT INTO events (at, kind, message, details, trench_id, cut_id, pass_id)
                  VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
             )
-            .bind(&now)
-            .bind(kind)
+            .bind(at)
+            .bind(kind.as_str())
             .bind(message)
             .bind(details.to_string())
             .bind(trench_id)
@@ -700,5 +817,40 @@ mod tests {
             ]
         );
         assert!(alarms.list().is_empty());
+    }
+
+    #[test]
+    fn alarm_changes_wait_for_the_event_log_and_a_flapping_alarm_keeps_its_newest() {
+        let alarms = Alarms::default();
+        alarms.raise("db_write_failed", "failing");
+        alarms.raise("db_write_failed", "still failing");
+        alarms.clear("db_write_failed", "resumed");
+        let (changes, dropped) = alarms.take_changes();
+        assert_eq!(dropped, 0);
+        let seen: Vec<_> = changes
+            .iter()
+            .map(|c| (c.code.as_str(), c.raised, c.message.as_str()))
+            .collect();
+        assert_eq!(
+            seen,
+            [
+                ("db_write_failed", true, "failing"),
+                ("db_write_failed", false, "resumed")
+            ]
+        );
+        assert!(alarms.take_changes().0.is_empty());
+        // Twice the journal's room: the oldest half is dropped and counted.
+        for i in 0..ALARM_JOURNAL_CAPACITY {
+            alarms.raise("machine_stopped", format!("stop {i}"));
+            alarms.clear("machine_stopped", "restarted");
+        }
+        let (changes, dropped) = alarms.take_changes();
+        assert_eq!(changes.len(), ALARM_JOURNAL_CAPACITY);
+        assert_eq!(dropped, ALARM_JOURNAL_CAPACITY as u64);
+        assert_eq!(
+            changes[0].message,
+            format!("stop {}", ALARM_JOURNAL_CAPACITY / 2)
+        );
+        assert_eq!(changes[ALARM_JOURNAL_CAPACITY - 1].message, "restarted");
     }
 }

@@ -7,6 +7,7 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use crate::store::EventKind;
 use control_core::kinematics::ArmGeometry;
 use serde::Serialize;
 use serde_json::json;
@@ -354,14 +355,14 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
     };
     let task = tokio::spawn(async move {
         actor.event(
-            "startup",
+            EventKind::Startup,
             "service started; the machine is latched until an operator resets it".into(),
             json!({}),
             (None, None, None),
         );
         if !actor.presence.config().required {
             actor.event(
-                "presence_off",
+                EventKind::PresenceOff,
                 "operator presence is OFF (--no-presence): auto cuts and trenches run without an operator watching".into(),
                 json!({}),
                 (None, None, None),
@@ -450,7 +451,7 @@ fn ids_of(a: Option<&Activity>) -> Ids {
 }
 
 impl Actor {
-    fn event(&self, kind: &str, message: String, details: serde_json::Value, ids: Ids) {
+    fn event(&self, kind: EventKind, message: String, details: serde_json::Value, ids: Ids) {
         let at = now_rfc3339();
         let _ = self.stream.send(stream_json(
             "event",
@@ -460,14 +461,15 @@ impl Actor {
             }),
         ));
         tracing::info!(
-            kind,
+            kind = kind.as_str(),
             trench_id = ids.0,
             cut_id = ids.1,
             pass_id = ids.2,
             "{message}"
         );
         self.writes.push(WriteOp::Event {
-            kind: kind.to_owned(),
+            at,
+            kind,
             message,
             details,
             trench_id: ids.0,
@@ -594,7 +596,7 @@ impl Actor {
                     );
                 }
                 self.event(
-                    "tram",
+                    EventKind::Tram,
                     format!("tramming {dx_m:+.2} m along the trench line"),
                     json!({"dx_m": dx_m}),
                     ids,
@@ -616,7 +618,7 @@ impl Actor {
                     cuts_planned: trench.cuts,
                 });
                 self.event(
-                    "trench_started",
+                    EventKind::TrenchStarted,
                     format!(
                         "auto trench {id}: {:.2} m in {} cuts with {controller}",
                         trench.length_m, trench.cuts
@@ -641,7 +643,7 @@ impl Actor {
                     max_passes: plan.max_passes,
                 });
                 self.event(
-                    "cut_started",
+                    EventKind::CutStarted,
                     format!("cut {id} (cut {index} of its trench): passes until d_xy RMS < {:.3} m or {} passes", plan.rms_target_m, plan.max_passes),
                     json!({}),
                     (trench_id, Some(id), None),
@@ -658,7 +660,7 @@ impl Actor {
                     json!({"cut_id": id, "status": end.as_str(), "abort_reason": reason.map(AbortReason::as_str)}),
                 )));
                 self.event(
-                    "cut_finished",
+                    EventKind::CutFinished,
                     format!("cut {id}: {}", end.as_str()),
                     json!({"status": end.as_str()}),
                     (ids.0, Some(id), None),
@@ -682,7 +684,7 @@ impl Actor {
                     json!({"trench_id": id, "status": end.as_str(), "abort_reason": reason.map(AbortReason::as_str)}),
                 )));
                 self.event(
-                    "trench_finished",
+                    EventKind::TrenchFinished,
                     format!("trench {id}: {}", end.as_str()),
                     json!({"status": end.as_str()}),
                     (Some(id), None, None),
@@ -857,7 +859,7 @@ impl Actor {
             } => {
                 if let Err(err) = &result {
                     self.event(
-                        "tram_failed",
+                        EventKind::TramFailed,
                         format!("tram did not complete: {err}"),
                         json!({}),
                         ids_of(self.state.activity.as_ref()),
@@ -985,13 +987,13 @@ impl Actor {
             let (kind, message) = match reason {
                 // The loop saw the shutdown's stop as an e-stop: say what it was.
                 Some(AbortReason::Shutdown) => (
-                    "pass_aborted",
+                    EventKind::PassAborted,
                     format!("pass {pass_id}: stopped for the service's shutdown"),
                 ),
                 Some(AbortReason::Operator | AbortReason::PresenceLost) => {
-                    ("pass_aborted", format!("pass {pass_id}: {err}"))
+                    (EventKind::PassAborted, format!("pass {pass_id}: {err}"))
                 }
-                _ => ("pass_error", format!("pass {pass_id}: {err}")),
+                _ => (EventKind::PassError, format!("pass {pass_id}: {err}")),
             };
             self.event(kind, message, json!({}), (trench_id, in_cut, Some(pass_id)));
         }
@@ -1027,7 +1029,7 @@ impl Actor {
             }
         }
         self.event(
-            "shutdown",
+            EventKind::Shutdown,
             "service shutting down: e-stopped, valves neutral".into(),
             json!({}),
             (None, None, None),

@@ -12,6 +12,7 @@
 //! operator presence required, an auto cut or trench moves only while an operator is
 //! present, and once paused for presence lost, only an explicit resume moves it again.
 
+use crate::store::EventKind;
 use control_core::controller::ControllerKind;
 use serde::Serialize;
 
@@ -448,7 +449,7 @@ pub enum Effect {
         reason: Option<AbortReason>,
     },
     /// Record and publish an event.
-    Event { kind: &'static str, message: String },
+    Event { kind: EventKind, message: String },
 }
 
 /// The answer to a command.
@@ -587,13 +588,13 @@ pub fn step(state: &State, input: Input) -> Step {
                     s.latch_reason = None;
                     s.estop_awaiting_reason = false;
                     fx.push(Effect::Event {
-                        kind: "reset",
+                        kind: EventKind::Reset,
                         message: "operator reset: the machine is idle".into(),
                     });
                 }
                 Ok(()) => {}
                 Err(reason) => fx.push(Effect::Event {
-                    kind: "reset_refused",
+                    kind: EventKind::ResetRefused,
                     message: format!("reset refused: {reason}"),
                 }),
             }
@@ -634,7 +635,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
                 // e-stop itself, not a second press, and its reason is the latch's.
                 s.latch_reason = Some(reason.clone());
                 fx.push(Effect::Event {
-                    kind: "estop_requested",
+                    kind: EventKind::EstopRequested,
                     message: format!("e-stop: {reason}"),
                 });
                 return Reply::Accepted { id: None };
@@ -645,7 +646,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             }
             latch_now(s, fx, Mode::Estopped, reason.clone(), AbortReason::Estop);
             fx.push(Effect::Event {
-                kind: "estop_requested",
+                kind: EventKind::EstopRequested,
                 message: if was.is_latched() {
                     format!("e-stop pressed while latched: {reason}")
                 } else {
@@ -693,7 +694,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
                 });
             }
             fx.push(Effect::Event {
-                kind: "stopped",
+                kind: EventKind::Stopped,
                 message: "the operator stopped the paused activity".into(),
             });
             s.activity = None;
@@ -706,7 +707,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             };
             end_activity(s, fx, &a, CutEnd::Aborted, Some(AbortReason::Operator));
             fx.push(Effect::Event {
-                kind: "abort",
+                kind: EventKind::Abort,
                 message: "the operator aborted the paused activity".into(),
             });
             s.mode = Mode::Idle;
@@ -722,7 +723,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             Some(a) if a.kind != ActivityKind::Pass || s.mode == Mode::Digging => {
                 a.stop_requested = true;
                 fx.push(Effect::Event {
-                    kind: "stop_requested",
+                    kind: EventKind::StopRequested,
                     message: "the operator asked to stop after the current pass".into(),
                 });
                 Reply::Accepted { id: Some(a.id) }
@@ -736,7 +737,7 @@ fn command(s: &mut State, fx: &mut Vec<Effect>, cmd: Command) -> Reply {
             Some(a) if !s.mode.is_latched() => {
                 fx.push(Effect::AbortMotion);
                 fx.push(Effect::Event {
-                    kind: "abort",
+                    kind: EventKind::Abort,
                     message: "the operator aborted: controlled stop to neutral".into(),
                 });
                 Reply::Accepted { id: Some(a.id) }
@@ -1040,7 +1041,11 @@ fn tram_ended(s: &mut State, fx: &mut Vec<Effect>, ok: bool, travelled_m: f64) {
         s.activity = None;
         s.mode = Mode::Idle;
         fx.push(Effect::Event {
-            kind: if ok { "tram_done" } else { "tram_aborted" },
+            kind: if ok {
+                EventKind::TramDone
+            } else {
+                EventKind::TramAborted
+            },
             message: format!(
                 "the machine is at {:.2} m along the trench line",
                 s.position_m
@@ -1121,7 +1126,7 @@ fn pause(s: &mut State, fx: &mut Vec<Effect>, mut a: Activity) {
     s.activity = Some(a);
     s.mode = Mode::Paused;
     fx.push(Effect::Event {
-        kind: "paused",
+        kind: EventKind::Paused,
         message: format!(
             "the {} is paused in neutral for want of an operator; an operator must resume it",
             if a.kind == ActivityKind::Trench {
@@ -1140,7 +1145,7 @@ fn presence(s: &mut State, fx: &mut Vec<Effect>, present: bool) {
     if present {
         if !was && s.mode == Mode::Paused {
             fx.push(Effect::Event {
-                kind: "presence_regained",
+                kind: EventKind::PresenceRegained,
                 message: "an operator is present again; the activity stays paused until resumed"
                     .into(),
             });
@@ -1158,7 +1163,7 @@ fn presence(s: &mut State, fx: &mut Vec<Effect>, present: bool) {
         a.pause_requested = true;
         fx.push(Effect::AbortMotion);
         fx.push(Effect::Event {
-            kind: "presence_lost",
+            kind: EventKind::PresenceLost,
             message: "no operator heartbeat within the presence timeout: the arm stops in neutral and waits for an explicit resume".into(),
         });
     }
@@ -1179,7 +1184,7 @@ fn resume(s: &mut State, fx: &mut Vec<Effect>) -> Reply {
         return refuse(Refusal::NoOperator, reason);
     }
     fx.push(Effect::Event {
-        kind: "resumed",
+        kind: EventKind::Resumed,
         message: "an operator resumed the activity".into(),
     });
     if let Some(dx_m) = a.tram_remaining_m.take() {
@@ -1245,9 +1250,14 @@ fn latched(s: &mut State, fx: &mut Vec<Effect>, latch: Latch) {
             if from_api && !s.estop_unconfirmed && !s.mode.is_latched() {
                 s.estop_awaiting_reason = true;
             }
-            (Mode::Estopped, message, AbortReason::Estop, "estop")
+            (
+                Mode::Estopped,
+                message,
+                AbortReason::Estop,
+                EventKind::Estop,
+            )
         }
-        Latch::Fault { message } => (Mode::Fault, message, AbortReason::Fault, "fault"),
+        Latch::Fault { message } => (Mode::Fault, message, AbortReason::Fault, EventKind::Fault),
     };
     // The loop has latched: whatever e-stop was on its way has reached it.
     s.estop_unconfirmed = false;
@@ -1625,14 +1635,14 @@ mod tests {
             Some("Escape key in the dashboard (first operator)")
         );
         assert!(r.effects.contains(&Effect::Event {
-            kind: "estop_requested",
+            kind: EventKind::EstopRequested,
             message: "e-stop: Escape key in the dashboard (first operator)".into(),
         }));
         // A second press is one, and keeps the reason.
         let again = press(&r.state, "E-stop button");
         assert_eq!(again.state.latch_reason, r.state.latch_reason);
         assert!(again.effects.contains(&Effect::Event {
-            kind: "estop_requested",
+            kind: EventKind::EstopRequested,
             message: "e-stop pressed while latched: E-stop button".into(),
         }));
         // The radio's e-stop has no command: a press after it does not take its place.
@@ -1695,7 +1705,7 @@ mod tests {
         assert!(r.effects.iter().any(|e| matches!(
             e,
             Effect::Event {
-                kind: "presence_lost",
+                kind: EventKind::PresenceLost,
                 ..
             }
         )));
