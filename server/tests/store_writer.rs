@@ -1,11 +1,14 @@
 //! The one writer under a locked database: writes fail, an alarm is raised (and shown
-//! on the stream), nothing queued is lost, and writes resume when the lock goes.
+//! on the stream), nothing queued is lost, and writes resume when the lock goes; a
+//! finished pass is announced once stored, in the queue's order.
 
 #![allow(clippy::unwrap_used)]
 
 use std::time::Duration;
 
-use excavator::store::{Alarms, EventKind, Store, WriteOp, Writer};
+use excavator::store::{
+    ALARM_JOURNAL_CAPACITY, Alarms, EventKind, PassRow, Store, WriteOp, Writer,
+};
 use sqlx::Connection;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -83,6 +86,179 @@ async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
     drop(writes);
     task.await.unwrap();
     assert_eq!(store.integrity_check().await.unwrap(), "ok");
+}
+
+/// A Rerun recorder starts a new file at a pass's start and closes the last pass's at
+/// its end: the end must never come after the next pass's start. The writer announces
+/// a finished pass once its row is committed, before whatever was queued behind it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_finished_pass_is_announced_once_stored_and_before_what_was_queued_after_it() {
+    let path = scratch("announce");
+    let store = Store::open(&path).await.unwrap();
+    let (stream, mut seen) = tokio::sync::broadcast::channel(64);
+    let (writer, writes) = Writer::new(store.clone(), Alarms::default());
+    let task = tokio::spawn(writer.announce_to(stream).run());
+    writes.push(WriteOp::PassStarted {
+        id: 1,
+        cut_id: None,
+        trench_id: None,
+        index: 1,
+        controller: "p".into(),
+        ilc_reset: false,
+        machine_profile: "pc05-sim".into(),
+    });
+    writes.flush().await;
+
+    let mut other = hold_write_lock(&path).await;
+    writes.push(WriteOp::PassFinished {
+        row: pass_row(1),
+        samples: None,
+        final_dxy_for_cut: None,
+        announce: Some(serde_json::json!({"id": 1, "outcome": "completed"})),
+    });
+    writes.push(WriteOp::Announce(std::sync::Arc::from(
+        r#"{"type":"pass_started","pass_id":2}"#,
+    )));
+    // Not announced while its row cannot be written.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    assert!(
+        seen.try_recv().is_err(),
+        "announced before the row was stored"
+    );
+    sqlx::query("ROLLBACK").execute(&mut other).await.unwrap();
+    tokio::time::timeout(Duration::from_secs(10), writes.flush())
+        .await
+        .unwrap();
+    let mut order = Vec::new();
+    while let Ok(text) = seen.try_recv() {
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        order.push(v);
+    }
+    let types: Vec<_> = order.iter().map(|v| v["type"].as_str().unwrap()).collect();
+    assert_eq!(types, ["pass_finished", "pass_started"], "{order:?}");
+    assert_eq!(order[0]["pass"]["id"], 1);
+    assert_eq!(order[0]["pass"]["stored"], true);
+    let pass = store.pass(1).await.unwrap().unwrap();
+    assert_eq!(pass.outcome.as_deref(), Some("completed"));
+    drop(writes);
+    task.await.unwrap();
+}
+
+/// A pass whose start was never stored cannot be finished: it is announced, once, as
+/// not stored (and the refusal is alarmed), never as stored.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_pass_that_cannot_be_stored_is_announced_as_not_stored() {
+    let path = scratch("unstored");
+    let store = Store::open(&path).await.unwrap();
+    let alarms = Alarms::default();
+    let (stream, mut seen) = tokio::sync::broadcast::channel(64);
+    let (writer, writes) = Writer::new(store.clone(), alarms.clone());
+    let task = tokio::spawn(writer.announce_to(stream).run());
+    writes.push(WriteOp::PassFinished {
+        row: pass_row(99),
+        samples: None,
+        final_dxy_for_cut: None,
+        announce: Some(serde_json::json!({"id": 99})),
+    });
+    tokio::time::timeout(Duration::from_secs(10), writes.flush())
+        .await
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_str(&seen.try_recv().unwrap()).unwrap();
+    assert_eq!(v["type"], "pass_finished");
+    assert_eq!(v["pass"]["stored"], false, "{v}");
+    assert!(seen.try_recv().is_err(), "announced once");
+    assert!(store.pass(99).await.unwrap().is_none());
+    let refused = alarms
+        .list()
+        .into_iter()
+        .find(|a| a.code == "db_write_refused");
+    assert!(
+        refused.is_some_and(|a| a.message.contains("its start was never stored")),
+        "{:?}",
+        alarms.list()
+    );
+    drop(writes);
+    task.await.unwrap();
+}
+
+/// An idle writer stores an alarm change on its own, with no record to carry it, and
+/// the first change stored after a full journal says how many were dropped.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn alarm_changes_reach_the_event_log_on_their_own_and_a_gap_is_counted() {
+    let path = scratch("alarm-log");
+    let store = Store::open(&path).await.unwrap();
+    let alarms = Alarms::default();
+    // Twice the journal's room before the writer runs: the oldest half is dropped.
+    for i in 0..ALARM_JOURNAL_CAPACITY {
+        alarms.raise("machine_stopped", format!("stop {i}"));
+        alarms.clear("machine_stopped", "restarted");
+    }
+    let (writer, writes) = Writer::new(store.clone(), alarms.clone());
+    let task = tokio::spawn(writer.run());
+    let alarm_rows = || async {
+        let mut rows = store
+            .events(Some(EventKind::Alarm), 500, None)
+            .await
+            .unwrap();
+        rows.extend(
+            store
+                .events(Some(EventKind::AlarmCleared), 500, None)
+                .await
+                .unwrap(),
+        );
+        rows.sort_by_key(|e| e.id);
+        rows
+    };
+    let mut rows = Vec::new();
+    for _ in 0..200 {
+        rows = alarm_rows().await;
+        if rows.len() >= ALARM_JOURNAL_CAPACITY {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(rows.len(), ALARM_JOURNAL_CAPACITY);
+    assert_eq!(rows[0].kind, "alarm");
+    assert_eq!(
+        rows[0].message,
+        format!("stop {}", ALARM_JOURNAL_CAPACITY / 2)
+    );
+    assert_eq!(
+        rows[0].details["dropped_before"],
+        ALARM_JOURNAL_CAPACITY as u64
+    );
+    assert!(rows[1].details.get("dropped_before").is_none());
+    // Idle now (nothing queued, no flush): a new alarm still reaches the log.
+    alarms.raise("db_queue_full", "records refused");
+    let mut found = false;
+    for _ in 0..200 {
+        if alarm_rows()
+            .await
+            .iter()
+            .any(|e| e.details["code"] == "db_queue_full")
+        {
+            found = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(found, "the idle writer did not store the alarm");
+    drop(writes);
+    task.await.unwrap();
+}
+
+fn pass_row(id: i64) -> PassRow {
+    PassRow {
+        id,
+        outcome: "completed",
+        abort_reason: None,
+        dxy_rms_m: 0.04,
+        theta_rms_rad: 0.01,
+        overshoot_m: 0.0,
+        saturation: [0.1, 0.2, 0.3],
+        duration_s: 12.0,
+        soil_removed_m3: Some(0.02),
+    }
 }
 
 fn scratch(name: &str) -> std::path::PathBuf {

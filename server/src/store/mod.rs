@@ -6,9 +6,9 @@
 //! nothing on the control side ever waits for the disk. A failing write (full disk,
 //! locked file) raises an alarm and is retried, a bounded number of times, a second
 //! apart; control and e-stop go on. A pass is announced as finished only once its row
-//! is committed (the writer acknowledges it), so what the API or the stream reported
-//! is never lost. At start-up, whatever a killed process left unfinished is marked
-//! aborted with reason `restart`.
+//! is committed (the writer announces it, in its queue's order), so what the API or
+//! the stream reported is never lost. At start-up, whatever a killed process left
+//! unfinished is marked aborted with reason `restart`.
 
 mod kinds;
 mod read;

@@ -1,6 +1,6 @@
 //! The one writer: a task that applies [`WriteOp`]s in order from a bounded queue,
 //! retrying a failed one (full disk, locked file) a second apart for a bounded time
-//! while an alarm says so, and acknowledging the ops that asked. A row the database
+//! while an alarm says so, and announcing finished passes in its order. A row the database
 //! refuses outright (a constraint it breaks) is given up at once: a retry cannot mend
 //! it, and it must not hold up the rows queued behind it. Audit rows may not take the
 //! queue's last [`AUDIT_RESERVE`] places, so a flood of requests (even refused,
@@ -69,12 +69,17 @@ pub enum WriteOp {
         /// The machine profile its controller runs with.
         machine_profile: String,
     },
-    /// The pass's metrics and samples in one transaction; `ack` hears the commit.
+    /// The pass's metrics and samples in one transaction. `announce` (the pass as the
+    /// API shows it) goes out on the stream as `pass_finished`, with `stored`, once the
+    /// row is committed or given up: in the queue's order, so after whatever was queued
+    /// before it and before the next pass's start. A full queue that refuses the op
+    /// announces it at once, `stored: false` (records are being lost then, and the
+    /// `db_queue_full` alarm says so).
     PassFinished {
         row: PassRow,
         samples: Option<super::Samples>,
         final_dxy_for_cut: Option<i64>,
-        ack: Option<oneshot::Sender<Result<(), String>>>,
+        announce: Option<serde_json::Value>,
     },
     CutEnded {
         id: i64,
@@ -209,8 +214,14 @@ impl Alarms {
     }
 
     /// Announces a change on the stream and keeps it for the event log (under the lock).
-    fn changed(&self, state: &mut AlarmState, code: &str, raised: bool, message: &str) {
-        let at = now_rfc3339();
+    fn record_change(
+        &self,
+        state: &mut AlarmState,
+        code: &str,
+        raised: bool,
+        message: &str,
+        at: String,
+    ) {
         if let Some(stream) = self.announce.get() {
             let text = serde_json::json!({
                 "type": "event", "kind": if raised { "alarm" } else { "alarm_cleared" },
@@ -240,13 +251,14 @@ impl Alarms {
                 false
             }
             None => {
-                self.changed(&mut state, code, true, &message);
+                let since = now_rfc3339();
+                self.record_change(&mut state, code, true, &message, since.clone());
                 state.active.insert(
                     code.to_owned(),
                     Alarm {
                         code: code.to_owned(),
                         message,
-                        since: now_rfc3339(),
+                        since,
                     },
                 );
                 true
@@ -262,7 +274,7 @@ impl Alarms {
         let cleared = state.active.remove(code).is_some();
         if cleared {
             metrics::gauge!(crate::telemetry::ALARM_ACTIVE, "code" => code.to_owned()).set(0.0);
-            self.changed(&mut state, code, false, why);
+            self.record_change(&mut state, code, false, why, now_rfc3339());
         }
         cleared
     }
@@ -309,12 +321,28 @@ pub struct WriterStats {
     pub audit_dropped: AtomicU64,
 }
 
+/// Where the writer's announcements go, once named ([`Writer::announce_to`]).
+type Announcer = Arc<std::sync::OnceLock<StreamSender>>;
+
+/// Announces a finished pass: `{"type": "pass_finished", "pass": {…, "stored"}}`.
+fn announce_pass(announce: &Announcer, pass: Option<serde_json::Value>, stored: bool) {
+    let (Some(mut pass), Some(stream)) = (pass, announce.get()) else {
+        return;
+    };
+    if let serde_json::Value::Object(map) = &mut pass {
+        map.insert("stored".into(), stored.into());
+    }
+    let text = serde_json::json!({"type": "pass_finished", "pass": pass});
+    let _ = stream.send(Arc::from(text.to_string()));
+}
+
 /// The sending side of the writer's queue (cheap to clone).
 #[derive(Clone, Debug)]
 pub struct WriteQueue {
     tx: mpsc::Sender<WriteOp>,
     stats: Arc<WriterStats>,
     alarms: Alarms,
+    announce: Announcer,
 }
 
 impl WriteQueue {
@@ -331,8 +359,8 @@ impl WriteQueue {
                         self.stats.refused.load(Ordering::Relaxed)
                     ),
                 );
-                if let WriteOp::PassFinished { ack: Some(ack), .. } = op {
-                    let _ = ack.send(Err("the database write queue is full".into()));
+                if let WriteOp::PassFinished { announce, .. } = op {
+                    announce_pass(&self.announce, announce, false);
                 }
             }
         }
@@ -380,7 +408,7 @@ impl WriteQueue {
 #[derive(Debug)]
 pub struct Writer {
     store: Store,
-    announce: Option<tokio::sync::broadcast::Sender<crate::supervisor::actor::StreamText>>,
+    announce: Announcer,
     rx: mpsc::Receiver<WriteOp>,
     stats: Arc<WriterStats>,
     alarms: Alarms,
@@ -392,25 +420,28 @@ impl Writer {
     pub fn new(store: Store, alarms: Alarms) -> (Self, WriteQueue) {
         let (tx, rx) = mpsc::channel(WRITE_QUEUE_CAPACITY);
         let stats = Arc::new(WriterStats::default());
+        let announce = Announcer::default();
         (
             Self {
                 store,
-                announce: None,
+                announce: Arc::clone(&announce),
                 rx,
                 stats: Arc::clone(&stats),
                 alarms: alarms.clone(),
                 retry_delay: Duration::from_secs(1),
             },
-            WriteQueue { tx, stats, alarms },
+            WriteQueue {
+                tx,
+                stats,
+                alarms,
+                announce,
+            },
         )
     }
 
-    /// Where [`WriteOp::Announce`] messages go.
-    pub fn announce_to(
-        mut self,
-        stream: tokio::sync::broadcast::Sender<crate::supervisor::actor::StreamText>,
-    ) -> Self {
-        self.announce = Some(stream);
+    /// Where [`WriteOp::Announce`] messages and finished passes go.
+    pub fn announce_to(self, stream: StreamSender) -> Self {
+        let _ = self.announce.set(stream);
         self
     }
 
@@ -434,7 +465,7 @@ impl Writer {
                     let _ = done.send(());
                 }
                 WriteOp::Announce(text) => {
-                    if let Some(stream) = &self.announce {
+                    if let Some(stream) = self.announce.get() {
                         let _ = stream.send(text);
                     }
                 }
@@ -446,43 +477,39 @@ impl Writer {
     }
 
     /// Writes the alarm changes waiting in the journal as `alarm` / `alarm_cleared`
-    /// events. Writing them can itself clear an alarm (writes resumed): that change is
-    /// written too, and then there is none left.
+    /// events. Writing them can itself change an alarm (writes failing, then resumed):
+    /// those changes wait for the next call, after the next op, so a database that keeps
+    /// failing and recovering cannot keep the writer on alarms while the queue fills.
     async fn store_alarm_changes(&mut self) {
-        loop {
-            let (changes, dropped) = self.alarms.take_changes();
-            if changes.is_empty() {
-                return;
+        let (changes, dropped) = self.alarms.take_changes();
+        if dropped > 0 {
+            tracing::warn!(dropped, "alarm changes dropped from a full journal");
+        }
+        for (i, change) in changes.into_iter().enumerate() {
+            let mut details = serde_json::json!({"code": change.code});
+            if i == 0 && dropped > 0 {
+                details["dropped_before"] = dropped.into();
             }
-            if dropped > 0 {
-                tracing::warn!(dropped, "alarm changes dropped from a full journal");
-            }
-            for (i, change) in changes.into_iter().enumerate() {
-                let mut details = serde_json::json!({"code": change.code});
-                if i == 0 && dropped > 0 {
-                    details["dropped_before"] = dropped.into();
-                }
-                let op = WriteOp::Event {
-                    at: change.at,
-                    kind: if change.raised {
-                        super::EventKind::Alarm
-                    } else {
-                        super::EventKind::AlarmCleared
-                    },
-                    message: change.message,
-                    details,
-                    trench_id: None,
-                    cut_id: None,
-                    pass_id: None,
-                };
-                self.apply_with_retry(op).await;
-            }
+            let op = WriteOp::Event {
+                at: change.at,
+                kind: if change.raised {
+                    super::EventKind::Alarm
+                } else {
+                    super::EventKind::AlarmCleared
+                },
+                message: change.message,
+                details,
+                trench_id: None,
+                cut_id: None,
+                pass_id: None,
+            };
+            self.apply_with_retry(op).await;
         }
     }
 
     async fn apply_with_retry(&mut self, mut op: WriteOp) {
-        let ack = match &mut op {
-            WriteOp::PassFinished { ack, .. } => ack.take(),
+        let pass = match &mut op {
+            WriteOp::PassFinished { announce, .. } => announce.take(),
             _ => None,
         };
         let mut attempt = 0;
@@ -505,9 +532,7 @@ impl Writer {
                                 .clear(code, "the database write queue has room again");
                         }
                     }
-                    if let Some(ack) = ack {
-                        let _ = ack.send(Ok(()));
-                    }
+                    announce_pass(&self.announce, pass, true);
                     return;
                 }
                 Err(err) if is_permanent(&err) => {
@@ -520,9 +545,7 @@ impl Writer {
                          ({lost} lost so far; it stays raised until a restart): {err}"
                     );
                     self.alarms.raise("db_write_refused", message);
-                    if let Some(ack) = ack {
-                        let _ = ack.send(Err(err.to_string()));
-                    }
+                    announce_pass(&self.announce, pass, false);
                     return;
                 }
                 Err(err) => {
@@ -534,9 +557,7 @@ impl Writer {
                     if attempt >= MAX_ATTEMPTS {
                         self.stats.lost.fetch_add(1, Ordering::Relaxed);
                         tracing::error!(%err, "database write given up after {attempt} attempts");
-                        if let Some(ack) = ack {
-                            let _ = ack.send(Err(err.to_string()));
-                        }
+                        announce_pass(&self.announce, pass, false);
                         return;
                     }
                     tokio::time::sleep(self.retry_delay).await;
@@ -656,7 +677,7 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
         } => {
             let mut tx = pool.begin().await?;
             let finite = |x: f64| x.is_finite().then_some(x);
-            sqlx::query(
+            let updated = sqlx::query(
                 "UPDATE passes SET outcome = ?2, abort_reason = ?3, dxy_rms_m = ?4,
                      theta_rms_rad = ?5, overshoot_m = ?6, saturation_boom = ?7,
                      saturation_stick = ?8, saturation_bucket = ?9, duration_s = ?10,
@@ -677,6 +698,14 @@ async fn apply(store: &Store, op: &WriteOp) -> Result<(), StoreError> {
             .bind(&now)
             .execute(&mut *tx)
             .await?;
+            // A pass whose start was never stored (given up) has no row to finish: that
+            // is a lost record, not a stored one.
+            if updated.rows_affected() != 1 {
+                return Err(StoreError::Invalid(format!(
+                    "pass {} finished, but its start was never stored",
+                    row.id
+                )));
+            }
             if let Some(samples) = samples {
                 sqlx::query(
                     "INSERT OR REPLACE INTO pass_samples (pass_id, period_s, columns, rows, data)

@@ -965,23 +965,15 @@ impl Actor {
             finished_at: Some(now_rfc3339()),
             machine_profile: self.machine_view.profile.name.clone(),
         };
-        let (ack, acked) = oneshot::channel();
+        let (trench_id, pass_id) = (view.trench_id, view.id);
+        // Announced only once stored, by the writer in its queue's order: a pass the
+        // stream reported is never lost, and a recorder never hears of its end after
+        // the next pass's start.
         self.writes.push(WriteOp::PassFinished {
             row: row.clone(),
             samples,
             final_dxy_for_cut: in_cut.filter(|_| reason.is_none()),
-            ack: Some(ack),
-        });
-        // Announced only once stored: a pass the stream reported is never lost.
-        let stream = self.stream.clone();
-        let (trench_id, pass_id) = (view.trench_id, view.id);
-        tokio::spawn(async move {
-            let stored = matches!(acked.await, Ok(Ok(())));
-            let mut body = serde_json::to_value(&view).unwrap_or_default();
-            if let serde_json::Value::Object(map) = &mut body {
-                map.insert("stored".into(), json!(stored));
-            }
-            let _ = stream.send(stream_json("pass_finished", json!({"pass": body})));
+            announce: Some(serde_json::to_value(&view).unwrap_or_default()),
         });
         if let Some(err) = &done.error {
             let (kind, message) = match reason {
