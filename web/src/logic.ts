@@ -595,7 +595,8 @@ function requestOf(e: EventRow, rows: EventRow[]): EventRow | undefined {
     .filter(
       (r) =>
         r.kind === "estop_requested" &&
-        Math.abs(r.id - e.id) <= 3 &&
+        // A few rows apart; the writer may store up to 64 alarm changes in between.
+        Math.abs(r.id - e.id) <= 3 + 64 &&
         Math.abs(Date.parse(r.at) - Date.parse(e.at)) < 5000 &&
         !/while latched/.test(r.message),
     )

@@ -2,6 +2,8 @@
 // sorting, the telemetry window, the CSV reader, the alarm strip's words, paging and
 // the event log's rows.
 import { describe, expect, it } from "vitest";
+// The server's closed list of event kinds, as text.
+import kindsRs from "../../server/src/store/kinds.rs?raw";
 import {
   alarmAge,
   alarmHeadline,
@@ -446,5 +448,15 @@ describe("event log", () => {
     expect(eventLine(ev(8, "alarm_cleared", { code: "db_write_failed" }), [], now)).toMatchObject({ label: "Alarm cleared: Nothing is being recorded", tone: "ok" });
     expect(eventLine(ev(9, "alarm", { code: "new_code" }), [], now).label).toBe("Alarm: new code");
     expect(eventFilter("alarms").kinds).toEqual(["alarm", "alarm_cleared"]);
+  });
+  it("asks only for kinds the service's event log has (any other is a 400 that fails the filter)", () => {
+    // The closed list is the server's EventKind; its variants in snake_case are the words.
+    const start = kindsRs.indexOf("pub enum EventKind {");
+    const body = kindsRs.slice(start, kindsRs.indexOf("\n}\n", start));
+    const kinds = new Set(
+      [...body.matchAll(/^\s{4}([A-Z][A-Za-z]*),$/gm)].map((m) => m[1].replace(/[A-Z]/g, (c: string, i: number) => (i ? "_" : "") + c.toLowerCase())),
+    );
+    expect(kinds.has("presence_regained") && kinds.has("alarm_cleared") && kinds.has("estop")).toBe(true);
+    for (const f of EVENT_FILTERS) for (const k of f.kinds) expect(kinds.has(k), `${f.value}: ${k}`).toBe(true);
   });
 });

@@ -169,7 +169,7 @@ impl Store {
                     (SELECT SUM(p.duration_s) FROM passes p WHERE p.trench_id = t.id) AS passes_duration_s,
                     (SELECT c.final_dxy_rms_m FROM cuts c WHERE c.trench_id = t.id
                         ORDER BY c.idx DESC LIMIT 1) AS final_dxy_rms_m,
-                    (SELECT COUNT(*) FROM events e WHERE e.trench_id = t.id AND e.kind = 'estop') AS estops
+                    (SELECT COUNT(*) FROM events e WHERE e.trench_id = t.id AND e.kind = ?3) AS estops
              FROM trenches t
              WHERE t.id < ?1
              ORDER BY t.id DESC
@@ -177,6 +177,7 @@ impl Store {
         )
         .bind(before.unwrap_or(i64::MAX))
         .bind(limit)
+        .bind(super::EventKind::Estop.as_str())
         .fetch_all(self.pool())
         .await?)
     }
