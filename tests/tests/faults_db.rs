@@ -420,3 +420,46 @@ async fn an_estop_does_not_wait_behind_requests_that_wait_for_the_database() {
         .await;
     assert_eq!(stored["kind"], "estop_requested");
 }
+
+/// `systemctl stop` while another process holds the database: the valves go neutral at
+/// once, the service still exits well inside `TimeoutStopSec` instead of waiting on the
+/// file for as long as the writer would retry, and its log says that the last records
+/// were not stored. The next start marks the pass it could not finish aborted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_while_the_database_is_locked_exits_in_time_and_says_what_was_not_stored() {
+    let _turn = exclusive().await;
+    let dir = scratch("db-locked-stop");
+    let db = dir.join("stop.db");
+    let mut server = Server::start(&db, &["--sim-speed", "1"]).await.unwrap();
+    server.reset().await;
+    let pass = dig(&server).await;
+    server
+        .wait_for(LONG, "digging", |s| s["state"] == "digging")
+        .await;
+    let holder = hold_write_lock(&db).await;
+    let start = Instant::now();
+    let exit = server.terminate().await;
+    let took = start.elapsed();
+    let log = server.log();
+    release(holder).await;
+    let exit = exit.unwrap_or_else(|| panic!("no exit within 20 s of SIGTERM\n{log}"));
+    assert!(exit.success(), "{exit:?}\n{log}");
+    assert!(
+        took < Duration::from_secs(20),
+        "stopping took {took:?}\n{log}"
+    );
+    assert!(
+        log.contains("did not take the last records in time"),
+        "the log does not say what was lost\n{log}"
+    );
+    // The file is sound; the pass's end was not stored, and the next start's recovery
+    // marks it aborted.
+    let store = Store::open(&db).await.unwrap();
+    assert_eq!(store.integrity_check().await.unwrap(), "ok");
+    assert_eq!(store.pass(pass).await.unwrap().unwrap().outcome, None);
+    assert_eq!(store.recover().await.unwrap().passes, 1);
+    let p = store.pass(pass).await.unwrap().unwrap();
+    assert_eq!(p.outcome.as_deref(), Some("aborted"));
+    assert_eq!(p.abort_reason.as_deref(), Some("restart"));
+    store.close().await;
+}

@@ -493,11 +493,32 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     // WebSocket clients may hold the server open: give them a moment, not forever.
     let _ = tokio::time::timeout(std::time::Duration::from_secs(2), server).await;
     let _ = supervisor_task.await;
-    writes.flush().await;
+    // What is still queued gets a moment more; a database that has not taken it by now
+    // (locked, full, failing) is not waited for: say what was not stored, and stop.
+    let flushed = tokio::time::timeout(std::time::Duration::from_secs(2), writes.flush())
+        .await
+        .is_ok();
+    let queued = writes.depth();
     drop(writes);
     drop(supervisor);
-    let _ = tokio::time::timeout(std::time::Duration::from_secs(2), writer_task).await;
-    store.close().await;
+    let mut writer_task = writer_task;
+    if tokio::time::timeout(std::time::Duration::from_secs(2), &mut writer_task)
+        .await
+        .is_err()
+    {
+        writer_task.abort();
+    }
+    if !flushed {
+        tracing::error!(
+            queued,
+            "the database did not take the last records in time; they were not stored"
+        );
+        eprintln!(
+            "excavator serve: the database did not take the last records in time (locked, full or failing): what was still queued was not stored, and the next start marks an unfinished pass aborted (restart)"
+        );
+    }
+    // A connection still waiting on a locked file is not waited for either.
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(2), store.close()).await;
     // The recorder stops at the stream's `shutdown` message, its files complete.
     if let Some(recorder) = recorder {
         let _ = tokio::task::spawn_blocking(move || recorder.join()).await;

@@ -27,6 +27,10 @@ use crate::store::{
 
 /// Commands the supervisor's queue holds; senders wait (never long: it only decides).
 pub const COMMAND_QUEUE_CAPACITY: usize = 64;
+/// How long a shutdown waits for the database to take what is queued: a failing
+/// database must not hold the stop past systemd's `TimeoutStopSec` (30 s), so that the
+/// Rerun files and the database are still closed, and the log says what was not stored.
+pub const SHUTDOWN_WRITES_WAIT: std::time::Duration = std::time::Duration::from_secs(8);
 
 /// Who sent a command (for the event log).
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
@@ -1029,6 +1033,8 @@ impl Actor {
         if let Some(machine) = self.machine.take() {
             let _ = tokio::task::spawn_blocking(move || machine.shutdown()).await;
         }
-        self.writes.flush().await;
+        // The pass's end and the shutdown's rows, if the database takes them in time
+        // (`serve` says what it did not).
+        let _ = tokio::time::timeout(SHUTDOWN_WRITES_WAIT, self.writes.flush()).await;
     }
 }
