@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use excavator_e2e::{Server, cli_json, close_frame, exclusive, scratch};
 use futures_util::{SinkExt, StreamExt};
@@ -600,18 +600,36 @@ async fn roles_tokens_and_bad_requests() {
     );
     assert_eq!(server.get(&operator, "/api/v1/trenches/999").await.0, 404);
     assert_eq!(server.get(&operator, "/api/v1/passes/abc").await.0, 400);
-    // Every command, refused ones too, is audited with who and from where.
-    let (code, audit) = server.get(&manager, "/api/v1/audit?limit=500").await;
-    assert_eq!(code, 200, "{audit}");
-    let audit = audit.as_array().unwrap();
+    // Every command, refused ones too, is audited with who and from where. The writer
+    // stores the rows after the answers (a commit can take tens of milliseconds on a
+    // slow disk), so the log is read until the last command's row is in it.
     assert_eq!(server.get(&operator, "/api/v1/audit").await.0, 403);
-    assert!(audit.iter().any(|a| a["token_name"] == "viewer"
-        && a["role"] == "viewer"
-        && a["route"] == "/api/v1/commands/auto-cut"
-        && a["status"] == 403));
-    assert!(audit.iter().any(|a| a["token_name"] == "first operator"
-        && a["status"] == 409
-        && a["message"].as_str().is_some_and(|m| m.contains("reset"))));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let audit = loop {
+        let (code, audit) = server.get(&manager, "/api/v1/audit?limit=500").await;
+        assert_eq!(code, 200, "{audit}");
+        let rows = audit.as_array().unwrap().clone();
+        let last_in = rows
+            .iter()
+            .any(|a| a["route"] == "/api/v1/commands/auto-trench" && a["status"] == 422);
+        if last_in || Instant::now() > deadline {
+            break rows;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert!(
+        audit.iter().any(|a| a["token_name"] == "viewer"
+            && a["role"] == "viewer"
+            && a["route"] == "/api/v1/commands/auto-cut"
+            && a["status"] == 403),
+        "{audit:?}"
+    );
+    assert!(
+        audit.iter().any(|a| a["token_name"] == "first operator"
+            && a["status"] == 409
+            && a["message"].as_str().is_some_and(|m| m.contains("reset"))),
+        "{audit:?}"
+    );
     assert!(
         audit
             .iter()
