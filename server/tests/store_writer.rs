@@ -7,19 +7,25 @@
 use std::time::Duration;
 
 use excavator::store::{
-    ALARM_JOURNAL_CAPACITY, Alarms, EventKind, PassRow, Store, WriteOp, Writer,
+    ALARM_JOURNAL_CAPACITY, Alarms, EventKind, PassRow, Store, WriteOp, WriteQueue, Writer,
 };
+use excavator::supervisor::actor::StreamText;
 use sqlx::Connection;
+use tokio::sync::broadcast;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
-    let path = scratch("locked");
-    let store = Store::open(&path).await.unwrap();
-    let alarms = Alarms::default();
-    let (stream, mut seen) = tokio::sync::broadcast::channel(16);
-    alarms.announce_to(stream.clone());
-    let (writer, writes) = Writer::new(store.clone(), alarms.clone());
-    let task = tokio::spawn(writer.announce_to(stream).run());
+    let rig = Rig::start("locked").await;
+    rig.alarms.announce_to(rig.stream.clone());
+    let Rig {
+        path,
+        store,
+        alarms,
+        writes,
+        mut seen,
+        task,
+        ..
+    } = rig;
 
     let mut other = hold_write_lock(&path).await;
 
@@ -93,11 +99,8 @@ async fn a_locked_database_raises_an_alarm_and_loses_nothing() {
 /// a finished pass once its row is committed, before whatever was queued behind it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_finished_pass_is_announced_once_stored_and_before_what_was_queued_after_it() {
-    let path = scratch("announce");
-    let store = Store::open(&path).await.unwrap();
-    let (stream, mut seen) = tokio::sync::broadcast::channel(64);
-    let (writer, writes) = Writer::new(store.clone(), Alarms::default());
-    let task = tokio::spawn(writer.announce_to(stream).run());
+    let mut rig = Rig::start("announce").await;
+    let writes = &rig.writes;
     writes.push(WriteOp::PassStarted {
         id: 1,
         cut_id: None,
@@ -109,7 +112,7 @@ async fn a_finished_pass_is_announced_once_stored_and_before_what_was_queued_aft
     });
     writes.flush().await;
 
-    let mut other = hold_write_lock(&path).await;
+    let mut other = hold_write_lock(&rig.path).await;
     writes.push(WriteOp::PassFinished {
         row: pass_row(1),
         samples: None,
@@ -122,7 +125,7 @@ async fn a_finished_pass_is_announced_once_stored_and_before_what_was_queued_aft
     // Not announced while its row cannot be written.
     tokio::time::sleep(Duration::from_millis(1500)).await;
     assert!(
-        seen.try_recv().is_err(),
+        rig.seen.try_recv().is_err(),
         "announced before the row was stored"
     );
     sqlx::query("ROLLBACK").execute(&mut other).await.unwrap();
@@ -130,7 +133,7 @@ async fn a_finished_pass_is_announced_once_stored_and_before_what_was_queued_aft
         .await
         .unwrap();
     let mut order = Vec::new();
-    while let Ok(text) = seen.try_recv() {
+    while let Ok(text) = rig.seen.try_recv() {
         let v: serde_json::Value = serde_json::from_str(&text).unwrap();
         order.push(v);
     }
@@ -138,22 +141,17 @@ async fn a_finished_pass_is_announced_once_stored_and_before_what_was_queued_aft
     assert_eq!(types, ["pass_finished", "pass_started"], "{order:?}");
     assert_eq!(order[0]["pass"]["id"], 1);
     assert_eq!(order[0]["pass"]["stored"], true);
+    let store = rig.stop().await;
     let pass = store.pass(1).await.unwrap().unwrap();
     assert_eq!(pass.outcome.as_deref(), Some("completed"));
-    drop(writes);
-    task.await.unwrap();
 }
 
 /// A pass whose start was never stored cannot be finished: it is announced, once, as
 /// not stored (and the refusal is alarmed), never as stored.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_pass_that_cannot_be_stored_is_announced_as_not_stored() {
-    let path = scratch("unstored");
-    let store = Store::open(&path).await.unwrap();
-    let alarms = Alarms::default();
-    let (stream, mut seen) = tokio::sync::broadcast::channel(64);
-    let (writer, writes) = Writer::new(store.clone(), alarms.clone());
-    let task = tokio::spawn(writer.announce_to(stream).run());
+    let mut rig = Rig::start("unstored").await;
+    let writes = &rig.writes;
     writes.push(WriteOp::PassFinished {
         row: pass_row(99),
         samples: None,
@@ -163,22 +161,22 @@ async fn a_pass_that_cannot_be_stored_is_announced_as_not_stored() {
     tokio::time::timeout(Duration::from_secs(10), writes.flush())
         .await
         .unwrap();
-    let v: serde_json::Value = serde_json::from_str(&seen.try_recv().unwrap()).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&rig.seen.try_recv().unwrap()).unwrap();
     assert_eq!(v["type"], "pass_finished");
     assert_eq!(v["pass"]["stored"], false, "{v}");
-    assert!(seen.try_recv().is_err(), "announced once");
-    assert!(store.pass(99).await.unwrap().is_none());
-    let refused = alarms
+    assert!(rig.seen.try_recv().is_err(), "announced once");
+    assert!(rig.store.pass(99).await.unwrap().is_none());
+    let refused = rig
+        .alarms
         .list()
         .into_iter()
         .find(|a| a.code == "db_write_refused");
     assert!(
         refused.is_some_and(|a| a.message.contains("its start was never stored")),
         "{:?}",
-        alarms.list()
+        rig.alarms.list()
     );
-    drop(writes);
-    task.await.unwrap();
+    rig.stop().await;
 }
 
 /// An idle writer stores an alarm change on its own, with no record to carry it, and
@@ -209,14 +207,7 @@ async fn alarm_changes_reach_the_event_log_on_their_own_and_a_gap_is_counted() {
         rows.sort_by_key(|e| e.id);
         rows
     };
-    let mut rows = Vec::new();
-    for _ in 0..200 {
-        rows = alarm_rows().await;
-        if rows.len() >= ALARM_JOURNAL_CAPACITY {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    let rows = read_until(alarm_rows, |rows| rows.len() >= ALARM_JOURNAL_CAPACITY).await;
     assert_eq!(rows.len(), ALARM_JOURNAL_CAPACITY);
     assert_eq!(rows[0].kind, "alarm");
     assert_eq!(
@@ -230,21 +221,68 @@ async fn alarm_changes_reach_the_event_log_on_their_own_and_a_gap_is_counted() {
     assert!(rows[1].details.get("dropped_before").is_none());
     // Idle now (nothing queued, no flush): a new alarm still reaches the log.
     alarms.raise("db_queue_full", "records refused");
-    let mut found = false;
-    for _ in 0..200 {
-        if alarm_rows()
-            .await
-            .iter()
-            .any(|e| e.details["code"] == "db_queue_full")
-        {
-            found = true;
-            break;
+    let queue_full = |rows: &Vec<excavator::store::EventView>| {
+        rows.iter().any(|e| e.details["code"] == "db_queue_full")
+    };
+    let rows = read_until(alarm_rows, queue_full).await;
+    assert!(queue_full(&rows), "the idle writer did not store the alarm");
+    drop(writes);
+    task.await.unwrap();
+}
+
+/// A writer on a fresh database, announcing on a stream of its own (its alarms do not,
+/// unless a test names the stream to them).
+struct Rig {
+    path: std::path::PathBuf,
+    store: Store,
+    alarms: Alarms,
+    writes: WriteQueue,
+    stream: broadcast::Sender<StreamText>,
+    seen: broadcast::Receiver<StreamText>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Rig {
+    async fn start(name: &str) -> Self {
+        let path = scratch(name);
+        let store = Store::open(&path).await.unwrap();
+        let alarms = Alarms::default();
+        let (stream, seen) = broadcast::channel(64);
+        let (writer, writes) = Writer::new(store.clone(), alarms.clone());
+        let task = tokio::spawn(writer.announce_to(stream.clone()).run());
+        Self {
+            path,
+            store,
+            alarms,
+            writes,
+            stream,
+            seen,
+            task,
+        }
+    }
+
+    /// Drops the queue and waits for the writer to end.
+    async fn stop(self) -> Store {
+        drop(self.writes);
+        self.task.await.unwrap();
+        self.store
+    }
+}
+
+/// Reads `read` every 50 ms until `done` holds of what it read (at most 10 s); the last
+/// read.
+async fn read_until<T, F: std::future::Future<Output = T>>(
+    mut read: impl FnMut() -> F,
+    done: impl Fn(&T) -> bool,
+) -> T {
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let got = read().await;
+        if done(&got) || std::time::Instant::now() > deadline {
+            return got;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    assert!(found, "the idle writer did not store the alarm");
-    drop(writes);
-    task.await.unwrap();
 }
 
 fn pass_row(id: i64) -> PassRow {

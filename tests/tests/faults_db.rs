@@ -77,6 +77,19 @@ async fn dig(server: &Server) -> i64 {
     body["pass_id"].as_i64().unwrap()
 }
 
+/// A service on a fresh database (`name` in the scratch directory), at simulated real
+/// time, reset and digging a pass: the database, the service and the pass's id.
+async fn digging(name: &str) -> (PathBuf, Server, i64) {
+    let db = scratch(name).join(format!("{name}.db"));
+    let server = Server::start(&db, &["--sim-speed", "1"]).await.unwrap();
+    server.reset().await;
+    let pass = dig(&server).await;
+    server
+        .wait_for(LONG, "digging", |s| s["state"] == "digging")
+        .await;
+    (db, server, pass)
+}
+
 /// An API e-stop; the status says estopped at once and the loop latched.
 async fn estop(server: &Server, reason: &str) {
     let (code, body) = server
@@ -346,15 +359,8 @@ async fn a_database_locked_by_another_process_raises_an_alarm_and_nothing_is_los
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_estop_does_not_wait_behind_requests_that_wait_for_the_database() {
     let _turn = exclusive().await;
-    let dir = scratch("db-estop-first");
-    let db = dir.join("first.db");
-    let server = Server::start(&db, &["--sim-speed", "1"]).await.unwrap();
+    let (db, server, pass) = digging("db-estop-first").await;
     let manager = server.create_token("manager", "site manager");
-    server.reset().await;
-    let pass = dig(&server).await;
-    server
-        .wait_for(LONG, "digging", |s| s["state"] == "digging")
-        .await;
 
     // Another process takes the write lock; token creations then wait for it, each
     // holding one of the service's few database connections, and more than it has.
@@ -428,14 +434,7 @@ async fn an_estop_does_not_wait_behind_requests_that_wait_for_the_database() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stop_while_the_database_is_locked_exits_in_time_and_says_what_was_not_stored() {
     let _turn = exclusive().await;
-    let dir = scratch("db-locked-stop");
-    let db = dir.join("stop.db");
-    let mut server = Server::start(&db, &["--sim-speed", "1"]).await.unwrap();
-    server.reset().await;
-    let pass = dig(&server).await;
-    server
-        .wait_for(LONG, "digging", |s| s["state"] == "digging")
-        .await;
+    let (db, mut server, pass) = digging("db-locked-stop").await;
     let holder = hold_write_lock(&db).await;
     let start = Instant::now();
     let exit = server.terminate().await;

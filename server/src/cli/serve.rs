@@ -297,7 +297,7 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
         &stream_tx,
     )?;
     let (writer, writes) = Writer::new(store.clone(), alarms.clone());
-    let writer_task = tokio::spawn(writer.announce_to(stream_tx.clone()).run());
+    let mut writer_task = tokio::spawn(writer.announce_to(stream_tx.clone()).run());
     if recovery.passes + recovery.cuts + recovery.trenches > 0 {
         writes.push(excavator::store::WriteOp::Event {
             at: excavator::store::now_rfc3339(),
@@ -501,7 +501,6 @@ async fn serve(args: ServeArgs, file: ConfigFile) -> anyhow::Result<()> {
     let queued = writes.depth();
     drop(writes);
     drop(supervisor);
-    let mut writer_task = writer_task;
     if tokio::time::timeout(std::time::Duration::from_secs(2), &mut writer_task)
         .await
         .is_err()

@@ -177,6 +177,15 @@ struct AlarmState {
     dropped: u64,
 }
 
+/// The event an alarm change is stored and announced as.
+fn alarm_kind(raised: bool) -> super::EventKind {
+    if raised {
+        super::EventKind::Alarm
+    } else {
+        super::EventKind::AlarmCleared
+    }
+}
+
 impl AlarmState {
     fn note(&mut self, code: &str, raised: bool, message: &str, at: String) {
         if self.journal.len() >= ALARM_JOURNAL_CAPACITY {
@@ -224,7 +233,7 @@ impl Alarms {
     ) {
         if let Some(stream) = self.announce.get() {
             let text = serde_json::json!({
-                "type": "event", "kind": if raised { "alarm" } else { "alarm_cleared" },
+                "type": "event", "kind": alarm_kind(raised).as_str(),
                 "code": code, "message": message, "at": at,
             });
             let _ = stream.send(Arc::from(text.to_string()));
@@ -458,12 +467,9 @@ impl Writer {
                 }
             };
             let Some(op) = op else { break };
+            let mut flushed = None;
             match op {
-                WriteOp::Flush(done) => {
-                    // What was queued before the flush includes the alarms it raised.
-                    self.store_alarm_changes().await;
-                    let _ = done.send(());
-                }
+                WriteOp::Flush(done) => flushed = Some(done),
                 WriteOp::Announce(text) => {
                     if let Some(stream) = self.announce.get() {
                         let _ = stream.send(text);
@@ -472,6 +478,11 @@ impl Writer {
                 op => self.apply_with_retry(op).await,
             }
             self.store_alarm_changes().await;
+            // What was queued before a flush includes the alarms it raised: answered
+            // once those are stored too.
+            if let Some(done) = flushed {
+                let _ = done.send(());
+            }
         }
         self.store_alarm_changes().await;
     }
@@ -492,11 +503,7 @@ impl Writer {
             }
             let op = WriteOp::Event {
                 at: change.at,
-                kind: if change.raised {
-                    super::EventKind::Alarm
-                } else {
-                    super::EventKind::AlarmCleared
-                },
+                kind: alarm_kind(change.raised),
                 message: change.message,
                 details,
                 trench_id: None,
