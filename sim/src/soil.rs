@@ -21,7 +21,12 @@
 //! soil–steel friction δ ≈ ½–⅔ φ and adhesion c_a ≈ ½ c (McKyes 1985 ch. 4). Chapter 6's
 //! field at Marulan: topsoil about 40 cm over rocky subsoil (section 6.1). The Marulan
 //! preset takes the dry, upper end (15 / 45 kPa): the thesis reports its machine
-//! saturating in the first passes there (section 6.2.1).
+//! saturating in the first passes there (section 6.2.1). Its friction angle is the same
+//! range's upper end too, 35° (a dry, compact, stony soil: McKyes 1985 Table 2.1, Das
+//! ch. 12), with δ = 0.6 φ = 21° as before; at the range's middle (30°, δ 18°) the P
+//! controller's record on the simulated machine falls short of Fig 6.4's (its pass 7
+//! at 7.1 cm, under the 10 cm rough cut that the thesis's P never reached in 7 passes;
+//! 11.8 cm at 35°, seeds 1–50, docs/simulation.md "Calibration targets").
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -98,8 +103,9 @@ impl SoilSpec {
         let marulan = SoilSpec {
             name: "marulan".into(),
             density_kg_per_m3: 1800.0,
-            friction_angle_rad: 30f64.to_radians(),
-            tool_friction_angle_rad: 18f64.to_radians(),
+            // The dry upper end of sandy clay loam's 25–35°, δ = 0.6 φ (module doc).
+            friction_angle_rad: 35f64.to_radians(),
+            tool_friction_angle_rad: 21f64.to_radians(),
             topsoil_cohesion_pa: 15e3,
             subsoil_cohesion_pa: 45e3,
             topsoil_depth_m: 0.40,

@@ -336,7 +336,7 @@ pub fn validate(base: &Setup, soil_name: &str, seeds: u64) -> Result<Validation,
          target: it is validated afterwards on other seeds (docs/simulation.md).\n\n\
          | target | thesis | simulated | band | knob that sets it | its source | verdict |\n\
          |---|---|---|---|---|---|---|\n\
-         | P's d_xy at pass 7 (Fig 6.4) | 0.11 m | {p_last:.3} m | 0.08–0.14 m | subsoil cohesion 45 kPa; rocks captured or left behind; spilled soil without cohesion; bucket {capacity_m3:.3} m³ heaped, none of the heap beyond it carried out; the soil's exact contact | cohesion: the dry top of sandy clay loam's 20–50 kPa, stronger below 40 cm (Fig 6.3); rocks: Assumption 3.1; spill: sheared soil keeps no cohesion (Jarzebowski et al. 1995, section 3.2.2); capacity: ISO 7451's heaped rating (1:1 heap) of the bucket's {width_m:.2} m width and {face_m:.2} m face; heap: a heaped capacity already holds the heap at repose, what lies beyond is pushed ahead (ISO 7451, SAE J296); contact: Coulomb's law of maximal dissipation within the soil's strength per direction, step-independent | {} |\n\
+         | P's d_xy at pass 7 (Fig 6.4) | 0.11 m | {p_last:.3} m | 0.08–0.14 m | subsoil cohesion {cohesion_kpa:.0} kPa; friction angle {phi_deg:.0}°, soil–steel {delta_deg:.0}°; rocks captured or left behind; spilled soil without cohesion; bucket {capacity_m3:.3} m³ heaped, none of the heap beyond it carried out; the soil's exact contact | cohesion: the dry top of sandy clay loam's 20–50 kPa, stronger below 40 cm (Fig 6.3); friction angle: the same dry top of sandy clay loam's 25–35° (McKyes 1985 Table 2.1), δ = 0.6 φ (within McKyes's ½–⅔ φ); rocks: Assumption 3.1; spill: sheared soil keeps no cohesion (Jarzebowski et al. 1995, section 3.2.2); capacity: ISO 7451's heaped rating (1:1 heap) of the bucket's {width_m:.2} m width and {face_m:.2} m face; heap: a heaped capacity already holds the heap at repose, what lies beyond is pushed ahead (ISO 7451, SAE J296); contact: Coulomb's law of maximal dissipation within the soil's strength per direction, step-independent | {} |\n\
          | P's best pass over 7 (Fig 6.4: never under the 10 cm rough cut) | > 0.10 m | {p_min:.3} m | > 0.10 m | as above | as above | {} |\n\
          | penetration through the lift, whole pass with the dump (section 3.2.2) | 10 s, 14 s | {to_lift_s:.1} s, {whole_s:.1} s | ±15 % | the cut's phase durations | section 3.2.2 | {} |\n\
          | PSD(d_j+1 − d_j) / PSD(d_j+1) below 1 rad/s, P-DOB-ILC (Fig 5.3, eq 5.8) | below 1 | {:.2} | < 1 | strength field: smooth σ 0.25 over 0.6 m along × 0.3 m deep, rough σ 0.25 over 5 cm | the dispersion of Fig 6.3's 106 readings; lengths not fitted | {} |\n\
@@ -363,6 +363,9 @@ pub fn validate(base: &Setup, soil_name: &str, seeds: u64) -> Result<Validation,
         ),
         n = seeds.len(),
         capacity_m3 = base.machine.bucket.capacity_m3,
+        cohesion_kpa = base.soil.subsoil_cohesion_pa / 1e3,
+        phi_deg = base.soil.friction_angle_rad.to_degrees(),
+        delta_deg = base.soil.tool_friction_angle_rad.to_degrees(),
         width_m = base.machine.bucket.width_m,
         face_m = base.machine.bucket.face_height_m,
     )?;

@@ -74,23 +74,29 @@ fn the_plant_oracle_is_capacity_limited_in_a_first_pass() {
 }
 
 /// The step-size study: with the exact 2D stick of the soil contact (the default) a
-/// first pass does not depend on the integration step (within 5 % of a 4× finer one);
-/// the creeping contact, which stops only the motion along the heading, does. Seed 2:
-/// seed 1's bucket stalls through the whole drag of its first pass (docs/simulation.md),
-/// and a pass that stands still at both steps would prove nothing.
+/// first pass does not depend on the integration step (the mean over seeds 1–8 within
+/// 5 % of a 4× finer step's); the creeping contact, which stops only the motion along the
+/// heading, does (by more than 10 %). A mean over seeds: a single cut can branch at a
+/// threshold (break the soil or stall) whatever the step, and then one seed's pass says
+/// nothing about the step (docs/simulation.md, "Step dependence").
 #[test]
 fn the_exact_contact_makes_a_first_pass_step_independent() {
-    let first_pass = |substeps: usize, exact: bool| {
-        let mut setup = Setup::thesis(ControllerKind::P, 2);
-        setup.machine.substeps = substeps;
-        setup.machine.creeping_soil_contact = !exact;
-        let mut sim = Lockstep::new(setup).expect("setup");
-        sim.run_pass().expect("pass").metrics.dxy_rms_m
+    let first_passes = |substeps: usize, exact: bool| {
+        (1..=8u64)
+            .map(|seed| {
+                let mut setup = Setup::thesis(ControllerKind::P, seed);
+                setup.machine.substeps = substeps;
+                setup.machine.creeping_soil_contact = !exact;
+                let mut sim = Lockstep::new(setup).expect("setup");
+                sim.run_pass().expect("pass").metrics.dxy_rms_m
+            })
+            .sum::<f64>()
+            / 8.0
     };
-    let (coarse, fine) = (first_pass(10, true), first_pass(40, true));
+    let (coarse, fine) = (first_passes(10, true), first_passes(40, true));
     eprintln!("exact stick: {coarse:.3} m at 1 ms, {fine:.3} m at 0.25 ms");
     assert!((coarse / fine - 1.0).abs() < 0.05);
-    let (coarse, fine) = (first_pass(10, false), first_pass(40, false));
+    let (coarse, fine) = (first_passes(10, false), first_passes(40, false));
     eprintln!("creeping: {coarse:.3} m at 1 ms, {fine:.3} m at 0.25 ms");
     assert!((coarse / fine - 1.0).abs() > 0.1);
 }
