@@ -64,7 +64,7 @@ pub struct AppState {
     /// The latest scene and terrain messages of the stream.
     pub scene: Arc<std::sync::Mutex<SceneCache>>,
     /// The virtual PLC's fault injection (simulated machine only).
-    pub sim_faults: Option<Arc<excavator_plc::PlcControl>>,
+    pub sim_faults: Option<Arc<dyn excavator_protocol::sim::SimControl>>,
     /// Where the Rerun recordings are written (`--rerun-save`).
     pub recordings: Option<std::path::PathBuf>,
     /// The Prometheus recorder (`GET /metrics`), when installed.

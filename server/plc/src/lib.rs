@@ -24,7 +24,8 @@
 //! have its frames corrupted, replayed or reordered either way ([`faults`]: the
 //! [`FaultyBus`] that [`rig`] puts on its end of the bus). What it does — valves
 //! driven, currents applied, the controller's frames it accepted and rejected — it
-//! reports through [`PlcControl::readout`].
+//! reports through [`PlcControl::readout`], and to the API as the
+//! `excavator_protocol::sim::SimControl` it implements (`control.rs`).
 //!
 //! [`rig`] wires it to the realtime loop ([`VirtualRig`]); [`bench`](mod@bench) measures
 //! the loop's lateness on it.
@@ -48,6 +49,7 @@ use excavator_rt::sched::{self, RtPolicy, RtStatus};
 use excavator_rt::{PERIOD_NS, PLC_PHASE_NS};
 
 pub mod bench;
+mod control;
 pub mod faults;
 pub mod rig;
 

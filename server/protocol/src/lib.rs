@@ -9,12 +9,15 @@
 //! - [`stream`]: every message of the WebSocket stream, one enum ([`StreamMessage`]) in
 //!   the OpenAPI document, from which the dashboard's TypeScript types are generated.
 //! - [`views`]: the status, a pass, the live frames: what the API and the stream show.
+//! - [`sim`]: the simulated machine's controls ([`sim::SimControl`]: the virtual PLC
+//!   implements it, the API is handed one), its fault injection and its state.
 //! - [`StreamText`]: a message on the stream, serialised once for every client.
 //! - [`trench_file`]: where a trench's Rerun recording is written (the recorder writes
 //!   it, the API serves it).
 
 pub mod ids;
 pub mod kinds;
+pub mod sim;
 pub mod stream;
 pub mod telemetry;
 pub mod views;

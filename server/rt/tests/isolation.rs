@@ -111,3 +111,26 @@ fn the_supervisor_is_handed_a_machine_and_never_picks_the_bus() {
         "excavator-supervisor depends on {found:?}"
     );
 }
+
+#[test]
+fn the_api_is_handed_the_simulated_machines_controls_and_names_no_plc() {
+    // `/sim/faults` speaks to a `SimControl` (excavator-protocol); the binary hands it
+    // the virtual PLC's. The API's crate names neither the PLC nor the plant.
+    let deps = dependencies("excavator-api");
+    for expected in [
+        "excavator-api",
+        "excavator-protocol",
+        "excavator-supervisor",
+        "axum",
+    ] {
+        assert!(
+            deps.contains(expected),
+            "{expected} missing from the tree: {deps:?}"
+        );
+    }
+    let found: Vec<_> = ["excavator-plc", "excavator-sim", "rerun", "plotters"]
+        .iter()
+        .filter(|name| deps.contains(**name))
+        .collect();
+    assert!(found.is_empty(), "excavator-api depends on {found:?}");
+}

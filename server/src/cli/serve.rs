@@ -681,7 +681,9 @@ async fn serve(options: ServeArgs) -> anyhow::Result<()> {
             let virtual_machine = VirtualMachine::of(&setup, &soil_name);
             let config = virtual_machine.rig_config(&setup);
             let (machine, plc) = start_virtual(virtual_machine, sim_speed, config, parts).await?;
-            (machine, Some(plc))
+            // The API is handed the virtual PLC's controls as the interface it knows.
+            let controls: Arc<dyn excavator_protocol::sim::SimControl> = plc;
+            (machine, Some(controls))
         }
     };
     let transport = machine.transport.clone();
