@@ -458,8 +458,25 @@ fn declare_common_errors(api: &mut utoipa::openapi::OpenApi) {
     }
 }
 
+/// A request in `excavator_http_requests_in_flight` until it is dropped: answered, or
+/// abandoned by a client that went away.
+struct InFlight(metrics::Gauge);
+
+impl InFlight {
+    fn enter(gauge: metrics::Gauge) -> Self {
+        gauge.increment(1.0);
+        Self(gauge)
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        self.0.decrement(1.0);
+    }
+}
+
 /// Counts every request by route (the matched pattern, never the raw path), method and
-/// status, with its latency.
+/// status, with its latency, and the requests being handled.
 async fn count_request(
     req: axum::extract::Request,
     next: axum::middleware::Next,
@@ -469,6 +486,11 @@ async fn count_request(
         .get::<axum::extract::MatchedPath>()
         .map_or_else(|| "unmatched".to_owned(), |m| m.as_str().to_owned());
     let method = req.method().as_str().to_owned();
+    let _in_flight = InFlight::enter(metrics::gauge!(
+        excavator_protocol::telemetry::HTTP_IN_FLIGHT,
+        "route" => route.clone(),
+        "method" => method.clone()
+    ));
     let started = std::time::Instant::now();
     let response = next.run(req).await;
     let status = response.status().as_u16().to_string();

@@ -23,6 +23,7 @@ pub const ESTOP_LATENCY_TICKS: &str = "excavator_estop_latency_ticks";
 pub const LAST_PASS_DXY: &str = "excavator_last_pass_dxy_rms_meters";
 pub const HTTP_REQUESTS: &str = "excavator_http_requests_total";
 pub const HTTP_LATENCY: &str = "excavator_http_request_duration_seconds";
+pub const HTTP_IN_FLIGHT: &str = "excavator_http_requests_in_flight";
 pub const WS_CLIENTS: &str = "excavator_ws_clients";
 pub const WS_DROPPED: &str = "excavator_ws_dropped_clients_total";
 pub const WS_REFUSED: &str = "excavator_ws_refused_clients_total";
@@ -166,6 +167,10 @@ pub fn install() -> Result<PrometheusHandle, metrics_exporter_prometheus::BuildE
         HTTP_LATENCY,
         Unit::Seconds,
         "HTTP request latency by route."
+    );
+    describe_gauge!(
+        HTTP_IN_FLIGHT,
+        "HTTP requests being handled now, by route and method (one waiting for the database counts)."
     );
     describe_gauge!(WS_CLIENTS, "Clients of the WebSocket stream.");
     describe_counter!(WS_DROPPED, "Stream clients dropped for being slow.");

@@ -331,7 +331,22 @@ async fn an_estop_does_not_wait_behind_requests_that_wait_for_the_database() {
             })
         })
         .collect();
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // All eight inside the service (its in-flight gauge) before the e-stop; each waits
+    // there at least the 2 s busy timeout, so this is seen well within the deadline.
+    let what = "the eight token creations waiting inside the service";
+    test_support::wait::until(Duration::from_secs(10), what, || async {
+        let n = server.metrics().await.count(
+            "excavator_http_requests_in_flight",
+            &[("route", "/api/v1/tokens"), ("method", "POST")],
+        );
+        let done = answered.load(std::sync::atomic::Ordering::SeqCst);
+        if n >= 8.0 {
+            Ok(())
+        } else {
+            Err(format!("{n} in flight, {done} answered"))
+        }
+    })
+    .await;
     assert_eq!(
         answered.load(std::sync::atomic::Ordering::SeqCst),
         0,

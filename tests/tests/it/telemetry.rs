@@ -235,6 +235,25 @@ async fn metrics_scrape_cleanly_and_count_what_happened() {
         )
         .is_some()
     );
+    // Requests being handled: this scrape, and no status request any more.
+    assert_eq!(
+        value(
+            &s,
+            "excavator_http_requests_in_flight",
+            &[("route", "/metrics"), ("method", "GET")]
+        ),
+        Some(1.0),
+        "{text}"
+    );
+    assert_eq!(
+        value(
+            &s,
+            "excavator_http_requests_in_flight",
+            &[("route", "/api/v1/status"), ("method", "GET")]
+        ),
+        Some(0.0),
+        "{text}"
+    );
     // The stream's clients and the writer's queue.
     assert_eq!(value(&s, "excavator_ws_clients", &[]), Some(0.0));
     assert!(value(&s, "excavator_db_write_queue_depth", &[]).is_some());
