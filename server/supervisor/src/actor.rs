@@ -736,7 +736,7 @@ impl Actor {
         metrics::counter!(excavator_protocol::telemetry::ESTOPS, "source" => source).increment(1);
         if latency.origin == EStopSource::Api {
             metrics::histogram!(excavator_protocol::telemetry::ESTOP_LATENCY)
-                .record(latency.seconds);
+                .record(latency.took.as_secs_f64());
             metrics::histogram!(excavator_protocol::telemetry::ESTOP_LATENCY_TICKS)
                 .record(latency.ticks as f64);
         }
@@ -745,7 +745,7 @@ impl Actor {
             for (key, value) in [
                 ("source", json!(source)),
                 ("latency_ticks", json!(latency.ticks)),
-                ("latency_ms", json!(latency.seconds * 1000.0)),
+                ("latency_ms", json!(latency.took.as_secs_f64() * 1000.0)),
                 ("requested_tick", json!(latency.requested_tick)),
                 ("latched_tick", json!(latency.latched_tick)),
                 (
@@ -842,8 +842,13 @@ impl Actor {
                 time_us,
                 ..
             } => {
-                let requested_us = match origin {
-                    EStopSource::Api => self.machine.as_ref().and_then(|m| m.estop_requested_us()),
+                // The loop's clock reads in µs; the report says its unit in its type.
+                let requested_at = match origin {
+                    EStopSource::Api => self
+                        .machine
+                        .as_ref()
+                        .and_then(|m| m.estop_requested_us())
+                        .map(std::time::Duration::from_micros),
                     EStopSource::Radio => None,
                 };
                 self.apply(
@@ -851,8 +856,8 @@ impl Actor {
                         origin,
                         requested_tick,
                         latched_tick,
-                        requested_us,
-                        latched_us: time_us,
+                        requested_at,
+                        latched_at: std::time::Duration::from_micros(time_us),
                     }),
                     json!({}),
                 );

@@ -1,5 +1,7 @@
 //! What the supervisor reacts to: commands, and what the machine reports.
 
+use std::time::Duration;
+
 use control_core::controller::ControllerKind;
 use excavator_protocol::PassId;
 use excavator_rt::EStopSource;
@@ -77,10 +79,10 @@ pub struct EStopReport {
     pub requested_tick: u64,
     /// The tick that commanded neutral.
     pub latched_tick: u64,
-    /// When the API asked, on the loop's clock, µs (none for the radio).
-    pub requested_us: Option<u64>,
-    /// When the loop latched, on the same clock, µs.
-    pub latched_us: u64,
+    /// When the API asked, on the loop's clock (since its start; none for the radio).
+    pub requested_at: Option<Duration>,
+    /// When the loop latched, on the same clock.
+    pub latched_at: Duration,
 }
 
 /// How long an e-stop took, from the request to the tick that commanded neutral.
@@ -92,8 +94,8 @@ pub struct EStopLatency {
     pub ticks: u64,
     /// Measured on the loop's clock when the request's time is known, else the ticks
     /// times the control period.
-    pub seconds: f64,
-    /// `seconds` was measured (not derived from the ticks).
+    pub took: Duration,
+    /// `took` was measured (not derived from the ticks).
     pub measured: bool,
 }
 
@@ -102,20 +104,18 @@ impl EStopReport {
     /// latch: the clocks of an earlier run do not count).
     pub fn latency(&self) -> EStopLatency {
         let ticks = self.latched_tick.saturating_sub(self.requested_tick);
-        let measured_us = self
-            .requested_us
-            .filter(|&us| us <= self.latched_us)
-            .map(|us| self.latched_us - us);
+        let measured = self
+            .requested_at
+            .and_then(|at| self.latched_at.checked_sub(at));
         EStopLatency {
             origin: self.origin,
             requested_tick: self.requested_tick,
             latched_tick: self.latched_tick,
             ticks,
-            seconds: match measured_us {
-                Some(us) => us as f64 / 1e6,
-                None => ticks as f64 * control_core::CONTROL_PERIOD_S,
-            },
-            measured: measured_us.is_some(),
+            took: measured.unwrap_or_else(|| {
+                Duration::from_nanos(ticks.saturating_mul(control_core::CONTROL_PERIOD_NS))
+            }),
+            measured: measured.is_some(),
         }
     }
 }

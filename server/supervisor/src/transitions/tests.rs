@@ -2,6 +2,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+use std::time::Duration;
+
 use control_core::controller::ControllerKind;
 use excavator_store::EventKind;
 
@@ -530,16 +532,16 @@ fn recorded(r: &Step) -> FinishedPass {
 
 #[test]
 fn the_estop_latency_is_the_steps_measured_on_the_clock_or_counted_in_ticks() {
-    let report = |requested_us| EStopReport {
+    let report = |requested_at| EStopReport {
         origin: EStopSource::Api,
         requested_tick: 100,
         latched_tick: 102,
-        requested_us,
-        latched_us: 1_015_000,
+        requested_at,
+        latched_at: Duration::from_micros(1_015_000),
     };
     let r = step(
         &dig_pass(&idle()),
-        Input::EStopLatched(report(Some(1_000_000))),
+        Input::EStopLatched(report(Some(Duration::from_secs(1)))),
     );
     assert_eq!(r.state.mode, Mode::Estopped);
     let latency = r.effects.iter().find_map(|e| match e {
@@ -553,11 +555,15 @@ fn the_estop_latency_is_the_steps_measured_on_the_clock_or_counted_in_ticks() {
     );
     assert_eq!(latency.ticks, 2);
     assert!(latency.measured);
-    assert!((latency.seconds - 0.015).abs() < 1e-12, "{latency:?}");
+    assert_eq!(latency.took, Duration::from_millis(15), "{latency:?}");
     // A request time after the latch (another run's clock) is not a measurement.
-    let fallback = report(Some(2_000_000)).latency();
+    let fallback = report(Some(Duration::from_secs(2))).latency();
     assert!(!fallback.measured);
-    assert!((fallback.seconds - 2.0 * control_core::CONTROL_PERIOD_S).abs() < 1e-12);
+    assert_eq!(
+        fallback.took,
+        Duration::from_millis(20),
+        "two 10 ms periods"
+    );
     // The latch ended the pass: its events belong to it.
     assert_eq!(r.ids, (None, None, Some(PassId(1))));
 }
@@ -573,8 +579,8 @@ fn a_shutdowns_own_stop_is_no_estop_and_ends_what_runs_for_the_shutdown() {
             origin: EStopSource::Api,
             requested_tick: 5,
             latched_tick: 6,
-            requested_us: None,
-            latched_us: 0,
+            requested_at: None,
+            latched_at: Duration::ZERO,
         }),
     );
     assert!(r.effects.is_empty(), "{:?}", r.effects);
@@ -908,8 +914,8 @@ fn arb_input() -> impl Strategy<Value = Input> {
             },
             requested_tick: 10,
             latched_tick: 11,
-            requested_us: api.then_some(100_000),
-            latched_us: 110_000,
+            requested_at: api.then_some(Duration::from_millis(100)),
+            latched_at: Duration::from_millis(110),
         })),
         any::<bool>().prop_map(|present| Input::Presence { present }),
         Just(Input::Command(Command::Resume)),
