@@ -99,3 +99,34 @@ fn docs_validation_md_is_what_validate_prints() {
          regenerate it with `{REGENERATE}`"
     );
 }
+
+/// The P controller's record on all 50 calibration seeds (Fig 6.4, the target the soil's
+/// friction angle was calibrated on; docs/simulation.md "Calibration targets"): the mean
+/// d_xy at pass 7 within 8–14 cm (the thesis's 11), and the mean curve never under the
+/// 10 cm rough cut in 7 passes. `validate`'s seven seeds are too few for it (their P ends
+/// at 8.5 cm); the 50 seeds' mean is 11.8 cm, and was 7.1 at the range's middle, 30°.
+#[test]
+fn the_p_controllers_record_on_the_calibration_seeds() {
+    use excavator_sim::experiments::parallel_map;
+    use excavator_sim::lockstep::Lockstep;
+    const PASSES: usize = 7;
+    let seeds: Vec<u64> = (1..=50).collect();
+    let curves = parallel_map(&seeds, |&seed| {
+        let mut sim = Lockstep::new(Setup::thesis(ControllerKind::P, seed)).unwrap();
+        (0..PASSES)
+            .map(|_| sim.run_pass().unwrap().metrics.dxy_rms_m)
+            .collect::<Vec<f64>>()
+    });
+    let mean: Vec<f64> = (0..PASSES)
+        .map(|p| curves.iter().map(|c| c[p]).sum::<f64>() / curves.len() as f64)
+        .collect();
+    assert!(
+        (0.08..=0.14).contains(&mean[PASSES - 1]),
+        "P's pass 7 {:.3} m is outside 8–14 cm (mean curve {mean:?})",
+        mean[PASSES - 1]
+    );
+    assert!(
+        mean.iter().all(|d| *d >= 0.10),
+        "P's mean curve reaches the 10 cm rough cut within 7 passes: {mean:?}"
+    );
+}
