@@ -994,9 +994,30 @@ async fn with_host(
     request.push_str(body);
     conn.write_all(request.as_bytes()).await.unwrap();
     let mut response = Vec::new();
-    // A WebSocket upgrade stays open: its head is enough.
-    let _ = tokio::time::timeout(Duration::from_secs(5), conn.read_to_end(&mut response)).await;
+    // Until the service closes the connection (`Connection: close`), or, for a WebSocket
+    // upgrade (which stays open), until its head is complete.
+    let read = async {
+        let mut chunk = [0u8; 4096];
+        loop {
+            let n = conn.read(&mut chunk).await.unwrap_or(0);
+            if n == 0 {
+                break;
+            }
+            response.extend_from_slice(&chunk[..n]);
+            let head_done = response.windows(4).any(|w| w == b"\r\n\r\n");
+            if head_done && response.starts_with(b"HTTP/1.1 101") {
+                break;
+            }
+        }
+    };
+    let answered = tokio::time::timeout(Duration::from_secs(10), read)
+        .await
+        .is_ok();
     let text = String::from_utf8_lossy(&response).into_owned();
+    assert!(
+        answered,
+        "{method} {path} Host {host}: no whole answer within 10 s: {text:?}"
+    );
     let status = text
         .split_whitespace()
         .nth(1)
