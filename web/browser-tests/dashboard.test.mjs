@@ -6,7 +6,7 @@ import assert from "node:assert/strict";
 import { spawn } from "node:child_process";
 import { createInterface } from "node:readline";
 import { after, before, describe, test } from "node:test";
-import { browser, cspViolations, Service, shot, waitBanner } from "./harness.mjs";
+import { browser, cspViolations, drawn, passDrawnS, Service, shot, until, waitBanner } from "./harness.mjs";
 
 const T = 120_000;
 let service;
@@ -83,7 +83,17 @@ describe("operator view", { concurrency: false }, () => {
     const idleBoxes = await boxes();
     await button(p, "Dig pass").click();
     await waitState(p, "digging");
-    await p.waitForTimeout(400);
+    // Compared once the pass's telemetry has arrived and been drawn (the moment a jump
+    // would have happened is past): ticks counted since digging began, the joint charts
+    // showing the pass, a frame drawn after them.
+    const ticks = await p.evaluate(() => window.excavator.figures.telemetry);
+    await until("the pass's telemetry drawn", async () => {
+      const now = await p.evaluate(() => window.excavator.figures.telemetry);
+      assert.ok(now >= ticks + 10, `${now - ticks} telemetry messages since digging began`);
+      const s = await passDrawnS(p);
+      assert.ok(s > 0.5, `the joint charts show ${s} s of the pass`);
+    });
+    await drawn(p);
     assert.deepEqual(await boxes(), idleBoxes, "the layout did not move when digging started");
     await shot(p, "operator-digging-1280x800");
     await p.getByLabel("d_xy RMS per pass").getByText(/Pass 1: \d+\.\d cm/).waitFor({ timeout: 60_000 });
@@ -160,10 +170,14 @@ describe("operator view", { concurrency: false }, () => {
     await button(p, "Auto trench").click();
     await p.getByRole("button", { name: "Start auto trench" }).click();
     await p.getByText(/^Cut 1 of 2/).waitFor({ timeout: 30_000 });
-    await p.waitForTimeout(1500);
+    // Shown with something to see: a later pass of the cut under way, so its first pass's
+    // bar is drawn (not an earlier test's pass 1).
+    await p.getByText(/^Cut \d of 2 · pass [2-6]\b/).waitFor({ timeout: 30_000 });
+    await p.getByLabel("d_xy RMS per pass").getByText(/Pass 1: \d+\.\d cm/).waitFor({ timeout: 30_000 });
+    await drawn(p);
     await shot(p, "operator-trench-1280x800");
     await p.setViewportSize({ width: 1024, height: 768 });
-    await p.waitForTimeout(500);
+    await drawn(p, "the operator's view at 1024×768");
     await shot(p, "operator-trench-1024x768");
     await p.setViewportSize({ width: 1280, height: 800 });
     await p.getByText(/^Cut 2 of 2/).waitFor({ timeout: 240_000 });
@@ -203,13 +217,15 @@ describe("operator view", { concurrency: false }, () => {
     // Nobody is watching: the cut stops in neutral and waits (asked of the API, so that
     // the next page does not arrive before presence is lost).
     const origin = new URL(service.url).origin;
-    const deadline = Date.now() + 30_000;
-    for (;;) {
-      const r = await fetch(`${origin}/api/v1/status`, { headers: { authorization: `Bearer ${service.operatorToken}` } });
-      if ((await r.json()).state === "paused") break;
-      assert.ok(Date.now() < deadline, "the auto cut did not pause without an operator");
-      await new Promise((ok) => setTimeout(ok, 100));
-    }
+    await until(
+      "the auto cut paused without an operator",
+      async () => {
+        const r = await fetch(`${origin}/api/v1/status`, { headers: { authorization: `Bearer ${service.operatorToken}` } });
+        const s = await r.json();
+        assert.equal(s.state, "paused", `the auto cut did not pause without an operator: ${JSON.stringify(s)}`);
+      },
+      { timeout: 30_000, every: 100 },
+    );
     p = await page();
     await p.goto(service.url);
     await waitState(p, "PAUSED", 30_000);
@@ -301,6 +317,7 @@ async function holdWriteLock(db) {
   return {
     async release() {
       proc.stdin.end();
+      // A deadline, not a wait: python3 is killed if it has not ended 10 s after.
       const t = setTimeout(() => proc.kill("SIGKILL"), 10_000);
       await exited;
       clearTimeout(t);
@@ -360,7 +377,7 @@ describe("alarm strip", () => {
       assert.ok(reset.y + reset.height <= 800, `Reset e-stop ends at ${reset.y + reset.height} px, under the 800 px screen`);
       await shot(p, "operator-alarm-1280x800");
       await p.setViewportSize({ width: 1024, height: 768 });
-      await p.waitForTimeout(300);
+      await drawn(p, "the operator's view at 1024×768");
       const small = await button(p, "Emergency stop").boundingBox();
       assert.ok(small.y >= 0 && small.y + small.height <= 768 && small.x + small.width <= 1024, "Emergency stop in view at 1024×768");
       await inView(768);
@@ -406,15 +423,15 @@ describe("site manager", { concurrency: false }, () => {
   let site;
   let p;
   const PAGE = 50;
-  const idle = async () => {
-    const deadline = Date.now() + 60_000;
-    for (;;) {
-      const s = await site.api("GET", "/status");
-      if (s.body?.state === "idle") return;
-      assert.ok(Date.now() < deadline, `not idle: ${JSON.stringify(s.body)}`);
-      await new Promise((ok) => setTimeout(ok, 20));
-    }
-  };
+  const idle = () =>
+    until(
+      "the site's machine idle",
+      async () => {
+        const s = await site.api("GET", "/status");
+        assert.equal(s.body?.state, "idle", `not idle: ${JSON.stringify(s.body)}`);
+      },
+      { every: 20 },
+    );
   const trench = async (abort) => {
     const r = await site.api("POST", "/commands/auto-trench", { length_m: 1.2, max_passes_per_cut: 1 });
     assert.equal(r.status, 202, JSON.stringify(r.body));
@@ -475,12 +492,14 @@ describe("site manager", { concurrency: false }, () => {
     await waitBanner(site, p, "digging", 30_000);
     // Pressed mid-pass (a trench is between passes for an instant), so the e-stop has a
     // pass it cut short.
-    for (const until = Date.now() + 30_000; ; ) {
-      const s = await site.api("GET", "/status");
-      if (s.body.active?.pass_id != null) break;
-      assert.ok(Date.now() < until, `no pass under way: ${JSON.stringify(s.body)}`);
-      await new Promise((ok) => setTimeout(ok, 20));
-    }
+    await until(
+      "a pass under way",
+      async () => {
+        const s = await site.api("GET", "/status");
+        assert.ok(s.body.active?.pass_id != null, `no pass under way: ${JSON.stringify(s.body)}`);
+      },
+      { timeout: 30_000, every: 20 },
+    );
     await button(p, "Emergency stop").click();
     await waitBanner(site, p, "E-STOPPED", 5000);
     await p.getByRole("link", { name: "Operator" }).click();
@@ -519,7 +538,7 @@ describe("site manager", { concurrency: false }, () => {
     await p.getByRole("status").getByText("All 2 events are shown.").waitFor();
     await shot(p, "events-estops-1280x800");
     await p.setViewportSize({ width: 1024, height: 768 });
-    await p.waitForTimeout(300);
+    await drawn(p, "the events at 1024×768");
     await shot(p, "events-estops-1024x768");
     lap("the e-stops");
     await p.setViewportSize({ width: 1280, height: 800 });

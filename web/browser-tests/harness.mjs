@@ -47,6 +47,7 @@ export class Service {
     });
     const lines = createInterface({ input: proc.stdout });
     await new Promise((ok, fail) => {
+      // A deadline, not a wait: the start fails if no URL is printed in 60 s.
       const timer = setTimeout(() => fail(new Error("serve did not print its URL in 60 s:\n" + this.log)), 60_000);
       proc.on("exit", (code) => fail(new Error(`serve exited (${code}):\n${this.log}`)));
       lines.on("line", (line) => {
@@ -120,6 +121,7 @@ export class Service {
     const p = this.proc;
     const done = new Promise((ok) => p.on("exit", ok));
     p.kill("SIGTERM");
+    // A deadline, not a wait: the exit is awaited; a service still up 15 s after is killed.
     await Promise.race([done, new Promise((ok) => setTimeout(ok, 15_000))]);
     if (p.exitCode === null) p.kill("SIGKILL");
   }
@@ -199,4 +201,62 @@ export async function axeClean(p, what) {
       .map((v) => `${v.impact} ${v.id}: ${v.help} — ${v.nodes.slice(0, 3).map((n) => n.target.join(" ")).join(" | ")}`);
   });
   assert.deepEqual(found, [], `${what}: axe found serious or critical violations`);
+}
+
+/** Runs `probe` until it returns without throwing, and returns what it returned: a wait on
+ * a state the page or the service can only be asked about. After `timeout` ms it fails
+ * naming `what` never happened, with the last refusal (an assertion's message saying what
+ * was seen instead). The pause between tries (`every`) is a poll interval inside that
+ * deadline, not a wait for anything. */
+export async function until(what, probe, { timeout = 60_000, every = 50 } = {}) {
+  const deadline = Date.now() + timeout;
+  for (;;) {
+    try {
+      return await probe();
+    } catch (e) {
+      if (Date.now() >= deadline) throw new Error(`${what} did not happen in ${timeout} ms: ${e.message}`, { cause: e });
+    }
+    await new Promise((ok) => setTimeout(ok, every));
+  }
+}
+
+/** Waits until the page has drawn what it has: two animation frames, so that a whole
+ * rendering step (layout, the resize observers the charts and the side view follow their
+ * boxes with, paint) ran after whatever came before (a resize, a message drawn). */
+export async function drawn(p, what = "the page") {
+  const ok = await p.evaluate(
+    () =>
+      new Promise((done) => {
+        // A deadline, not a wait: a page that draws no frame in 10 s has stopped drawing.
+        const t = setTimeout(() => done(false), 10_000);
+        requestAnimationFrame(() =>
+          requestAnimationFrame(() => {
+            clearTimeout(t);
+            done(true);
+          }),
+        );
+      }),
+  );
+  assert.ok(ok, `${what}: no animation frame was drawn in 10 s`);
+}
+
+/** Waits until a view has loaded all it asked for (no "Loading…" left in it) and drawn it:
+ * what a screenshot or an accessibility scan of the finished view needs. */
+export async function settled(p, what, timeout = 30_000) {
+  try {
+    await p.waitForFunction(() => !/Loading[^\n]*…/.test(document.querySelector("main")?.innerText ?? ""), null, { timeout });
+  } catch (e) {
+    const left = await p.locator("main").innerText().catch(() => "");
+    throw new Error(`${what}: still loading after ${timeout} ms (${JSON.stringify(left.match(/[^\n]*Loading[^\n]*/g))}): ${e.message}`, { cause: e });
+  }
+  await drawn(p, what);
+}
+
+/** The joint charts' figures (charts.ts `expose`): the pass's own time drawn so far, s
+ * (NaN before any sample of a pass). */
+export async function passDrawnS(p) {
+  return p.evaluate(() => {
+    const d = document.querySelector(".joints .joint .uplot")?.dataset;
+    return d && Number(d.firstX) < 0.5 ? Number(d.lastX) : NaN;
+  });
 }

@@ -42,6 +42,7 @@ test(`keeps up with ${SECONDS} s of 25 Hz telemetry`, { timeout: (SECONDS + 120)
     };
     requestAnimationFrame(tick);
     let last = performance.now();
+    // The measured timer: how late a 100 ms timer fires is one of the figures.
     setInterval(() => {
       const now = performance.now();
       w.__lateMaxMs = Math.max(w.__lateMaxMs, now - last - 100);
@@ -61,7 +62,10 @@ test(`keeps up with ${SECONDS} s of 25 Hz telemetry`, { timeout: (SECONDS + 120)
     }));
     return { ...f, heap, nodes };
   };
-  await p.waitForTimeout(15_000); // warm-up: the 12 s chart windows filled, code compiled
+  // A measurement window, not a wait for anything: the figures are per stretch of wall-clock
+  // time. The first 15 s of digging are left out (charts filling, code compiled, first
+  // allocations), then one sample every 10 s for PERF_SECONDS.
+  await p.waitForTimeout(15_000);
   const first = await sample();
   const rows = [first];
   const heaps = [];

@@ -105,6 +105,7 @@ class SiteServer {
     s.proc.stderr.on("data", (d) => (s.log = (s.log + d).slice(-20000)));
     const lines = createInterface({ input: s.proc.stdout });
     s.base = await new Promise((ok, fail) => {
+      // A deadline, not a wait: the start fails if no URL is printed in 60 s.
       const timer = setTimeout(() => fail(new Error("excavator site did not print its URL in 60 s:\n" + s.log)), 60_000);
       s.proc.on("exit", (code) => fail(new Error(`excavator site exited (${code}):\n${s.log}`)));
       lines.on("line", (line) => {
@@ -133,6 +134,7 @@ class SiteServer {
     if (this.proc.exitCode !== null) return;
     const done = new Promise((ok) => this.proc.on("exit", ok));
     this.proc.kill("SIGINT");
+    // A deadline, not a wait: the exit is awaited; a server still up 15 s after is killed.
     await Promise.race([done, new Promise((ok) => setTimeout(ok, 15_000))]);
     if (this.proc.exitCode === null) this.proc.kill("SIGKILL");
   }
@@ -167,6 +169,7 @@ async function until(what, check, explain, timeout = 120_000) {
     const r = await check();
     if (r) return r;
     if (Date.now() > deadline) throw new Error(`${what} not within ${timeout / 1000} s\n${await explain()}`);
+    // A poll interval inside the deadline above, not a wait for anything.
     await new Promise((ok) => setTimeout(ok, 100));
   }
 }

@@ -10,7 +10,7 @@
 import assert from "node:assert/strict";
 import { readFileSync } from "node:fs";
 import { after, before, describe, test } from "node:test";
-import { axeClean, browser, cspViolations, noSidewaysScroll, Service, shot, waitBanner } from "./harness.mjs";
+import { axeClean, browser, cspViolations, noSidewaysScroll, passDrawnS, Service, settled, shot, until, waitBanner } from "./harness.mjs";
 
 const T = 180_000;
 const SIZES = [
@@ -27,24 +27,26 @@ let manager;
 let missed;
 let interrupted;
 
-const idle = async (states = ["idle"]) => {
-  const deadline = Date.now() + 120_000;
-  for (;;) {
-    const s = await service.api("GET", "/status");
-    if (states.includes(s.body?.state)) return s.body;
-    assert.ok(Date.now() < deadline, `not ${states.join("/")}: ${JSON.stringify(s.body)}`);
-    await new Promise((ok) => setTimeout(ok, 50));
-  }
-};
-const passUnderWay = async () => {
-  const deadline = Date.now() + 60_000;
-  for (;;) {
-    const s = await service.api("GET", "/status");
-    if (s.body?.state === "digging" && s.body.active?.pass_id != null) return s.body;
-    assert.ok(Date.now() < deadline, `no pass under way: ${JSON.stringify(s.body)}`);
-    await new Promise((ok) => setTimeout(ok, 20));
-  }
-};
+const idle = (states = ["idle"]) =>
+  until(
+    `the service ${states.join("/")}`,
+    async () => {
+      const s = await service.api("GET", "/status");
+      assert.ok(states.includes(s.body?.state), `not ${states.join("/")}: ${JSON.stringify(s.body)}`);
+      return s.body;
+    },
+    { timeout: 120_000 },
+  );
+const passUnderWay = () =>
+  until(
+    "a pass under way",
+    async () => {
+      const s = await service.api("GET", "/status");
+      assert.ok(s.body?.state === "digging" && s.body.active?.pass_id != null, `no pass under way: ${JSON.stringify(s.body)}`);
+      return s.body;
+    },
+    { every: 20 },
+  );
 
 before(async () => {
   service = await Service.start(["--sim-speed", "5", "--no-presence"]);
@@ -61,12 +63,14 @@ before(async () => {
   const b = await service.api("POST", "/commands/auto-trench", { length_m: 2.1, tram_m: 0.9, max_passes_per_cut: 1, rms_target_m: 0.001 });
   assert.equal(b.status, 202, JSON.stringify(b.body));
   interrupted = b.body.trench_id;
-  for (const deadline = Date.now() + 120_000; ; ) {
-    const s = await passUnderWay();
-    if (s.active.cut_index === 2) break;
-    assert.ok(Date.now() < deadline, "the second cut never started");
-    await new Promise((ok) => setTimeout(ok, 50));
-  }
+  await until(
+    "the second cut's pass",
+    async () => {
+      const s = await passUnderWay();
+      assert.equal(s.active.cut_index, 2, `the second cut never started: ${JSON.stringify(s)}`);
+    },
+    { timeout: 120_000 },
+  );
   assert.ok([200, 202].includes((await service.api("POST", "/estop", { reason: "views test: interrupt the trench" })).status));
   await idle(["estopped"]);
 });
@@ -136,7 +140,7 @@ describe("every view at three sizes", { concurrency: false }, () => {
         if (path === "/") await p.getByRole("link", { name: "Operator" }).click();
         else await p.evaluate((to) => window.excavator.navigate(to), path);
         await ready(p);
-        await p.waitForTimeout(300);
+        await settled(p, `${name} at ${tag(size)}`);
         await p.evaluate(() => window.scrollTo(0, 0));
         await shot(p, `view-${name}-${tag(size)}`);
         await noSidewaysScroll(p, `${name} at ${tag(size)}`);
@@ -186,8 +190,9 @@ describe("every view at three sizes", { concurrency: false }, () => {
         await p.evaluate(() => window.scrollTo(0, document.body.scrollHeight));
         await button(p, field === "Length (m)" || field === "Tram (m)" ? "Auto trench" : "Auto cut").click({ force: true });
         await message.getByText(expected).waitFor({ timeout: 5000 });
-        await p.waitForTimeout(200);
-        await inView(p, message, `the refusal of ${field} = "${value}" at ${tag(size)}`);
+        await until(`the refusal of ${field} = "${value}" in view at ${tag(size)}`, () => inView(p, message, `the refusal of ${field} = "${value}" at ${tag(size)}`), {
+          timeout: 5000,
+        });
         if (field === "RMS target (cm)") await shot(p, `operator-refusal-${tag(size)}`);
         await p.getByLabel(field).fill(good);
       }
@@ -228,7 +233,12 @@ describe("honest outcomes", { concurrency: false }, () => {
     await ensureIdle(p);
     await button(p, "Dig pass").click();
     await passUnderWay();
-    await p.waitForTimeout(800);
+    // Pressed once the page has drawn 3 s of the pass (dug into the soil: an aborted pass
+    // with an RMS of what it dug), so the page knows the pass it cuts short.
+    await until("3 s of the pass drawn on the page", async () => {
+      const s = await passDrawnS(p);
+      assert.ok(s > 3, `the joint charts show ${s} s of the pass`);
+    });
     await button(p, "Emergency stop").click();
     await waitBanner(service, p, "E-STOPPED");
     const bars = p.getByLabel("d_xy RMS per pass");
@@ -352,12 +362,14 @@ describe("the site manager's tools", { concurrency: false }, () => {
     await p.getByRole("button", { name: /^Revoke\s+night shift <b>viewer<\/b>\s*…$/ }).click();
     await p.getByRole("button", { name: /^Revoke\s+night shift <b>viewer<\/b>\s+now$/ }).click();
     await p.locator("tr.revoked").filter({ hasText: "night shift" }).waitFor();
-    for (const until = Date.now() + 10_000; ; ) {
-      const again = await fetch(`${service.base}/api/v1/whoami`, { headers: { Authorization: `Bearer ${secret}` } });
-      if (again.status === 401) break;
-      assert.ok(Date.now() < until, "the revoked token still works");
-      await new Promise((ok) => setTimeout(ok, 100));
-    }
+    await until(
+      "the revoked token refused",
+      async () => {
+        const again = await fetch(`${service.base}/api/v1/whoami`, { headers: { Authorization: `Bearer ${secret}` } });
+        assert.equal(again.status, 401, "the revoked token still works");
+      },
+      { timeout: 10_000, every: 100 },
+    );
     await shot(p, "tokens-1280x800");
     await p.getByRole("link", { name: "Audit log" }).click();
     await p.locator("main tbody tr").filter({ hasText: "DELETE /api/v1/tokens/" }).first().waitFor();
@@ -468,7 +480,8 @@ describe("the plots: the pass's own time, a window that holds a pass, tip traces
         const machine = await p.evaluate(() => window.excavator.figures.machine_time_s);
         assert.ok(machine > during.lastX + 10, `pass ${n}: the axis is not the machine's time (${machine} s): ${JSON.stringify(during)}`);
         if (before) assert.ok(during.lastX < before.lastX, `pass ${n} starts a new window: ${JSON.stringify({ before, during })}`);
-        // Watched to its end: the most of the pass the window showed from its start.
+        // Watched to its end: the most of the pass the window showed from its start
+        // (sampled every 100 ms, the chart's own redraw rate: an observation, not a wait).
         let kept = 0;
         let last = during;
         const watch = setInterval(() => {
@@ -482,10 +495,11 @@ describe("the plots: the pass's own time, a window that holds a pass, tip traces
         try {
           await idle();
           const pass = (await service.api("GET", `/passes/${s.active.pass_id}`)).body;
-          for (const until = Date.now() + 20_000; kept < pass.duration_s - 0.5; ) {
-            assert.ok(Date.now() < until, `pass ${n} of ${pass.duration_s} s kept whole from its start: at most ${kept} s of it shown: ${JSON.stringify(last)}`);
-            await new Promise((ok) => setTimeout(ok, 100));
-          }
+          await until(
+            `pass ${n} kept whole`,
+            () => assert.ok(kept >= pass.duration_s - 0.5, `pass ${n} of ${pass.duration_s} s kept whole from its start: at most ${kept} s of it shown: ${JSON.stringify(last)}`),
+            { timeout: 20_000, every: 100 },
+          );
         } finally {
           clearInterval(watch);
         }
@@ -502,11 +516,15 @@ describe("the plots: the pass's own time, a window that holds a pass, tip traces
       await p.waitForFunction(() => document.querySelector(".traces .uplot")?.dataset.xMin !== undefined, null, { timeout: 30_000 });
       // A metre across is a metre down (within 1 %), once the plot has settled in its box.
       const ratio = (f) => (f.xMax - f.xMin) / f.plotWidthPx / ((f.yMax - f.yMin) / f.plotHeightPx);
-      let t = await figures(traces);
-      for (const until = Date.now() + 5000; Math.abs(ratio(t) - 1) >= 0.01; t = await figures(traces)) {
-        assert.ok(Date.now() < until, `1:1: ${ratio(t)} m/px across per m/px up: ${JSON.stringify(t)}`);
-        await new Promise((ok) => setTimeout(ok, 100));
-      }
+      const t = await until(
+        "the tip traces at 1:1",
+        async () => {
+          const f = await figures(traces);
+          assert.ok(Math.abs(ratio(f) - 1) < 0.01, `1:1: ${ratio(f)} m/px across per m/px up: ${JSON.stringify(f)}`);
+          return f;
+        },
+        { timeout: 5000, every: 100 },
+      );
       const series = t.series.split("|");
       assert.equal(series.at(-1), "desired profile", `the desired profile is drawn last, on top: ${t.series}`);
       assert.ok(series.includes("pass 1"), t.series);
