@@ -30,8 +30,8 @@
 //! [`rig`] wires it to the realtime loop ([`VirtualRig`]); [`bench`](mod@bench) measures
 //! the loop's lateness on it.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
 
 pub use faults::{FaultyBus, FrameFaultSettings, FrameFaults, InjectedCounts};
 
@@ -44,8 +44,10 @@ use excavator_rt::can::{
     PlcFaults, PlcFeedback, PlcStatus, Receiver, ReceiverStats, RxStats, SafetyLines, TxCounters,
     ValveCommands,
 };
-use excavator_rt::clock::{Clock, NS_PER_US, deadline_after_wake, next_deadline_after};
-use excavator_rt::sched::{self, RtPolicy, RtStatus};
+use excavator_rt::clock::{
+    self, Clock, NS_PER_US, Periodic, deadline_after_wake, next_deadline_after,
+};
+use excavator_rt::sched::{RtPolicy, RtStatus};
 use excavator_rt::{PERIOD_NS, PLC_PHASE_NS};
 
 pub mod bench;
@@ -385,7 +387,7 @@ pub struct PlcCycle {
 }
 
 /// What a PLC thread reports when it returns.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct PlcSummary {
     /// Cycles run.
     pub cycles: u64,
@@ -661,39 +663,72 @@ impl<B: CanBus> VirtualPlc<B> {
 
     /// The PLC thread's body: feedback of the initial state at once, then a cycle
     /// every period at absolute deadlines until [`PlcControl::shutdown`].
-    pub fn run<C: Clock>(mut self, mut clock: C, policy: RtPolicy) -> PlcSummary {
-        let rt = if clock.is_simulated() {
-            RtStatus::default()
-        } else {
-            sched::apply(&policy, "virtual-plc")
-        };
-        let period = self.config.period_ns.max(1);
-        let now = clock.now_ns();
-        self.publish(now / NS_PER_US);
+    pub fn run<C: Clock>(self, clock: C, policy: RtPolicy) -> PlcSummary
+    where
+        B: Send + 'static,
+    {
+        let summary = Arc::new(OnceLock::new());
+        let task = self.into_task(clock.now_ns(), Arc::clone(&summary));
+        clock::drive(Box::new(task), clock, &policy, "virtual-plc");
+        summary.get().copied().unwrap_or_default()
+    }
+
+    /// The PLC as a periodic task from `now_ns`: sends the feedback of the initial state
+    /// at once, then cycles at its deadlines (its thread's body without the thread, for
+    /// [`Clock::attach`] or [`clock::drive`]); its summary goes to `summary` at the end.
+    pub fn into_task(mut self, now_ns: u64, summary: Arc<OnceLock<PlcSummary>>) -> PlcTask<B> {
+        let period_ns = self.config.period_ns.max(1);
+        self.publish(now_ns / NS_PER_US);
         self.probe
             .update(&self.machine.truth(), self.status.valves_enabled);
         self.probe.update_terrain(&self.machine);
-        let mut deadline = next_deadline_after(now, period, self.config.phase_ns);
-        loop {
-            let woke = clock.sleep_until(deadline);
-            if self.control.shutdown.load(Ordering::Acquire) {
-                break;
-            }
-            self.cycle(woke / NS_PER_US);
-            if self.cycles.is_multiple_of(TERRAIN_EVERY_CYCLES) {
-                self.probe.update_terrain(&self.machine);
-            }
-            // A cycle woken more than a period late skips the periods it missed.
-            deadline = deadline_after_wake(deadline, woke, period);
+        PlcTask {
+            deadline_ns: next_deadline_after(now_ns, period_ns, self.config.phase_ns),
+            period_ns,
+            plc: self,
+            summary,
         }
-        drop(clock);
-        let stats = self.receiver.stats();
-        PlcSummary {
-            cycles: self.cycles,
+    }
+}
+
+/// The virtual PLC as a [`Periodic`] task: a cycle at each deadline of its period, on
+/// its own thread ([`VirtualPlc::run`]) or inline on a simulated clock.
+#[derive(Debug)]
+pub struct PlcTask<B: CanBus> {
+    plc: VirtualPlc<B>,
+    deadline_ns: u64,
+    period_ns: u64,
+    summary: Arc<OnceLock<PlcSummary>>,
+}
+
+impl<B: CanBus + Send + 'static> Periodic for PlcTask<B> {
+    fn next_deadline_ns(&self) -> u64 {
+        self.deadline_ns
+    }
+
+    fn wake(&mut self, woke_ns: u64) -> bool {
+        let plc = &mut self.plc;
+        if plc.control.shutdown.load(Ordering::Acquire) {
+            return false;
+        }
+        plc.cycle(woke_ns / NS_PER_US);
+        if plc.cycles.is_multiple_of(TERRAIN_EVERY_CYCLES) {
+            plc.probe.update_terrain(&plc.machine);
+        }
+        // A cycle woken more than a period late skips the periods it missed.
+        self.deadline_ns = deadline_after_wake(self.deadline_ns, woke_ns, self.period_ns);
+        true
+    }
+
+    fn finish(self: Box<Self>, rt: RtStatus) {
+        let plc = &self.plc;
+        let stats = plc.receiver.stats();
+        let _ = self.summary.set(PlcSummary {
+            cycles: plc.cycles,
             commands_accepted: stats.total().accepted,
             commands_rejected: rejected(&stats),
-            timeout_cycles: self.timeout_cycles,
+            timeout_cycles: plc.timeout_cycles,
             rt,
-        }
+        });
     }
 }

@@ -126,18 +126,11 @@ impl<C: Clock + 'static> VirtualRig<C> {
         // The terrain is known before anyone asks for it.
         probe.update_terrain(plc.machine());
         let summary = Arc::new(OnceLock::new());
-        let policy = machine.plc_policy;
-        let out = Arc::clone(&summary);
         let stop = Arc::clone(&control);
         let peer = Peer {
-            name: "virtual PLC",
-            spawn: Box::new(move |plc_clock: C| {
-                std::thread::Builder::new()
-                    .name("virtual-plc".into())
-                    .spawn(move || {
-                        let _ = out.set(plc.run(plc_clock, policy));
-                    })
-            }),
+            name: "virtual-plc",
+            task: Box::new(plc.into_task(clock.now_ns(), Arc::clone(&summary))),
+            policy: machine.plc_policy,
             stop: Arc::new(move || stop.shutdown()),
             truth: Some(Arc::clone(&probe) as Arc<dyn GroundTruth>),
         };

@@ -14,6 +14,14 @@
 //!   `t / X` of real time has passed since the clock was made (X× real time, best
 //!   effort); `X = 0` runs as fast as the CPU allows (lockstep).
 //!
+//! A [`SimClock`] also takes *inline* participants ([`Clock::attach`]): a [`Periodic`]
+//! task with no thread of its own, run by whichever participant's sleep reaches its
+//! deadline, at that simulated time, while every other participant sleeps — exactly when
+//! its own thread would have run it. The virtual PLC and the control loop run so on a
+//! simulated clock: the order of events is the same as with a thread each, so the results
+//! are bit for bit the same, without a thread hand-off (a futex wake and a context switch,
+//! tens of µs on a VM) at each of their wake-ups.
+//!
 //! Architecture invariant: a [`SimClock`] participant must only ever block in
 //! `sleep_until`; a thread that blocks on anything else (a join, a channel) while it
 //! holds a participant stops simulated time for everyone. Drop the handle first.
@@ -28,6 +36,7 @@ use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_nanosleep};
 use thiserror::Error;
 
+use crate::sched::{self, RtPolicy, RtStatus};
 use crate::sync::{Arc, Condvar, Mutex, MutexGuard};
 
 /// Nanoseconds per second.
@@ -53,6 +62,46 @@ pub trait Clock: Send + fmt::Debug {
     /// Unix time of the clock's zero, µs (for log timestamps): the wall clock when a
     /// [`RealClock`] was made, 0 for simulated time (so that logs are reproducible).
     fn unix_epoch_us(&self) -> u64;
+    /// Runs `task` as an inline participant of this clock (the module doc), or gives it
+    /// back when the clock cannot: then it needs a thread of its own ([`drive`]). Only a
+    /// simulated clock can; the real one gives every task back.
+    fn attach(&self, task: Box<dyn Periodic>) -> Result<(), Box<dyn Periodic>> {
+        Err(task)
+    }
+}
+
+/// Work that wakes at deadlines of a clock and does a bounded piece of work each time: the
+/// body of a periodic thread (the control loop, the virtual PLC) without the thread, so that
+/// a simulated clock can run it inline ([`Clock::attach`]) and [`drive`] on a thread.
+pub trait Periodic: Send {
+    /// The deadline it sleeps to next, ns on the clock.
+    fn next_deadline_ns(&self) -> u64;
+    /// Woken at `woke_ns` (never before its deadline): does its work; `false` when it has
+    /// seen its stop request and is done (it is not woken again).
+    fn wake(&mut self, woke_ns: u64) -> bool;
+    /// Done (stopped, or the clock it was attached to ended): hands over what it reports.
+    /// `rt` is the realtime scheduling its thread got ([`drive`]), the default inline.
+    fn finish(self: Box<Self>, rt: RtStatus);
+}
+
+/// Runs `task` on the calling thread with its own participant `clock` until it is done,
+/// asking for realtime scheduling `policy` (as thread `name`) first when the clock is
+/// real.
+pub fn drive<C: Clock>(mut task: Box<dyn Periodic>, mut clock: C, policy: &RtPolicy, name: &str) {
+    let rt = if clock.is_simulated() {
+        RtStatus::default()
+    } else {
+        sched::apply(policy, name)
+    };
+    loop {
+        let woke = clock.sleep_until(task.next_deadline_ns());
+        if !task.wake(woke) {
+            break;
+        }
+    }
+    // Leave the clock before reporting: the others go on without this participant.
+    drop(clock);
+    task.finish(rt);
 }
 
 /// The first time `phase_ns + k · period_ns` (k ≥ 0) strictly after `now_ns`.
@@ -169,10 +218,22 @@ impl Clock for RealClock {
 /// time wakes only those whose deadline it reached (one `notify_all` on a shared
 /// condition woke every sleeper at every advance, and most went back to sleep: with
 /// the loop, the PLC and the supervisor, two futex wake-ups in three were wasted).
-#[derive(Debug)]
+///
+/// An inline participant's slot holds its task instead (taken out while it runs); it has
+/// no thread, so it is never counted among the participants that must be asleep.
 struct Slot {
     deadline_ns: Option<u64>,
     wake: Arc<Condvar>,
+    task: Option<Box<dyn Periodic>>,
+}
+
+impl fmt::Debug for Slot {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Slot")
+            .field("deadline_ns", &self.deadline_ns)
+            .field("inline", &self.task.is_some())
+            .finish()
+    }
 }
 
 #[derive(Debug)]
@@ -190,8 +251,30 @@ impl SimState {
         self.slots.push(Slot {
             deadline_ns: None,
             wake: Arc::clone(&wake),
+            task: None,
         });
         (self.slots.len() - 1, wake)
+    }
+
+    /// An inline participant due now (its deadline reached), by slot.
+    fn due_task(&self) -> Option<usize> {
+        self.slots
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.task.is_some() && s.deadline_ns.is_some_and(|d| d <= self.now_ns))
+            .min_by_key(|(_, s)| s.deadline_ns)
+            .map(|(i, _)| i)
+    }
+
+    /// Every inline participant's task, taken out of the clock (it ends).
+    fn take_tasks(&mut self) -> Vec<Box<dyn Periodic>> {
+        self.slots
+            .iter_mut()
+            .filter_map(|s| {
+                s.deadline_ns = None;
+                s.task.take()
+            })
+            .collect()
     }
 
     /// The earliest deadline of a sleeping participant, and its slot.
@@ -288,7 +371,8 @@ impl Clock for SimClock {
     /// The last participant to fall asleep advances time to the earliest deadline and
     /// wakes exactly the participants due then; the others sleep on. One that finds
     /// someone due but not yet running waits: that one advances time when it sleeps
-    /// again.
+    /// again. An inline participant due runs on the thread that finds everyone else
+    /// asleep, with the lock released (it counts as that thread being awake).
     fn sleep_until(&mut self, deadline_ns: u64) -> u64 {
         let shared = Arc::clone(&self.shared);
         let wake = Arc::clone(&self.wake);
@@ -299,6 +383,12 @@ impl Clock for SimClock {
         st.slots[self.slot].deadline_ns = Some(deadline_ns);
         st.asleep += 1;
         while st.now_ns < deadline_ns {
+            if st.asleep >= st.participants
+                && let Some(due) = st.due_task()
+            {
+                st = run_inline(&shared, st, due);
+                continue;
+            }
             let next = match st.earliest() {
                 Some((next, _)) if st.asleep >= st.participants && next > st.now_ns => next,
                 // Someone is awake, or due and not yet running.
@@ -319,7 +409,10 @@ impl Clock for SimClock {
             }
             st.now_ns = next;
             for (i, slot) in st.slots.iter().enumerate() {
-                if i != self.slot && slot.deadline_ns.is_some_and(|d| d <= next) {
+                if i != self.slot
+                    && slot.task.is_none()
+                    && slot.deadline_ns.is_some_and(|d| d <= next)
+                {
                     slot.wake.notify_one();
                 }
             }
@@ -348,6 +441,45 @@ impl Clock for SimClock {
     fn unix_epoch_us(&self) -> u64 {
         0
     }
+
+    /// The task's first deadline is its own; the clock's time does not move for it.
+    fn attach(&self, task: Box<dyn Periodic>) -> Result<(), Box<dyn Periodic>> {
+        let mut st = self.shared.lock();
+        let (slot, _) = st.new_slot();
+        st.slots[slot].deadline_ns = Some(task.next_deadline_ns());
+        st.slots[slot].task = Some(task);
+        Ok(())
+    }
+}
+
+/// Runs the inline participant in slot `due` (due now) with the lock released, then puts
+/// it back with its next deadline, or ends it.
+fn run_inline<'a>(
+    shared: &'a SimShared,
+    mut st: MutexGuard<'a, SimState>,
+    due: usize,
+) -> MutexGuard<'a, SimState> {
+    let Some(mut task) = st.slots[due].task.take() else {
+        return st;
+    };
+    st.slots[due].deadline_ns = None;
+    let now_ns = st.now_ns;
+    // This thread is awake while the task runs: nobody else advances time meanwhile.
+    st.asleep -= 1;
+    drop(st);
+    let more = task.wake(now_ns);
+    let next_ns = task.next_deadline_ns();
+    let mut st = shared.lock();
+    st.asleep += 1;
+    if more {
+        st.slots[due].deadline_ns = Some(next_ns);
+        st.slots[due].task = Some(task);
+        st
+    } else {
+        drop(st);
+        task.finish(RtStatus::default());
+        shared.lock()
+    }
 }
 
 impl Drop for SimClock {
@@ -355,9 +487,25 @@ impl Drop for SimClock {
         let mut st = self.shared.lock();
         st.participants = st.participants.saturating_sub(1);
         st.slots[self.slot].deadline_ns = None;
-        // The others may all be asleep now: the earliest of them advances time.
+        if st.participants == 0 {
+            // No thread is left to run the inline participants: they end here.
+            let tasks = st.take_tasks();
+            drop(st);
+            for task in tasks {
+                task.finish(RtStatus::default());
+            }
+            return;
+        }
+        // The others may all be asleep now: one of them advances time (an inline
+        // participant has no thread to wake; the earliest sleeping thread runs it).
         if st.asleep >= st.participants
-            && let Some((_, first)) = st.earliest()
+            && let Some(first) = st
+                .slots
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| s.task.is_none() && s.deadline_ns.is_some())
+                .min_by_key(|(_, s)| s.deadline_ns)
+                .map(|(i, _)| i)
         {
             st.slots[first].wake.notify_one();
         }
@@ -452,6 +600,132 @@ mod tests {
             .collect();
         expected.sort_unstable();
         assert_eq!(*log, expected);
+    }
+
+    /// A task that logs its wake-ups at `phase + 10k` and stops after `ticks`.
+    struct Logger {
+        name: &'static str,
+        phase: u64,
+        k: u64,
+        ticks: u64,
+        log: Arc<Mutex<Vec<(u64, &'static str)>>>,
+        finished: Arc<Mutex<Option<u64>>>,
+    }
+
+    impl Periodic for Logger {
+        fn next_deadline_ns(&self) -> u64 {
+            self.phase + 10 * self.k
+        }
+        fn wake(&mut self, woke_ns: u64) -> bool {
+            if self.k >= self.ticks {
+                return false;
+            }
+            self.log.lock().unwrap().push((woke_ns, self.name));
+            self.k += 1;
+            true
+        }
+        fn finish(self: Box<Self>, _rt: RtStatus) {
+            *self.finished.lock().unwrap() = Some(self.k);
+        }
+    }
+
+    /// An inline participant runs exactly where a thread of its own would: interleaved
+    /// by deadline with the threads', at its own simulated times, and it ends (with its
+    /// report) when the clock's last participant leaves.
+    #[test]
+    fn an_inline_participant_interleaves_like_a_thread() {
+        let main = SimClock::new(0.0).unwrap();
+        let other = main.participant();
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let finished = Arc::new(Mutex::new(None));
+        let plc = Logger {
+            name: "plc",
+            phase: 5,
+            k: 0,
+            ticks: u64::MAX,
+            log: Arc::clone(&log),
+            finished: Arc::clone(&finished),
+        };
+        assert!(main.attach(Box::new(plc)).is_ok());
+        let run = |mut clock: SimClock, phase: u64, ticks: u64, name: &'static str| {
+            let log = Arc::clone(&log);
+            std::thread::spawn(move || {
+                for k in 0..ticks {
+                    let t = clock.sleep_until(phase + 10 * k);
+                    log.lock().unwrap().push((t, name));
+                }
+            })
+        };
+        let loop_thread = run(other, 2, 300, "loop");
+        let supervisor = run(main, 8, 200, "supervisor");
+        supervisor.join().unwrap();
+        loop_thread.join().unwrap();
+        let log = log.lock().unwrap();
+        // The task ran while either thread was still there, and ended with the last.
+        let plc_ticks = log.iter().filter(|(_, n)| *n == "plc").count() as u64;
+        assert_eq!(*finished.lock().unwrap(), Some(plc_ticks));
+        assert!(plc_ticks >= 200, "the PLC ran {plc_ticks} times");
+        let mut expected: Vec<(u64, &str)> = (0..300)
+            .map(|k| (2 + 10 * k, "loop"))
+            .chain((0..200).map(|k| (8 + 10 * k, "supervisor")))
+            .chain((0..plc_ticks).map(|k| (5 + 10 * k, "plc")))
+            .collect();
+        expected.sort_unstable();
+        assert_eq!(*log, expected);
+    }
+
+    /// A lone participant with two inline tasks runs them in deadline order while it
+    /// sleeps; a task that says it is done is reported at once and never woken again.
+    #[test]
+    fn inline_tasks_run_in_the_sleeping_thread_and_end_when_done() {
+        let mut c = SimClock::new(0.0).unwrap();
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let (a_done, b_done) = (Arc::new(Mutex::new(None)), Arc::new(Mutex::new(None)));
+        for (name, phase, ticks, done) in [("a", 3, 2, &a_done), ("b", 6, 100, &b_done)] {
+            let task = Logger {
+                name,
+                phase,
+                k: 0,
+                ticks,
+                log: Arc::clone(&log),
+                finished: Arc::clone(done),
+            };
+            assert!(c.attach(Box::new(task)).is_ok());
+        }
+        assert_eq!(c.sleep_until(40), 40);
+        assert_eq!(
+            *log.lock().unwrap(),
+            [
+                (3, "a"),
+                (6, "b"),
+                (13, "a"),
+                (16, "b"),
+                (26, "b"),
+                (36, "b")
+            ]
+        );
+        assert_eq!(
+            *a_done.lock().unwrap(),
+            Some(2),
+            "a ended at its third wake-up"
+        );
+        assert_eq!(*b_done.lock().unwrap(), None);
+        drop(c);
+        assert_eq!(*b_done.lock().unwrap(), Some(4), "b ended with the clock");
+    }
+
+    #[test]
+    fn a_real_clock_gives_tasks_back() {
+        let c = RealClock::new().unwrap();
+        let task = Logger {
+            name: "x",
+            phase: 0,
+            k: 0,
+            ticks: 1,
+            log: Arc::new(Mutex::new(Vec::new())),
+            finished: Arc::new(Mutex::new(None)),
+        };
+        assert!(c.attach(Box::new(task)).is_err());
     }
 
     #[test]

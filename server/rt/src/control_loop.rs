@@ -25,8 +25,8 @@
 //! latches: the plan is unloaded, queued plans are discarded, and a reset never resumes
 //! them.
 
-use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::sync::{Arc, OnceLock};
 
 use arrayvec::ArrayVec;
 use control_core::controller::{
@@ -41,7 +41,7 @@ use thiserror::Error;
 
 use super::plan::{LoopPlan, PlanKind};
 use super::record::FrameTap;
-use super::sched::{self, RtPolicy, RtStatus};
+use super::sched::{RtPolicy, RtStatus};
 use super::spsc::{self, Consumer, Producer};
 use super::watchdog::{DeadlinePolicy, DeadlineWatchdog};
 use super::{LOOP_PHASE_NS, PERIOD_NS};
@@ -49,7 +49,7 @@ use crate::can::{
     BusError, BusStats, CanBus, ControllerHeartbeat, ControllerState, EncoderFeedback, Message,
     MessageKind, PlcStatus, Receiver, ReceiverStats, RxStats, TxCounters, ValveCommands,
 };
-use crate::clock::{Clock, NS_PER_US, deadline_after_wake, next_deadline_after};
+use crate::clock::{self, Clock, NS_PER_US, Periodic, deadline_after_wake, next_deadline_after};
 use crate::sync::{AtomicBool, AtomicU64};
 
 /// Queued plans the loop accepts: an approach, a pass and room to spare.
@@ -530,7 +530,7 @@ pub struct TickInput {
 }
 
 /// What a loop thread reports when it returns.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct LoopSummary {
     /// Ticks run.
     pub ticks: u64,
@@ -1196,36 +1196,38 @@ impl<B: CanBus> ControlLoop<B> {
     /// The loop thread's body: realtime scheduling when the clock is real (warnings
     /// logged here, before the first tick), then ticks at absolute deadlines until
     /// [`LoopControl::shutdown`].
-    pub fn run<C: Clock>(mut self, mut clock: C, policy: RtPolicy) -> LoopSummary {
-        let rt = if clock.is_simulated() {
-            RtStatus::default()
-        } else {
-            sched::apply(&policy, "rt-loop")
-        };
-        let period = self.config.period_ns.max(1);
-        let slack = self.config.deadline_slack_ns;
-        tracing::info!(
-            period_ns = period,
-            simulated = clock.is_simulated(),
-            "control loop starting"
-        );
-        let control = Arc::clone(&self.ends.control);
-        let mut deadline = next_deadline_after(clock.now_ns(), period, self.config.phase_ns);
-        loop {
-            let woke = clock.sleep_until(deadline);
-            if control.is_shutdown() {
-                break;
-            }
-            let lateness_ns = woke.saturating_sub(deadline);
-            let wake = Wakeup::after(lateness_ns, period, slack);
-            self.tick(TickInput {
-                now_us: woke / NS_PER_US,
-                lateness_ns,
-                missed_deadlines: u32::try_from(wake.missed_deadlines).unwrap_or(u32::MAX),
-            });
-            deadline = deadline_after_wake(deadline, woke, period);
+    pub fn run<C: Clock>(self, clock: C, policy: RtPolicy) -> LoopSummary
+    where
+        B: Send + 'static,
+    {
+        let summary = Arc::new(OnceLock::new());
+        let task = self.into_task(clock.now_ns(), clock.is_simulated(), Arc::clone(&summary));
+        clock::drive(Box::new(task), clock, &policy, "rt-loop");
+        summary.get().copied().unwrap_or_default()
+    }
+
+    /// The loop as a periodic task starting at `now_ns` (its thread's body without the
+    /// thread, for [`Clock::attach`] or [`clock::drive`]); its summary goes to `summary`
+    /// when it ends.
+    pub fn into_task(
+        self,
+        now_ns: u64,
+        simulated: bool,
+        summary: Arc<OnceLock<LoopSummary>>,
+    ) -> LoopTask<B> {
+        let period_ns = self.config.period_ns.max(1);
+        tracing::info!(period_ns, simulated, "control loop starting");
+        LoopTask {
+            deadline_ns: next_deadline_after(now_ns, period_ns, self.config.phase_ns),
+            period_ns,
+            slack_ns: self.config.deadline_slack_ns,
+            control: Arc::clone(&self.ends.control),
+            inner: self,
+            summary,
         }
-        drop(clock);
+    }
+
+    fn summary(&self, rt: RtStatus) -> LoopSummary {
         LoopSummary {
             ticks: self.tick,
             missed_deadlines: self.watchdog.total(),
@@ -1234,6 +1236,43 @@ impl<B: CanBus> ControlLoop<B> {
             rt,
             recording_dropped: self.tap.as_ref().map_or(0, FrameTap::dropped),
         }
+    }
+}
+
+/// The control loop as a [`Periodic`] task: a tick at each deadline of its period, on
+/// its own thread ([`ControlLoop::run`]) or inline on a simulated clock.
+#[derive(Debug)]
+pub struct LoopTask<B: CanBus> {
+    inner: ControlLoop<B>,
+    control: Arc<LoopControl>,
+    deadline_ns: u64,
+    period_ns: u64,
+    slack_ns: u64,
+    summary: Arc<OnceLock<LoopSummary>>,
+}
+
+impl<B: CanBus + Send + 'static> Periodic for LoopTask<B> {
+    fn next_deadline_ns(&self) -> u64 {
+        self.deadline_ns
+    }
+
+    fn wake(&mut self, woke_ns: u64) -> bool {
+        if self.control.is_shutdown() {
+            return false;
+        }
+        let lateness_ns = woke_ns.saturating_sub(self.deadline_ns);
+        let wake = Wakeup::after(lateness_ns, self.period_ns, self.slack_ns);
+        self.inner.tick(TickInput {
+            now_us: woke_ns / NS_PER_US,
+            lateness_ns,
+            missed_deadlines: u32::try_from(wake.missed_deadlines).unwrap_or(u32::MAX),
+        });
+        self.deadline_ns = deadline_after_wake(self.deadline_ns, woke_ns, self.period_ns);
+        true
+    }
+
+    fn finish(self: Box<Self>, rt: RtStatus) {
+        let _ = self.summary.set(self.inner.summary(rt));
     }
 }
 

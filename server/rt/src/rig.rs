@@ -4,13 +4,16 @@
 //! which `excavator_plc::VirtualRig` wires in) — all on one injected clock. This module
 //! knows the bus, never what is behind it.
 //!
-//! Clock participants are made before any thread starts; on [`Rig::finish`] (or drop)
-//! the threads are told to stop, the runner leaves the clock, and the threads are
-//! joined, in that order (a simulated clock only advances while every participant
-//! sleeps).
+//! On a simulated clock the loop and the peer have no threads: they run inline, on
+//! the runner's thread whenever its sleep passes their deadlines (`clock::Periodic`),
+//! in the same order and at the same simulated times as threads of their own would.
+//! On the real clock each gets a thread. Clock participants are made before any
+//! thread starts; on [`Rig::finish`] (or drop) the loop and the peer are told to stop,
+//! the runner leaves the clock (which ends inline tasks), and the threads are joined, in
+//! that order (a simulated clock only advances while every participant sleeps).
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::thread::JoinHandle;
 
 use control_core::ParamError;
@@ -25,7 +28,7 @@ use super::record::{CandumpRecorder, META_FORMAT, RecordError, RecordStats, RunM
 use super::runner::{GroundTruth, MAX_META_EVENTS, PassRunner};
 use super::sched::RtPolicy;
 use crate::can::CanBus;
-use crate::clock::Clock;
+use crate::clock::{Clock, Periodic, drive};
 
 /// Where a recorded run came from, kept in its metadata (the seed and soil of a
 /// simulated machine; a real one has none).
@@ -72,34 +75,59 @@ impl RigConfig {
     }
 }
 
-/// A thread on the far side of the bus that this process runs (the virtual PLC): how
-/// to start it on its own clock participant, and how to ask it to return.
-pub struct Peer<C> {
-    /// The thread's name.
+/// What runs on the far side of the bus in this process (the virtual PLC): its body as a
+/// periodic task, run inline on a simulated clock ([`Clock::attach`]) or on a thread of
+/// its own, and how to ask it to stop.
+pub struct Peer {
+    /// The thread's name (when it gets one).
     pub name: &'static str,
-    /// Starts the thread with its clock participant.
-    pub spawn: Box<dyn FnOnce(C) -> std::io::Result<JoinHandle<()>> + Send>,
-    /// Asks the thread to return at its next wake-up.
+    /// Its body, made at the clock's present time.
+    pub task: Box<dyn Periodic>,
+    /// Realtime scheduling of its thread (real clock only).
+    pub policy: RtPolicy,
+    /// Asks it to return at its next wake-up.
     pub stop: Arc<dyn Fn() + Send + Sync>,
     /// Ground truth the supervisor may read between passes.
     pub truth: Option<Arc<dyn GroundTruth>>,
 }
 
-impl<C> std::fmt::Debug for Peer<C> {
+impl std::fmt::Debug for Peer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Peer").field("name", &self.name).finish()
     }
 }
 
-/// A started peer thread.
-struct PeerThread {
-    handle: JoinHandle<()>,
+/// A started peer: its thread, if it has one.
+struct PeerRun {
+    thread: Option<JoinHandle<()>>,
     stop: Arc<dyn Fn() + Send + Sync>,
 }
 
-impl std::fmt::Debug for PeerThread {
+impl std::fmt::Debug for PeerRun {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PeerThread").finish_non_exhaustive()
+        f.debug_struct("PeerRun")
+            .field("thread", &self.thread.is_some())
+            .finish_non_exhaustive()
+    }
+}
+
+/// Runs `task` inline on `clock` if it can, else on a new thread named `name` with a
+/// participant of its own (made here, before the thread starts).
+fn start_task<C: Clock + 'static>(
+    clock: &C,
+    task: Box<dyn Periodic>,
+    policy: RtPolicy,
+    name: &'static str,
+) -> std::io::Result<Option<JoinHandle<()>>> {
+    match clock.attach(task) {
+        Ok(()) => Ok(None),
+        Err(task) => {
+            let own = clock.participant();
+            std::thread::Builder::new()
+                .name(name.into())
+                .spawn(move || drive(task, own, &policy, name))
+                .map(Some)
+        }
     }
 }
 
@@ -156,8 +184,12 @@ pub struct RigReport {
 pub struct Rig<C: Clock + 'static> {
     runner: PassRunner<C>,
     control: Arc<LoopControl>,
-    loop_thread: Option<JoinHandle<LoopSummary>>,
-    peer: Option<PeerThread>,
+    /// The loop's thread, unless it runs inline on a simulated clock.
+    loop_thread: Option<JoinHandle<()>>,
+    loop_summary: Arc<OnceLock<LoopSummary>>,
+    /// Whether the loop and the peer are still to be stopped.
+    running: bool,
+    peer: Option<PeerRun>,
     recorder: Option<CandumpRecorder>,
     meta: Option<RunMeta>,
 }
@@ -169,7 +201,7 @@ impl<C: Clock + 'static> Rig<C> {
         config: RigConfig,
         clock: C,
         bus: B,
-        peer: Option<Peer<C>>,
+        peer: Option<Peer>,
     ) -> Result<Self, RigError> {
         let context = PlanContext::new(config.pass)?;
         let (loop_ends, supervisor_ends) = channels();
@@ -203,31 +235,35 @@ impl<C: Clock + 'static> Rig<C> {
                 events: Vec::new(),
             });
         }
-        // Every participant exists before any thread runs.
-        let loop_clock = clock.participant();
+        // Every participant exists before any thread runs (a task that runs inline needs
+        // none; one on a thread gets its own before the thread starts).
         let mut truth = None;
         let peer = match peer {
             Some(peer) => {
                 truth = peer.truth;
-                let handle =
-                    (peer.spawn)(clock.participant()).map_err(|e| RigError::Spawn(peer.name, e))?;
-                Some(PeerThread {
-                    handle,
+                let thread = start_task(&clock, peer.task, peer.policy, peer.name)
+                    .map_err(|e| RigError::Spawn(peer.name, e))?;
+                Some(PeerRun {
+                    thread,
                     stop: peer.stop,
                 })
             }
             None => None,
         };
-        let policy = config.loop_policy;
-        let loop_thread = std::thread::Builder::new()
-            .name("rt-loop".into())
-            .spawn(move || control_loop.run(loop_clock, policy));
-        let loop_thread = match loop_thread {
+        let loop_summary = Arc::new(OnceLock::new());
+        let task = control_loop.into_task(
+            clock.now_ns(),
+            clock.is_simulated(),
+            Arc::clone(&loop_summary),
+        );
+        let loop_thread = match start_task(&clock, Box::new(task), config.loop_policy, "rt-loop") {
             Ok(t) => t,
             Err(e) => {
                 if let Some(peer) = peer {
                     (peer.stop)();
-                    let _ = peer.handle.join();
+                    if let Some(thread) = peer.thread {
+                        let _ = thread.join();
+                    }
                 }
                 return Err(RigError::Spawn("control loop", e));
             }
@@ -241,7 +277,9 @@ impl<C: Clock + 'static> Rig<C> {
         Ok(Self {
             runner,
             control,
-            loop_thread: Some(loop_thread),
+            loop_thread,
+            loop_summary,
+            running: true,
             peer,
             recorder,
             meta,
@@ -264,21 +302,21 @@ impl<C: Clock + 'static> Rig<C> {
     }
 
     fn stop_threads(&mut self) -> (Option<LoopSummary>, bool) {
+        self.running = false;
         self.control.shutdown();
         if let Some(peer) = &self.peer {
             (peer.stop)();
         }
+        // Inline tasks end with the clock's last participant: this one, here.
         self.runner.release_clock();
         let mut panicked = false;
-        let loop_summary = self.loop_thread.take().and_then(|t| {
-            let r = t.join().ok();
-            panicked |= r.is_none();
-            r
-        });
-        if let Some(peer) = self.peer.take() {
-            panicked |= peer.handle.join().is_err();
+        if let Some(t) = self.loop_thread.take() {
+            panicked |= t.join().is_err();
         }
-        (loop_summary, panicked)
+        if let Some(thread) = self.peer.take().and_then(|p| p.thread) {
+            panicked |= thread.join().is_err();
+        }
+        (self.loop_summary.get().copied(), panicked)
     }
 
     /// Stops the threads, finishes the recording and writes its metadata — unless the
@@ -347,7 +385,7 @@ impl<C: Clock + 'static> Rig<C> {
 
 impl<C: Clock + 'static> Drop for Rig<C> {
     fn drop(&mut self) {
-        if self.loop_thread.is_some() || self.peer.is_some() {
+        if self.running {
             let _ = self.stop_threads();
         }
     }
