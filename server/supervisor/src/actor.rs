@@ -319,7 +319,13 @@ pub fn spawn(parts: SupervisorParts) -> (SupervisorHandle, tokio::task::JoinHand
                     None => break,
                 },
                 report = reports.recv() => match report {
-                    Some(report) => actor.report(report),
+                    Some(report) => {
+                        actor.report(report);
+                        // Its jobs are queued: a simulated machine may let time run on.
+                        if let Some(machine) = &actor.machine {
+                            machine.report_handled();
+                        }
+                    }
                     None => {
                         actor.report(Report::Stopped("the machine thread ended".into()));
                         // Keep serving commands (refused) until shutdown.

@@ -158,6 +158,8 @@ pub struct MachineHandle {
     control: Arc<LoopControl>,
     /// When the last API e-stop was requested, µs on the loop clock (real clock only).
     estop_requested_us: Arc<AtomicU64>,
+    /// Reports the supervisor has finished reacting to (see [`Worker::await_answers`]).
+    reports_handled: Arc<AtomicU64>,
     realtime: Option<RealClock>,
     thread: Option<JoinHandle<()>>,
     /// Human description of what is behind the bus.
@@ -201,6 +203,13 @@ impl MachineHandle {
             .map(|_| self.estop_requested_us.load(Ordering::Acquire))
     }
 
+    /// The supervisor has carried out everything a report asked of it (the jobs it
+    /// queued are in the queue): on a simulated clock the machine thread holds simulated
+    /// time until it has heard this for every report it sent.
+    pub fn report_handled(&self) {
+        self.reports_handled.fetch_add(1, Ordering::Release);
+    }
+
     /// Queues a job; false if the machine thread is gone or its queue is full.
     pub fn submit(&self, job: Job) -> bool {
         self.jobs.try_send(job).is_ok()
@@ -235,6 +244,9 @@ where
     let (jobs_tx, jobs_rx) = sync_channel(JOB_QUEUE_CAPACITY);
     let (ready_tx, ready_rx) = oneshot::channel::<Result<Arc<LoopControl>, String>>();
     let estop_requested_us = Arc::new(AtomicU64::new(0));
+    let reports_handled = Arc::new(AtomicU64::new(0));
+    let handled = Arc::clone(&reports_handled);
+    let simulated = info.sim_speed.is_some();
     let geometry = config.pass.geometry;
     let thread = std::thread::Builder::new()
         .name("machine".into())
@@ -254,6 +266,9 @@ where
                     odometer_m: 0.0,
                     scene,
                     metrics: excavator_protocol::telemetry::TickMetrics::new(),
+                    simulated,
+                    reports_sent: 0,
+                    reports_handled: handled,
                 }
                 .run(rig);
             }
@@ -270,6 +285,7 @@ where
         jobs: jobs_tx,
         control,
         estop_requested_us,
+        reports_handled,
         realtime: info.realtime,
         thread: Some(thread),
         transport: info.transport,
@@ -285,12 +301,57 @@ struct Worker {
     odometer_m: f64,
     scene: Arc<std::sync::Mutex<SceneCache>>,
     metrics: excavator_protocol::telemetry::TickMetrics,
+    /// The machine runs on a simulated clock.
+    simulated: bool,
+    /// Reports sent to the supervisor, and those it has finished reacting to.
+    reports_sent: u64,
+    reports_handled: Arc<AtomicU64>,
 }
 
+/// How long the machine thread holds simulated time for the supervisor's answer to a
+/// report before it lets time run on regardless (a supervisor that never answers must
+/// not stop the machine; it answers in microseconds).
+const ANSWER_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+/// How often a held machine thread looks again for the supervisor's answer.
+const ANSWER_POLL: std::time::Duration = std::time::Duration::from_millis(1);
+
 impl Worker {
-    fn report(&self, report: Report) {
+    fn report(&mut self, report: Report) {
         // The supervisor drains its queue continuously; waiting here is bounded by it.
-        let _ = self.reports.blocking_send(report);
+        if self.reports.blocking_send(report).is_ok() {
+            self.reports_sent += 1;
+        }
+    }
+
+    /// On a simulated clock, holds simulated time (does not poll) until the supervisor
+    /// has reacted to every report sent — so that the next pass of a cut or a trench
+    /// starts at the same simulated time, from the same state of the machine, however
+    /// long the supervisor took in wall time; a run at `--sim-speed 0` is then the same
+    /// from run to run. Returns the job that came meanwhile. On the real clock time
+    /// runs regardless: nothing to hold.
+    fn await_answers(&self, control: &LoopControl) -> Option<Job> {
+        if !self.simulated {
+            return None;
+        }
+        let until = std::time::Instant::now() + ANSWER_WAIT;
+        while self.reports_handled.load(Ordering::Acquire) < self.reports_sent
+            && !control.is_shutdown()
+        {
+            match self.jobs.recv_timeout(ANSWER_POLL) {
+                Ok(job) => return Some(job),
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return None,
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            }
+            if std::time::Instant::now() >= until {
+                tracing::warn!(
+                    sent = self.reports_sent,
+                    handled = self.reports_handled.load(Ordering::Acquire),
+                    "the supervisor has not answered the machine's reports; simulated time runs on"
+                );
+                return None;
+            }
+        }
+        None
     }
 
     /// Looks at one telemetry sample: metrics, live frame, latch report.
@@ -418,8 +479,14 @@ impl Worker {
     fn run<M: Machine>(mut self, mut rig: M) {
         self.publish_scene(rig.runner());
         self.publish_terrain(rig.runner());
+        let control = Arc::clone(rig.runner().control());
         loop {
-            match self.jobs.try_recv() {
+            let next = match self.jobs.try_recv() {
+                Ok(job) => Ok(job),
+                Err(TryRecvError::Empty) => self.await_answers(&control).ok_or(TryRecvError::Empty),
+                Err(e) => Err(e),
+            };
+            match next {
                 Ok(job) => {
                     let r = rig.runner();
                     self.job(r, job);
@@ -432,8 +499,7 @@ impl Worker {
                     }
                     match r.poll_batch() {
                         Ok(batch) => {
-                            let batch: Vec<TickTelemetry> = batch.to_vec();
-                            for t in &batch {
+                            for t in batch {
                                 self.observe(t);
                             }
                         }
