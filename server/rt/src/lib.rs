@@ -24,6 +24,11 @@
 //! - [`spsc`], [`watchdog`], [`sched`]: bounded queues, the missed-deadline policy,
 //!   SCHED_FIFO and memory locking.
 //!
+//! On the real clock the loop and the virtual PLC each have their thread, as drawn. On a
+//! simulated clock they are inline tasks of the clock ([`clock::Periodic`]), run on the
+//! supervisor's thread whenever its sleep passes their deadlines — the same events in the
+//! same order, without a thread hand-off at each.
+//!
 //! Phases within each 10 ms period, the same on the real and the simulated clock:
 //! the PLC cycles at 5 ms (commands in, one period of the machine, feedback out), the
 //! loop ticks at 2.5 ms (feedback of the PLC's last cycle in, commands out), the
