@@ -247,6 +247,7 @@ where
     let reports_handled = Arc::new(AtomicU64::new(0));
     let handled = Arc::clone(&reports_handled);
     let simulated = info.sim_speed.is_some();
+    let lockstep = info.sim_speed == Some(0.0);
     let geometry = config.pass.geometry;
     let thread = std::thread::Builder::new()
         .name("machine".into())
@@ -267,6 +268,7 @@ where
                     scene,
                     metrics: excavator_protocol::telemetry::TickMetrics::new(),
                     simulated,
+                    idle_paced: lockstep.then(IdlePace::default),
                     reports_sent: 0,
                     reports_handled: handled,
                 }
@@ -303,6 +305,8 @@ struct Worker {
     metrics: excavator_protocol::telemetry::TickMetrics,
     /// The machine runs on a simulated clock.
     simulated: bool,
+    /// As fast as possible (`--sim-speed 0`): idle periods paced to the wall clock.
+    idle_paced: Option<IdlePace>,
     /// Reports sent to the supervisor, and those it has finished reacting to.
     reports_sent: u64,
     reports_handled: Arc<AtomicU64>,
@@ -312,6 +316,20 @@ struct Worker {
 /// report before it lets time run on regardless (a supervisor that never answers must
 /// not stop the machine; it answers in microseconds).
 const ANSWER_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+/// An idle period's length on the wall clock at `--sim-speed 0` (the control period).
+const IDLE_PERIOD: std::time::Duration =
+    std::time::Duration::from_nanos(control_core::CONTROL_PERIOD_NS);
+
+/// When the next idle period may run, at `--sim-speed 0`. As fast as possible is for
+/// the work (passes, trams, resets): a machine with none would otherwise simulate idle
+/// time at tens of thousands of periods a second and keep a core busy doing so. Idle,
+/// it runs at real time: telemetry, an e-stop or a fault's latch still come within a
+/// period, and a job starts the moment it is queued.
+#[derive(Debug, Default)]
+struct IdlePace {
+    next: Option<std::time::Instant>,
+}
+
 /// How often a held machine thread looks again for the supervisor's answer.
 const ANSWER_POLL: std::time::Duration = std::time::Duration::from_millis(1);
 
@@ -475,6 +493,28 @@ impl Worker {
         }
     }
 
+    /// At `--sim-speed 0`, with nothing to do: waits for a job until the next idle
+    /// period is due on the wall clock ([`IdlePace`]); the job, if one came.
+    fn idle_wait(&mut self) -> Option<Job> {
+        let pace = self.idle_paced.as_mut()?;
+        let now = std::time::Instant::now();
+        let due = pace.next.unwrap_or(now);
+        if due > now {
+            match self.jobs.recv_timeout(due - now) {
+                Ok(job) => {
+                    pace.next = None;
+                    return Some(job);
+                }
+                // The next `try_recv` sees it and ends the thread.
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return None,
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            }
+        }
+        // Late (a slow poll): the next period is one from now, not a burst to catch up.
+        pace.next = Some(due.max(now) + IDLE_PERIOD);
+        None
+    }
+
     /// The thread's body over a started rig.
     fn run<M: Machine>(mut self, mut rig: M) {
         self.publish_scene(rig.runner());
@@ -483,7 +523,10 @@ impl Worker {
         loop {
             let next = match self.jobs.try_recv() {
                 Ok(job) => Ok(job),
-                Err(TryRecvError::Empty) => self.await_answers(&control).ok_or(TryRecvError::Empty),
+                Err(TryRecvError::Empty) => self
+                    .await_answers(&control)
+                    .or_else(|| self.idle_wait())
+                    .ok_or(TryRecvError::Empty),
                 Err(e) => Err(e),
             };
             match next {
@@ -491,6 +534,9 @@ impl Worker {
                     let r = rig.runner();
                     self.job(r, job);
                     self.publish_terrain(r);
+                    if let Some(pace) = &mut self.idle_paced {
+                        pace.next = None;
+                    }
                 }
                 Err(TryRecvError::Empty) => {
                     let r = rig.runner();
