@@ -20,7 +20,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use excavator_e2e::load::{percentile, rss_kib};
+use excavator_e2e::load::{cpu_s, percentile, rss_kib};
 use excavator_e2e::{Server, scratch};
 use serde_json::{Value, json};
 
@@ -152,10 +152,12 @@ async fn trenches(bin: &std::path::Path) -> anyhow::Result<Value> {
     let pid = server.pid().context("pid")?;
     let rss_start = rss_kib(pid);
     let mut seconds = Vec::new();
+    let mut cpu = Vec::new();
     let mut rss = Vec::new();
     let mut passes = Vec::new();
     for k in 0..10 {
         let t = Instant::now();
+        let cpu_before = cpu_s(pid);
         let (code, body) = server
             .post(
                 &token,
@@ -169,6 +171,7 @@ async fn trenches(bin: &std::path::Path) -> anyhow::Result<Value> {
         let id = body["trench_id"].as_i64().context("trench id")?;
         server.wait_idle(Duration::from_secs(600)).await;
         seconds.push(t.elapsed().as_secs_f64());
+        cpu.push(cpu_s(pid).zip(cpu_before).map_or(f64::NAN, |(a, b)| a - b));
         rss.push(rss_kib(pid).unwrap_or(0));
         // The history follows the live state once the writer has committed.
         let tr = server.trench_ended(Duration::from_secs(5), id).await;
@@ -192,6 +195,10 @@ async fn trenches(bin: &std::path::Path) -> anyhow::Result<Value> {
     Ok(json!({
         "first_trench_s": seconds[0],
         "trench_s": summary(seconds.clone()),
+        // The server's CPU time (every thread) during each trench, s: unlike the wall
+        // time, not inflated by whatever else runs on the machine.
+        "first_trench_cpu_s": cpu[0],
+        "trench_cpu_s": summary(cpu),
         "passes": passes,
         "rss_kib_start": rss_start,
         "rss_kib_after_each": rss,
