@@ -2,11 +2,13 @@
 //! `serve` on port 0 against a fresh database, the simulated machine at high speed,
 //! and HTTP and WebSocket clients (mini-redis style: the service as a user runs it).
 //!
-//! Servers at `--sim-speed 0` use a core each, so the tests take turns
-//! ([`exclusive`]). Every test is a module of one test binary (`tests/it/`), so they
-//! share one process: a test that measures timing takes the machine to itself
-//! ([`alone`]), and a test that starts no service but does work (scripts, `excavator
-//! sim`) runs beside the others but never beside such a test ([`beside`]).
+//! A server at `--sim-speed 0` keeps a core busy while it digs (idle, it runs at real
+//! time and costs next to nothing), so at most [`TURNS`] tests that start services run at
+//! once ([`exclusive`]): one a core. Every test is a module of one test binary
+//! (`tests/it/`), so they share one process: a test that measures timing takes the
+//! machine to itself ([`alone`]), and a test that starts no service but does work
+//! (scripts, `excavator sim`) runs beside the others but never beside such a test
+//! ([`beside`]).
 
 #![allow(clippy::unwrap_used)]
 
@@ -23,7 +25,18 @@ use serde_json::Value;
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
 
-static TURN: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+/// Tests with services that may run at once: one a core of the 2-core machine the suite
+/// is sized for (`EXCAVATOR_E2E_TURNS` sets another number; 1 runs them one by one).
+pub const TURNS: u32 = 2;
+static TURN_COUNT: std::sync::LazyLock<u32> = std::sync::LazyLock::new(|| {
+    std::env::var("EXCAVATOR_E2E_TURNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n| n >= 1)
+        .unwrap_or(TURNS)
+});
+static TURN: std::sync::LazyLock<tokio::sync::Semaphore> =
+    std::sync::LazyLock::new(|| tokio::sync::Semaphore::new(*TURN_COUNT as usize));
 /// Read by the [`beside`] tests, written by the [`alone`] ones.
 static QUIET: tokio::sync::RwLock<()> = tokio::sync::RwLock::const_new(());
 
@@ -53,26 +66,29 @@ pub async fn close_frame(
     close.expect("a close frame with a reason")
 }
 
-/// Holds the machine for one test at a time.
-pub async fn exclusive() -> tokio::sync::MutexGuard<'static, ()> {
-    TURN.lock().await
+/// A turn to run services ([`TURNS`] tests hold one at once).
+pub async fn exclusive() -> tokio::sync::SemaphorePermit<'static> {
+    TURN.acquire().await.expect("the turns are never closed")
 }
 
-/// The machine to a test that measures timing (the load run, CPU hogs): its turn (as
-/// [`exclusive`]), once every [`beside`] test running has finished; none starts until
-/// it is dropped.
+/// The machine to a test that measures timing (the load run, CPU hogs): every turn
+/// [`exclusive`] gives, once every [`beside`] test running has finished; none starts
+/// until it is dropped.
 #[derive(Debug)]
 pub struct Alone {
-    _turn: tokio::sync::MutexGuard<'static, ()>,
+    _turns: tokio::sync::SemaphorePermit<'static>,
     _quiet: tokio::sync::RwLockWriteGuard<'static, ()>,
 }
 
-/// Waits for the machine to itself ([`Alone`]).
+/// Waits for the machine to itself ([`Alone`]): every turn.
 pub async fn alone() -> Alone {
-    let turn = TURN.lock().await;
+    let turns = TURN
+        .acquire_many(*TURN_COUNT)
+        .await
+        .expect("the turns are never closed");
     let quiet = QUIET.write().await;
     Alone {
-        _turn: turn,
+        _turns: turns,
         _quiet: quiet,
     }
 }

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use excavator::store::Store;
-use excavator_e2e::{Server, Tmpfs, alarm, exclusive, scratch};
+use excavator_e2e::{Server, Tmpfs, alarm, alone, exclusive, scratch};
 use serde_json::json;
 use test_support::wait::until;
 
@@ -42,7 +42,10 @@ fn rrd_bytes(dir: &Path) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_scaled_retention_bounds_samples_and_recordings_and_keeps_every_pass_s_metrics() {
-    let _turn = exclusive().await;
+    // Timing: the newest pass must still have its samples when it is looked at, within
+    // the 3 s the scaled retention keeps them; another service digging beside this one
+    // could push that look past them.
+    let _alone = alone().await;
     let dir = scratch("retention-scaled");
     let db = dir.join("excavator.db");
     let recordings = dir.join("recordings");
