@@ -7,8 +7,9 @@
 //!
 //! Pure and deterministic: no IO, no clock, no global state; the same seed and the same
 //! commands give bit-identical outputs. [`Excavator::step`] advances one control period
-//! (10 ms) in fixed sub-steps (1 ms; the stiffest hydraulic mode is about 75 rad/s) with
-//! semi-implicit Euler, and allocates nothing.
+//! (10 ms) in fixed sub-steps (1 ms; the stiffest hydraulic mode is about 75 rad/s),
+//! the hydraulics and the arm together at second order (trapezoidal pressures, mid-step
+//! forces, the position with the step's mean velocity), and allocates nothing.
 
 pub mod arm;
 pub mod contact;
@@ -243,6 +244,16 @@ pub struct Counterfactual {
     pub no_soil_force: bool,
     /// A full bucket's heap rides out of the cut with it instead of falling back.
     pub no_heap_fallback: bool,
+}
+
+/// One cylinder's chamber-pressure step, linear in the piston's velocity change over
+/// the sub-step: Δp_A = `ka` (`fa` − ½ A Δẋ), Δp_B = `kb` (`fb` + ½ B Δẋ).
+#[derive(Debug, Clone, Copy, Default)]
+struct ChamberStep {
+    ka: f64,
+    kb: f64,
+    fa: f64,
+    fb: f64,
 }
 
 /// Deterministic random source for sensor noise.
@@ -491,20 +502,34 @@ impl Excavator {
         let substeps = self.spec.substeps.max(1);
         let h = period_s / substeps as f64;
         let command = command_ma.map(|u| if u.is_finite() { u } else { 0.0 });
+        // The spool's exact first-order step over a sub-step, and the fraction of it its
+        // mean over the sub-step has covered: the flows take the mean, not the end value,
+        // which at a 1 ms step would open the valve half a step early (a lead that
+        // shrinks with the step and changes the loop's phase).
         let spool_gain = self
             .spec
             .valves
             .map(|v| 1.0 - (-h / v.spool_time_constant_s).exp());
+        let spool_mean_gain = std::array::from_fn(|j| {
+            1.0 - spool_gain[j] * self.spec.valves[j].spool_time_constant_s / h
+        });
         // The supply's compliance (gas power law) changes slowly with pressure: evaluate
         // it once per control period.
         let compliance = self.spec.supply.compliance_m3_per_pa(self.supply_pa);
         for _ in 0..substeps {
-            self.substep(&command, h, &spool_gain, compliance);
+            self.substep(&command, h, &spool_gain, &spool_mean_gain, compliance);
         }
         self.time_s += period_s;
     }
 
-    fn substep(&mut self, command_ma: &[f64; 3], h: f64, spool_gain: &[f64; 3], compliance: f64) {
+    fn substep(
+        &mut self,
+        command_ma: &[f64; 3],
+        h: f64,
+        spool_gain: &[f64; 3],
+        spool_mean_gain: &[f64; 3],
+        compliance: f64,
+    ) {
         let spec = &self.spec;
         let supply = &spec.supply;
         // Valves: spool lag, orifice flows, supply draw.
@@ -512,18 +537,22 @@ impl Excavator {
         let mut draw_conductance = 0.0;
         let mut force_n = [0.0; 3];
         let mut damping = [0.0; 3];
+        let mut chamber = [ChamberStep::default(); 3];
         for j in 0..3 {
             let valve = &spec.valves[j];
             let target = (command_ma[j] / valve.full_scale_ma).clamp(-1.0, 1.0);
-            // Exact first-order step (explicit Euler would make the spool's lag depend on h).
-            self.spool[j] += spool_gain[j] * (target - self.spool[j]);
+            // Exact first-order step (explicit Euler would make the spool's lag depend on h);
+            // the flows over the sub-step see the spool's mean over it.
+            let spool_start = self.spool[j];
+            let spool = spool_start + spool_mean_gain[j] * (target - spool_start);
+            self.spool[j] = spool_start + spool_gain[j] * (target - spool_start);
             let c = &spec.cylinders[j];
             let [pa, pb] = self.pressure_pa[j];
             // Positive joint command must move the joint positively: the spool direction
             // maps through the cylinder's mounting.
             let (qa, qb, qs) = valve_flows(
                 valve,
-                self.spool[j] * c.direction,
+                spool * c.direction,
                 self.supply_pa,
                 supply.tank_pa,
                 pa,
@@ -532,7 +561,7 @@ impl Excavator {
             draw += qs;
             let (ga, gb, gs) = valve_conductances(
                 valve,
-                self.spool[j] * c.direction,
+                spool * c.direction,
                 self.supply_pa,
                 supply.tank_pa,
                 pa,
@@ -545,33 +574,37 @@ impl Excavator {
             let va = c.dead_volume_m3 + c.head_area_m2() * x.clamp(0.0, c.stroke_m);
             let vb = c.dead_volume_m3 + c.rod_area_m2() * (c.stroke_m - x).clamp(0.0, c.stroke_m);
             let beta = supply.bulk_modulus_pa;
-            // Linearly implicit (Rosenbrock-Euler) pressure update: the chambers are stiff
-            // where the orifice is near its laminar region, and an explicit step would
-            // add step-dependent damping to the arm.
+            // Chamber pressures, trapezoidal (second order) in both the chamber's own
+            // pressure and the piston's motion over the sub-step, linearised about the
+            // start: Δp_A = k_A (f_A − ½ A Δẋ), Δp_B = k_B (f_B + ½ B Δẋ), with f the
+            // pressure rate's volume flow at the start and k_A = hβ/V_A / (1 + ½ hβ/V_A g_A).
+            // The velocity step below takes the mid-step pressures, so the oil's
+            // stiffness and the piston's inertia are integrated together; the pressures
+            // are completed once the sub-step's velocity (soil contact included) is known.
+            // A first-order (Euler) split of the two would shift the phase of the arm's
+            // hydraulic mode by a part of the step, which decides the amplitude of a loop
+            // near its stability limit.
             let kl = c.leakage_m3_per_s_pa;
-            let pa_new = pa
-                + h * beta / va * (qa - c.head_area_m2() * xd - leak)
-                    / (1.0 + h * beta / va * (ga + kl));
-            let pb_new = pb
-                + h * beta / vb * (qb + c.rod_area_m2() * xd + leak)
-                    / (1.0 + h * beta / vb * (gb + kl));
-            // Anti-cavitation checks (tank) and port reliefs bound the chamber pressures.
-            self.pressure_pa[j] = [
-                pa_new.clamp(1e4, supply.port_relief_pa),
-                pb_new.clamp(1e4, supply.port_relief_pa),
-            ];
+            let ka = h * beta / va / (1.0 + 0.5 * h * beta / va * (ga + kl));
+            let kb = h * beta / vb / (1.0 + 0.5 * h * beta / vb * (gb + kl));
+            let (head, rod) = (c.head_area_m2(), c.rod_area_m2());
+            let fa = qa - head * xd - leak;
+            let fb = qb + rod * xd + leak;
+            chamber[j] = ChamberStep { ka, kb, fa, fb };
             const COULOMB_VELOCITY_M_PER_S: f64 = 0.005;
             // Smooth Coulomb friction, u/√(1+u²) (the shape of tanh, without its exp).
             let u = xd / COULOMB_VELOCITY_M_PER_S;
             let root = (1.0 + u * u).sqrt();
             let friction = c.coulomb_friction_n * u / root + c.viscous_friction_n_s_per_m * xd;
-            // Joint-space damping −∂τ/∂q̇ of the friction, for the implicit velocity step.
-            let slope_n_s_per_m = c.viscous_friction_n_s_per_m
-                + c.coulomb_friction_n / COULOMB_VELOCITY_M_PER_S / (root * root * root);
+            // Joint-space damping −∂τ/∂q̇ over the step: the line losses (linear) at the
+            // step's middle, the regularised Coulomb friction (strongly nonlinear) at its
+            // end (implicit Euler, which cannot overshoot zero velocity), and the oil's
+            // stiffness through the mid-step pressures (¼ (A² k_A + B² k_B)).
+            let slope_n_s_per_m = 0.5 * c.viscous_friction_n_s_per_m
+                + c.coulomb_friction_n / COULOMB_VELOCITY_M_PER_S / (root * root * root)
+                + 0.25 * (head * head * ka + rod * rod * kb);
             damping[j] = slope_n_s_per_m * c.moment_arm_m * c.moment_arm_m;
-            let f = self.pressure_pa[j][0] * c.head_area_m2()
-                - self.pressure_pa[j][1] * c.rod_area_m2()
-                - friction;
+            let f = (pa + 0.5 * ka * fa) * head - (pb + 0.5 * kb * fb) * rod - friction;
             force_n[j] = c.direction * c.moment_arm_m * f;
         }
         // Supply node.
@@ -592,10 +625,10 @@ impl Excavator {
         let geometry = &spec.geometry;
         let (tip, jac) = geometry.forward_and_jacobian(&self.q);
         let tip_world = [self.base_x_m + tip.x_m, self.base_y_m + tip.y_m];
-        // Arm dynamics without the soil: M q̈ = τ_cyl − (c + g), semi-implicit Euler with
-        // the friction and line-loss damping D taken implicitly, (M + h D) Δq̇ = h τ:
-        // that damping is stiff on the light bucket and an explicit step would change
-        // the arm's behaviour with the step size.
+        // Arm dynamics without the soil: M q̈ = τ_cyl − (c + g), with the friction, the
+        // line-loss damping and the oil's stiffness D taken implicitly, (M + h D) Δq̇ = h τ
+        // (τ_cyl at the mid-step pressures): that damping is stiff on the light bucket and
+        // an explicit step would change the arm's behaviour with the step size.
         let payload = self.payload_kg();
         let mut terms = spec.inertia.terms(geometry, &self.q, &self.qd, payload);
         let mut tau = [0.0; 3];
@@ -716,10 +749,21 @@ impl Excavator {
         }
         self.soil_force_n = soil_force;
         for j in 0..3 {
-            self.qd[j] = qd[j];
-            let mut q = self.q[j] + h * self.qd[j];
-            // Cylinder end stops.
             let c = &spec.cylinders[j];
+            let ChamberStep { ka, kb, fa, fb } = chamber[j];
+            let dxd = c.direction * c.moment_arm_m * (qd[j] - self.qd[j]);
+            let pa_new = self.pressure_pa[j][0] + ka * (fa - 0.5 * c.head_area_m2() * dxd);
+            let pb_new = self.pressure_pa[j][1] + kb * (fb + 0.5 * c.rod_area_m2() * dxd);
+            // Anti-cavitation checks (tank) and port reliefs bound the chamber pressures.
+            self.pressure_pa[j] = [
+                pa_new.clamp(1e4, supply.port_relief_pa),
+                pb_new.clamp(1e4, supply.port_relief_pa),
+            ];
+            // The position moves with the step's mean velocity, the displacement the
+            // chambers' volumes were updated with.
+            let mut q = self.q[j] + 0.5 * h * (self.qd[j] + qd[j]);
+            self.qd[j] = qd[j];
+            // Cylinder end stops.
             let x = c.extension_m(q);
             if x < 0.0 || x > c.stroke_m {
                 q = c.angle_at(x.clamp(0.0, c.stroke_m));

@@ -354,7 +354,7 @@ fn shipped_profile_loads() {
 
 /// The parts of chapter 6's ordering that hold with the shipped profile (`serve`'s default),
 /// on seeds 1–3 (docs/simulation.md, "Machine profiles"). In clay the tuned observer
-/// helps (P-DOB beats P; with Table 4.2 it does not) and every controller ends no worse
+/// helps (P-DOB beats P; with Table 4.2 it barely does) and every controller ends no worse
 /// than with the thesis's gains. In marulan P-DOB-ILC ends best of the five (on seeds
 /// 1–50 and 100–149 in every bootstrap resample), and P-ILC below PI and P-DOB. P does
 /// not end worst (PI does), so that is not claimed; nor is a fitted Q-filter gain's
@@ -384,8 +384,11 @@ fn shipped_profile_orderings_that_hold() {
     let dxy = |v: &Value, k: &str| last(v, k, "mean_dxy_rms_m_by_pass");
 
     let (clay, clay_thesis) = (run("clay", &[]), run("clay", &["--machine", "thesis"]));
-    assert!(dxy(&clay, "p-dob") < dxy(&clay, "p"));
-    assert!(dxy(&clay_thesis, "p-dob") >= dxy(&clay_thesis, "p"));
+    // P-DOB against P: 40 % lower with the tuned observer, a tie with Table 4.2's
+    // (1.000 against 1.003 cm).
+    let gain = |v: &Value| 1.0 - dxy(v, "p-dob") / dxy(v, "p");
+    assert!(gain(&clay) > 0.2, "{}", gain(&clay));
+    assert!(gain(&clay_thesis) < 0.05, "{}", gain(&clay_thesis));
     for k in ["p", "pi", "p-dob", "p-ilc", "p-dob-ilc"] {
         assert!(dxy(&clay, k) <= dxy(&clay_thesis, k), "{k}");
     }

@@ -58,10 +58,14 @@ fn a_step_experiment_drives_one_joint_and_holds_the_others() {
         let count = control_core::sensors::ENCODER_RESOLUTION_RAD;
         assert!(y[55] - y[5] > 5.0 * count, "{joint:?} up: {}", y[55] - y[5]);
         assert!(y[105] - y[55] < -5.0 * count, "{joint:?} down");
+        // The held joints stay within a few hundredths of a radian: the bucket's steps
+        // set the held boom and stick swinging by up to 0.020 and 0.023 rad in their
+        // hold loops (the same at 10, 40, 160 and 640 sub-steps; an integration of
+        // first order held them still at 10 and 40, an artefact of its step).
         for other in (0..3).filter(|&i| i != j) {
             let held = record.angles(other);
             let drift = held.iter().map(|a| (a - held[0]).abs()).fold(0.0, f64::max);
-            assert!(drift < 0.02, "{joint:?} moved joint {other} by {drift} rad");
+            assert!(drift < 0.03, "{joint:?} moved joint {other} by {drift} rad");
         }
         // Back above p1 for the next joint.
         runner.transit(Waypoint::AboveP1, 1.0).unwrap();

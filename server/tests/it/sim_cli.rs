@@ -154,18 +154,25 @@ fn identify_json_contract() {
             assert!(v[joint][key].as_f64().unwrap() > 0.0, "{joint}.{key}");
         }
     }
-    // Section 3.1.4: in soil the free-motion model's error grows several-fold, on the
-    // thesis's machine (Table 4.1's gains; with the tuned profile's the bucket's error
-    // grows 2.8×, from a free-motion error of 2.6 deg/s).
+    // Section 3.1.4: in soil the free-motion model's error grows, several-fold for the
+    // boom and the stick on the thesis's machine (Table 4.1's gains: 12× and 7×). The
+    // bucket's grows 1.7× (6.8 → 11.4 deg/s; the thesis's 4.6×): its free-motion error is
+    // mostly its limit cycle at K_p 986, which the step of first order under-resolved
+    // (it gave 3.4×, and 1.5× at a 4× finer step; docs/validation.md, section 2).
     let f = json(&["identify", "--machine", "thesis", "--json"]);
     let s = json(&["identify", "--machine", "thesis", "--in-soil", "--json"]);
-    let free = f["bucket"]["free_motion_model_rms_error_deg_per_s"]
-        .as_f64()
-        .unwrap();
-    let in_soil = s["bucket"]["free_motion_model_rms_error_deg_per_s"]
-        .as_f64()
-        .unwrap();
-    assert!(in_soil > 3.0 * free, "free {free} vs soil {in_soil}");
+    for (joint, growth) in [("boom", 3.0), ("stick", 3.0), ("bucket", 1.3)] {
+        let free = f[joint]["free_motion_model_rms_error_deg_per_s"]
+            .as_f64()
+            .unwrap();
+        let in_soil = s[joint]["free_motion_model_rms_error_deg_per_s"]
+            .as_f64()
+            .unwrap();
+        assert!(
+            in_soil > growth * free,
+            "{joint}: free {free} vs soil {in_soil}"
+        );
+    }
 }
 
 #[test]

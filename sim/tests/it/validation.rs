@@ -10,10 +10,9 @@ use excavator_sim::lockstep::Setup;
 use excavator_sim::validation::{Validation, validate};
 
 /// The expectations that hold today: each must go on holding.
-const HOLDS: [&str; 11] = [
+const HOLDS: [&str; 10] = [
     "free-motion K_v within 30 % of Table 3.1",
     "free-motion velocity RMS error a few deg/s",
-    "the free-motion model's error grows several-fold in soil",
     "P's first pass saturates the boom",
     "P's first pass stays short of the full depth",
     "P's later passes slice deeper",
@@ -26,7 +25,10 @@ const HOLDS: [&str; 11] = [
 
 /// The expectations that do not hold today (docs/validation.md, docs/simulation.md say
 /// why). One that starts holding moves to `HOLDS`, so that it is kept from then on.
-const DOES_NOT_HOLD: [&str; 5] = [
+const DOES_NOT_HOLD: [&str; 6] = [
+    // The bucket's error grows 1.7× on seed 1 (1.5× with the earlier integration at a
+    // 4× finer step): its 3.4× was the coarse step's damping of the bucket's limit cycle.
+    "the free-motion model's error grows several-fold in soil",
     "P never reaches the 10 cm rough cut in 7 passes",
     "no controller reaches 10 cm before the ILC controllers",
     "P-DOB-ILC ends best",
