@@ -44,9 +44,7 @@ use excavator_rt::can::{
     PlcFaults, PlcFeedback, PlcStatus, Receiver, ReceiverStats, RxStats, SafetyLines, TxCounters,
     ValveCommands,
 };
-use excavator_rt::clock::{
-    self, Clock, NS_PER_US, Periodic, deadline_after_wake, next_deadline_after,
-};
+use excavator_rt::clock::{self, Cadence, Clock, NS_PER_US, Periodic};
 use excavator_rt::sched::{RtPolicy, RtStatus};
 use excavator_rt::{PERIOD_NS, PLC_PHASE_NS};
 
@@ -677,14 +675,13 @@ impl<B: CanBus> VirtualPlc<B> {
     /// at once, then cycles at its deadlines (its thread's body without the thread, for
     /// [`Clock::attach`] or [`clock::drive`]); its summary goes to `summary` at the end.
     pub fn into_task(mut self, now_ns: u64, summary: Arc<OnceLock<PlcSummary>>) -> PlcTask<B> {
-        let period_ns = self.config.period_ns.max(1);
+        let cadence = Cadence::after(now_ns, self.config.period_ns, self.config.phase_ns);
         self.publish(now_ns / NS_PER_US);
         self.probe
             .update(&self.machine.truth(), self.status.valves_enabled);
         self.probe.update_terrain(&self.machine);
         PlcTask {
-            deadline_ns: next_deadline_after(now_ns, period_ns, self.config.phase_ns),
-            period_ns,
+            cadence,
             plc: self,
             summary,
         }
@@ -696,14 +693,13 @@ impl<B: CanBus> VirtualPlc<B> {
 #[derive(Debug)]
 pub struct PlcTask<B: CanBus> {
     plc: VirtualPlc<B>,
-    deadline_ns: u64,
-    period_ns: u64,
+    cadence: Cadence,
     summary: Arc<OnceLock<PlcSummary>>,
 }
 
 impl<B: CanBus + Send + 'static> Periodic for PlcTask<B> {
     fn next_deadline_ns(&self) -> u64 {
-        self.deadline_ns
+        self.cadence.deadline_ns
     }
 
     fn wake(&mut self, woke_ns: u64) -> bool {
@@ -716,7 +712,7 @@ impl<B: CanBus + Send + 'static> Periodic for PlcTask<B> {
             plc.probe.update_terrain(&plc.machine);
         }
         // A cycle woken more than a period late skips the periods it missed.
-        self.deadline_ns = deadline_after_wake(self.deadline_ns, woke_ns, self.period_ns);
+        self.cadence.woke(woke_ns);
         true
     }
 

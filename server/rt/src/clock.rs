@@ -84,6 +84,35 @@ pub trait Periodic: Send {
     fn finish(self: Box<Self>, rt: RtStatus);
 }
 
+/// The deadlines of a periodic task: the next one, and the period after it. A task woken
+/// late skips the periods it slept through ([`deadline_after_wake`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Cadence {
+    /// The next deadline, ns on the clock.
+    pub deadline_ns: u64,
+    /// The period, ns (at least 1).
+    pub period_ns: u64,
+}
+
+impl Cadence {
+    /// Every `period_ns` at `phase_ns` within the period, from the first such time after
+    /// `now_ns`.
+    pub fn after(now_ns: u64, period_ns: u64, phase_ns: u64) -> Self {
+        let period_ns = period_ns.max(1);
+        Self {
+            deadline_ns: next_deadline_after(now_ns, period_ns, phase_ns),
+            period_ns,
+        }
+    }
+
+    /// Woken at `woke_ns` for the current deadline: how late, and on to the next one.
+    pub fn woke(&mut self, woke_ns: u64) -> u64 {
+        let lateness_ns = woke_ns.saturating_sub(self.deadline_ns);
+        self.deadline_ns = deadline_after_wake(self.deadline_ns, woke_ns, self.period_ns);
+        lateness_ns
+    }
+}
+
 /// Runs `task` on the calling thread with its own participant `clock` until it is done,
 /// asking for realtime scheduling `policy` (as thread `name`) first when the clock is
 /// real.
@@ -518,6 +547,25 @@ mod tests {
 
     use super::*;
 
+    type Log = Arc<Mutex<Vec<(u64, &'static str)>>>;
+
+    /// A thread that sleeps to `phase + 10k` for `ticks` k on `clock`, logging each wake-up.
+    fn sleeper(
+        mut clock: SimClock,
+        phase: u64,
+        ticks: u64,
+        name: &'static str,
+        log: &Log,
+    ) -> std::thread::JoinHandle<()> {
+        let log = Arc::clone(log);
+        std::thread::spawn(move || {
+            for k in 0..ticks {
+                let t = clock.sleep_until(phase + 10 * k);
+                log.lock().unwrap().push((t, name));
+            }
+        })
+    }
+
     #[test]
     fn deadlines_are_aligned_to_the_phase() {
         assert_eq!(next_deadline_after(0, 10, 3), 3);
@@ -543,17 +591,8 @@ mod tests {
         let a = SimClock::new(0.0).unwrap();
         let b = a.participant();
         let log = Arc::new(Mutex::new(Vec::new()));
-        let run = |mut clock: SimClock, phase: u64, name: &'static str| {
-            let log = Arc::clone(&log);
-            std::thread::spawn(move || {
-                for k in 0..50 {
-                    let t = clock.sleep_until(phase + 10 * k);
-                    log.lock().unwrap().push((t, name));
-                }
-            })
-        };
-        let ta = run(a, 2, "a");
-        let tb = run(b, 7, "b");
+        let ta = sleeper(a, 2, 50, "a", &log);
+        let tb = sleeper(b, 7, 50, "b", &log);
         ta.join().unwrap();
         tb.join().unwrap();
         let log = log.lock().unwrap();
@@ -577,15 +616,7 @@ mod tests {
         let b = a.participant();
         let c = a.participant();
         let log = Arc::new(Mutex::new(Vec::new()));
-        let run = |mut clock: SimClock, phase: u64, ticks: u64, name: &'static str| {
-            let log = Arc::clone(&log);
-            std::thread::spawn(move || {
-                for k in 0..ticks {
-                    let t = clock.sleep_until(phase + 10 * k);
-                    log.lock().unwrap().push((t, name));
-                }
-            })
-        };
+        let run = |clock, phase, ticks, name| sleeper(clock, phase, ticks, name, &log);
         let ta = run(a, 2, 1000, "loop");
         let tb = run(b, 5, 1000, "plc");
         let tc = run(c, 8, 500, "supervisor");
@@ -608,7 +639,7 @@ mod tests {
         phase: u64,
         k: u64,
         ticks: u64,
-        log: Arc<Mutex<Vec<(u64, &'static str)>>>,
+        log: Log,
         finished: Arc<Mutex<Option<u64>>>,
     }
 
@@ -647,15 +678,7 @@ mod tests {
             finished: Arc::clone(&finished),
         };
         assert!(main.attach(Box::new(plc)).is_ok());
-        let run = |mut clock: SimClock, phase: u64, ticks: u64, name: &'static str| {
-            let log = Arc::clone(&log);
-            std::thread::spawn(move || {
-                for k in 0..ticks {
-                    let t = clock.sleep_until(phase + 10 * k);
-                    log.lock().unwrap().push((t, name));
-                }
-            })
-        };
+        let run = |clock, phase, ticks, name| sleeper(clock, phase, ticks, name, &log);
         let loop_thread = run(other, 2, 300, "loop");
         let supervisor = run(main, 8, 200, "supervisor");
         supervisor.join().unwrap();

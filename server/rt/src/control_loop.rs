@@ -49,7 +49,7 @@ use crate::can::{
     BusError, BusStats, CanBus, ControllerHeartbeat, ControllerState, EncoderFeedback, Message,
     MessageKind, PlcStatus, Receiver, ReceiverStats, RxStats, TxCounters, ValveCommands,
 };
-use crate::clock::{self, Clock, NS_PER_US, Periodic, deadline_after_wake, next_deadline_after};
+use crate::clock::{self, Cadence, Clock, NS_PER_US, Periodic};
 use crate::sync::{AtomicBool, AtomicU64};
 
 /// Queued plans the loop accepts: an approach, a pass and room to spare.
@@ -1215,11 +1215,14 @@ impl<B: CanBus> ControlLoop<B> {
         simulated: bool,
         summary: Arc<OnceLock<LoopSummary>>,
     ) -> LoopTask<B> {
-        let period_ns = self.config.period_ns.max(1);
-        tracing::info!(period_ns, simulated, "control loop starting");
+        let cadence = Cadence::after(now_ns, self.config.period_ns, self.config.phase_ns);
+        tracing::info!(
+            period_ns = cadence.period_ns,
+            simulated,
+            "control loop starting"
+        );
         LoopTask {
-            deadline_ns: next_deadline_after(now_ns, period_ns, self.config.phase_ns),
-            period_ns,
+            cadence,
             slack_ns: self.config.deadline_slack_ns,
             control: Arc::clone(&self.ends.control),
             inner: self,
@@ -1245,29 +1248,27 @@ impl<B: CanBus> ControlLoop<B> {
 pub struct LoopTask<B: CanBus> {
     inner: ControlLoop<B>,
     control: Arc<LoopControl>,
-    deadline_ns: u64,
-    period_ns: u64,
+    cadence: Cadence,
     slack_ns: u64,
     summary: Arc<OnceLock<LoopSummary>>,
 }
 
 impl<B: CanBus + Send + 'static> Periodic for LoopTask<B> {
     fn next_deadline_ns(&self) -> u64 {
-        self.deadline_ns
+        self.cadence.deadline_ns
     }
 
     fn wake(&mut self, woke_ns: u64) -> bool {
         if self.control.is_shutdown() {
             return false;
         }
-        let lateness_ns = woke_ns.saturating_sub(self.deadline_ns);
-        let wake = Wakeup::after(lateness_ns, self.period_ns, self.slack_ns);
+        let lateness_ns = self.cadence.woke(woke_ns);
+        let wake = Wakeup::after(lateness_ns, self.cadence.period_ns, self.slack_ns);
         self.inner.tick(TickInput {
             now_us: woke_ns / NS_PER_US,
             lateness_ns,
             missed_deadlines: u32::try_from(wake.missed_deadlines).unwrap_or(u32::MAX),
         });
-        self.deadline_ns = deadline_after_wake(self.deadline_ns, woke_ns, self.period_ns);
         true
     }
 
@@ -1280,7 +1281,7 @@ impl<B: CanBus + Send + 'static> Periodic for LoopTask<B> {
 /// entirely are skipped (each one a missed deadline) and the tick runs for the latest
 /// deadline passed, which is itself missed when it is more than the slack late. Public so
 /// that a measurement of the platform beside the loop (the load test's probe) counts as
-/// the loop does. (The next deadline is [`deadline_after_wake`]'s.)
+/// the loop does. (The next deadline is [`crate::clock::deadline_after_wake`]'s.)
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Wakeup {
     /// Whole periods slept through.
