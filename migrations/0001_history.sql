@@ -1,4 +1,4 @@
--- The service's history (SERVICE.md "Persistence"): trenches → cuts → passes with their
+-- The service's history (docs/service.md "Persistence"): trenches → cuts → passes with their
 -- metrics, the 100 Hz samples of each pass, events, the audit log and access tokens.
 -- Times are RFC 3339 UTC text; lengths in metres, angles in radians, as in the API.
 

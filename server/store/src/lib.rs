@@ -153,6 +153,41 @@ pub fn escape_control(text: &str) -> std::borrow::Cow<'_, str> {
     std::borrow::Cow::Owned(out)
 }
 
+/// The history's schema, `migrations/` at the repository's root.
+static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../../migrations");
+
+/// What the first releases recorded as migration 1's checksum (SHA-384 of the file, as
+/// sqlx computes it) before its first comment line was edited to point at `docs/` (the SQL
+/// itself is unchanged).
+const MIGRATION_1_BEFORE_ITS_COMMENT_EDIT: [u8; 48] = [
+    0x1e, 0x9d, 0x3a, 0xcd, 0x8e, 0x14, 0x01, 0xd6, 0xef, 0xa8, 0xab, 0x88, 0x97, 0x20, 0x4b, 0x44,
+    0xfa, 0xc4, 0xf9, 0xee, 0x53, 0x2c, 0x55, 0x86, 0x2c, 0xa5, 0x22, 0x6d, 0x49, 0x9e, 0x49, 0xc6,
+    0x0b, 0xb5, 0x50, 0x63, 0x10, 0xe9, 0x82, 0x92, 0xce, 0x8c, 0x43, 0xfb, 0x06, 0x25, 0x12, 0x8b,
+];
+
+/// sqlx refuses a database whose applied migration's file has changed since ("migration 1
+/// was previously applied but has been modified"), comments included. A database that
+/// recorded migration 1 with exactly the checksum of its text before the comment edit
+/// gets the current checksum instead; any other difference is still refused.
+async fn accept_comment_edits(pool: &sqlx::SqlitePool) -> Result<(), StoreError> {
+    let table: Option<i64> = sqlx::query_scalar(
+        "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = '_sqlx_migrations'",
+    )
+    .fetch_optional(pool)
+    .await?;
+    let Some(current) = MIGRATOR.iter().find(|m| m.version == 1) else {
+        return Ok(());
+    };
+    if table.is_some() {
+        sqlx::query("UPDATE _sqlx_migrations SET checksum = ? WHERE version = 1 AND checksum = ?")
+            .bind(current.checksum.as_ref())
+            .bind(&MIGRATION_1_BEFORE_ITS_COMMENT_EDIT[..])
+            .execute(pool)
+            .await?;
+    }
+    Ok(())
+}
+
 impl Store {
     /// Opens (creating it if needed) and migrates the database at `path`, in WAL mode.
     pub async fn open(path: &Path) -> Result<Self, StoreError> {
@@ -170,7 +205,8 @@ impl Store {
             .acquire_timeout(Duration::from_secs(5))
             .connect_with(options)
             .await?;
-        sqlx::migrate!("../../migrations").run(&pool).await?;
+        accept_comment_edits(&pool).await?;
+        MIGRATOR.run(&pool).await?;
         Ok(Self {
             pool,
             machine_id: default_machine_id().into(),
