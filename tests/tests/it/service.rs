@@ -787,10 +787,18 @@ async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_cl
         tokio_tungstenite::connect_async(req)
     };
     // Connects once a place is free: a closed client's place frees within a moment.
+    // Each attempt refused meanwhile is one more refusal the service counts.
+    let refused_retries = std::sync::atomic::AtomicU32::new(0);
     let connect_when_free = async || {
         let what = "a place freed";
         test_support::wait::until(Duration::from_secs(10), what, || async {
-            connect().await.map(|(ws, _)| ws)
+            connect().await.map(|(ws, _)| ws).inspect_err(|e| {
+                if let tokio_tungstenite::tungstenite::Error::Http(r) = e
+                    && r.status().as_u16() == 503
+                {
+                    refused_retries.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+            })
         })
         .await
     };
@@ -821,9 +829,11 @@ async fn the_stream_takes_at_most_its_configured_clients_and_frees_a_place_on_cl
     let third = connect_when_free().await;
     let m = server.metrics().await;
     assert_eq!(m.value("excavator_ws_clients", &[]), Some(2.0));
+    let retries = f64::from(refused_retries.load(std::sync::atomic::Ordering::Relaxed));
     assert_eq!(
         m.value("excavator_ws_refused_clients_total", &[]),
-        Some(1.0)
+        Some(1.0 + retries),
+        "the third client, and the {retries} attempts refused while the place was not yet free"
     );
     // A client sending more than a heartbeat's worth (here 64 KiB) loses its stream
     // instead of making the service buffer it; the place it held is freed.
