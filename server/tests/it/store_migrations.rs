@@ -7,7 +7,7 @@
 
 use std::path::Path;
 
-use excavator::store::Store;
+use excavator::store::{MIGRATION_1_BEFORE_ITS_COMMENT_EDIT, Store};
 use sqlx::{Connection, Row};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
@@ -143,42 +143,44 @@ async fn a_database_of_the_first_release_upgrades_without_losing_anything() {
     assert_eq!(again.integrity_check().await.unwrap(), "ok");
 }
 
-/// A database whose first migration was applied from the file's first text (its first
-/// comment line named a document outside the repository, since edited): it opens, keeps
-/// its rows and records the current checksum; a database whose migration 1 differs in any
-/// other way is still refused, with sqlx's reason.
+/// A database that recorded migration 1 with the checksum of the file's earlier text (its
+/// first comment line has been edited since; the SQL is the same): it opens, keeps its rows
+/// and records the current checksum. One that recorded any other checksum for it (a
+/// migration edited beyond that) is still refused, with sqlx's reason.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_database_migrated_before_the_first_migrations_comment_edit_still_opens() {
     let dir = std::env::temp_dir().join(format!("excavator-comment-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let current =
-        std::fs::read_to_string(Path::new(ROOT).join("../migrations/0001_history.sql")).unwrap();
-    let (first_line, rest) = current.split_once('\n').unwrap();
-    assert!(first_line.contains("docs/service.md"), "{first_line}");
-    let first_release = format!(
-        "{}\n{rest}",
-        first_line.replace("docs/service.md", "SERVICE.md")
-    );
-    let edited_otherwise = format!("{current}\n-- another edit\n");
-    for (name, text, opens) in [
-        ("first", first_release, true),
-        ("other", edited_otherwise, false),
+    std::fs::create_dir_all(dir.join("v1")).unwrap();
+    std::fs::copy(
+        Path::new(ROOT).join("../migrations/0001_history.sql"),
+        dir.join("v1/0001_history.sql"),
+    )
+    .unwrap();
+    let earlier_text = MIGRATION_1_BEFORE_ITS_COMMENT_EDIT.to_vec();
+    let other_text = vec![0xab_u8; 48];
+    for (name, recorded, opens) in [
+        ("earlier", earlier_text, true),
+        ("other", other_text, false),
     ] {
-        std::fs::create_dir_all(dir.join(name)).unwrap();
-        std::fs::write(dir.join(name).join("0001_history.sql"), text).unwrap();
         let path = dir.join(format!("{name}.db"));
         let url = format!("sqlite://{}?mode=rwc", path.display());
         let mut old = sqlx::SqliteConnection::connect(&url).await.unwrap();
-        sqlx::migrate::Migrator::new(dir.join(name))
+        sqlx::migrate::Migrator::new(dir.join("v1"))
             .await
             .unwrap()
             .run(&mut old)
             .await
             .unwrap();
-        sqlx::query("INSERT INTO trenches VALUES (1, 'completed', 'p-dob-ilc', 1.2, 0.9, 0.05, 12, 1, '2026-01-01T00:00:00Z', '2026-01-01T00:10:00Z', NULL)")
-            .execute(&mut old)
-            .await
-            .unwrap();
+        for query in [
+            sqlx::query("UPDATE _sqlx_migrations SET checksum = ? WHERE version = 1")
+                .bind(recorded),
+            sqlx::query(
+                "INSERT INTO trenches VALUES (1, 'completed', 'p-dob-ilc', 1.2, 0.9, 0.05, 12, 1, '2026-01-01T00:00:00Z', '2026-01-01T00:10:00Z', NULL)",
+            ),
+        ] {
+            query.execute(&mut old).await.unwrap();
+        }
         old.close().await.unwrap();
         match Store::open(&path).await {
             Ok(store) => {
